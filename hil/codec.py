@@ -1,0 +1,222 @@
+"""DBC-driven encode/decode through cantools, with the E2E counter and CRC (and SecOC MAC) on every frame.
+
+`Codec.encode` fills COUNTER, CRC and MAC; `Codec.decode` checks, in order: frame type, known id, consumed
+by this node, DLC, CRC, MAC (secured messages), counter, value ranges. A frame failing a check comes back as
+a `Rejection` with its reason and is counted in `Codec.stats`; nothing here raises into a control loop.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from enum import StrEnum
+
+import can
+from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
+from cantools.autosar.secoc import compute_authenticator
+from cantools.database.can import Message
+
+from hil.contract import Contract, default_contract
+from hil.secoc import FreshnessRx, FreshnessTx, TripStore, authenticator, truncate_mac
+
+COUNTER_MODULO = 16
+PROTOCOL_SIGNALS = frozenset({"CRC", "COUNTER", "MAC"})
+
+
+class Reason(StrEnum):
+    BAD_FRAME_TYPE = "bad_frame_type"  # extended id, remote, error or FD frame
+    UNKNOWN_ID = "unknown_id"
+    NOT_CONSUMED = "not_consumed"  # a valid id that this node does not read
+    WRONG_DLC = "wrong_dlc"
+    BAD_CRC = "bad_crc"
+    BAD_MAC = "bad_mac"
+    NO_KEY = "no_key"
+    COUNTER_REPEATED = "counter_repeated"
+    COUNTER_JUMP = "counter_jump"
+    OUT_OF_RANGE = "out_of_range"
+    DECODE_ERROR = "decode_error"
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """A frame that passed every check: physical signal values (enums as integers)."""
+
+    name: str
+    values: dict[str, float]
+    timestamp: float
+    lost: int = 0  # frames of this message missed just before this one (counter gap)
+
+
+@dataclass(frozen=True, slots=True)
+class Rejection:
+    reason: Reason
+    frame_id: int
+    name: str | None
+    detail: str
+    timestamp: float
+
+
+class EncodeError(ValueError):
+    """A sender asked for a value the contract does not allow (a bug in the caller, not bus input)."""
+
+
+class Codec:
+    """Encoder/decoder of one node. `node=None` consumes everything (the bench's logger)."""
+
+    def __init__(
+        self,
+        node: str | None,
+        contract: Contract | None = None,
+        keys: Mapping[str, bytes] | None = None,
+        trip_store: TripStore | None = None,
+        require_auth: bool = True,
+        max_counter_delta: int = 4,
+        consume: Iterable[str] | None = None,
+    ) -> None:
+        self.contract = contract or default_contract()
+        self.node = node
+        if consume is not None:
+            self.consumed = frozenset(consume)
+        elif node is None:
+            self.consumed = frozenset(self.contract.info)
+        else:
+            self.consumed = frozenset(self.contract.receives(node))
+        self.keys = dict(keys or {})
+        self.require_auth = require_auth
+        self.max_delta = max_counter_delta
+        store = trip_store or TripStore(None)
+        self._auth = {name: authenticator(k) for name, k in self.keys.items()}
+        sends = set(self.contract.sends(node)) if node is not None else set()
+        self._fv_tx = {
+            n: FreshnessTx(n, store) for n in sends if self.contract.info[n].secured and n in self._auth
+        }
+        self._fv_rx = {
+            n: FreshnessRx(n, store)
+            for n in self.consumed
+            if self.contract.info[n].secured and n in self._auth
+        }
+        self._tx_counter: dict[str, int] = {}
+        self._rx_counter: dict[int, int] = {}
+        self._ranges: dict[str, list[tuple[str, float, float]]] = {}
+        for m in self.contract.db.messages:
+            self._ranges[m.name] = [
+                (s.name, float(s.minimum), float(s.maximum))
+                for s in m.signals
+                if s.name not in PROTOCOL_SIGNALS and s.minimum is not None and s.maximum is not None
+            ]
+        self.stats: Counter[tuple[str, str]] = Counter()  # (message or hex id, reason) -> count
+        self.accepted: Counter[str] = Counter()
+        self.lost: Counter[str] = Counter()
+
+    # -- send ------------------------------------------------------------------------------------------
+    def encode(self, name: str, values: Mapping[str, float]) -> can.Message:
+        """A ready-to-send frame of message `name`; COUNTER, CRC and MAC are filled here."""
+        msg = self.contract.by_name[name]
+        sig = dict(values)
+        fv = None
+        if name in self._fv_tx:
+            fv = self._fv_tx[name].next()
+            counter = fv & (COUNTER_MODULO - 1)
+        else:
+            counter = self._tx_counter.get(name, 0)
+            self._tx_counter[name] = (counter + 1) % COUNTER_MODULO
+        sig["COUNTER"] = counter
+        sig["CRC"] = 0
+        secured = msg.autosar is not None and msg.autosar.secoc is not None
+        if secured:
+            sig["MAC"] = 0
+        try:
+            data = msg.encode(sig, strict=True)
+        except Exception as exc:  # cantools raises several types for range and missing-signal errors
+            raise EncodeError(f"{name}: {exc}") from None
+        protected = apply_profile2_crc(data, msg)
+        assert protected is not None
+        if fv is not None:
+            sig["CRC"] = protected[0]
+            sig["MAC"] = self._mac(msg, bytes(protected), fv)
+            protected = bytearray(msg.encode(sig, strict=True))
+        return can.Message(
+            arbitration_id=msg.frame_id, data=bytes(protected), is_extended_id=False, dlc=msg.length
+        )
+
+    def _mac(self, msg: Message, data: bytes, fv: int) -> int:
+        assert msg.autosar is not None and msg.autosar.secoc is not None
+        bits = msg.autosar.secoc.auth_tx_bit_length
+        digest = compute_authenticator(data, msg, self._auth[msg.name], fv)
+        return truncate_mac(digest, bits)
+
+    # -- receive ---------------------------------------------------------------------------------------
+    def _reject(self, reason: Reason, frame_id: int, name: str | None, detail: str, ts: float) -> Rejection:
+        self.stats[(name or f"0x{frame_id:03X}", reason.value)] += 1
+        return Rejection(reason, frame_id, name, detail, ts)
+
+    def decode(self, m: can.Message) -> Frame | Rejection:
+        """Check and decode one received frame. Never raises."""
+        ts = float(m.timestamp)
+        fid = int(m.arbitration_id)
+        if m.is_extended_id or m.is_remote_frame or m.is_error_frame or m.is_fd:
+            return self._reject(Reason.BAD_FRAME_TYPE, fid, None, "not a classic data frame", ts)
+        msg = self.contract.by_id.get(fid)
+        if msg is None:
+            return self._reject(Reason.UNKNOWN_ID, fid, None, f"id 0x{fid:03X} is not in the DBC", ts)
+        name = msg.name
+        if name not in self.consumed:
+            return self._reject(Reason.NOT_CONSUMED, fid, name, f"{self.node} does not read {name}", ts)
+        data = bytes(m.data)
+        if len(data) != msg.length:
+            return self._reject(Reason.WRONG_DLC, fid, name, f"{len(data)} bytes, expected {msg.length}", ts)
+        if not check_profile2_crc(data, msg):
+            return self._reject(Reason.BAD_CRC, fid, name, "E2E profile 2 CRC mismatch", ts)
+        try:
+            values = msg.decode(data, decode_choices=False, scaling=True)
+        except Exception as exc:  # a payload cantools cannot decode
+            return self._reject(Reason.DECODE_ERROR, fid, name, str(exc), ts)
+        counter = int(values["COUNTER"])  # type: ignore[arg-type]
+        fv_ok: int | None = None
+        if "MAC" in values:
+            rx = self._fv_rx.get(name)
+            if rx is None:
+                if self.require_auth:
+                    return self._reject(Reason.NO_KEY, fid, name, f"no key for {name}", ts)
+            else:
+                mac = int(values["MAC"])  # type: ignore[arg-type]
+                for fv in rx.candidates(counter):
+                    if self._mac(msg, data, fv) == mac:
+                        fv_ok = fv
+                        break
+                if fv_ok is None:
+                    return self._reject(Reason.BAD_MAC, fid, name, "authenticator mismatch", ts)
+        last = self._rx_counter.get(fid)
+        lost = 0
+        if last is not None:
+            delta = (counter - last) % COUNTER_MODULO
+            if delta == 0:
+                return self._reject(Reason.COUNTER_REPEATED, fid, name, f"counter {counter} repeated", ts)
+            if delta > self.max_delta and fv_ok is None:
+                self._rx_counter[fid] = counter  # resynchronise: the next in-sequence frame is accepted
+                return self._reject(Reason.COUNTER_JUMP, fid, name, f"counter {last} -> {counter}", ts)
+            lost = delta - 1
+        self._rx_counter[fid] = counter
+        if fv_ok is not None:
+            self._fv_rx[name].accept(fv_ok)
+        for sname, lo, hi in self._ranges[name]:
+            v = float(values[sname])  # type: ignore[arg-type]
+            if not lo <= v <= hi:
+                return self._reject(
+                    Reason.OUT_OF_RANGE, fid, name, f"{sname}={v:g} outside [{lo:g}, {hi:g}]", ts
+                )
+        if lost:
+            self.lost[name] += lost
+        self.accepted[name] += 1
+        return Frame(name, values, ts, lost)  # type: ignore[arg-type]
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(n for (_, reason), n in self.stats.items() if reason != Reason.NOT_CONSUMED.value)
+
+    def rejected_by_reason(self) -> dict[str, int]:
+        out: Counter[str] = Counter()
+        for (_, reason), n in self.stats.items():
+            out[reason] += n
+        return dict(out)

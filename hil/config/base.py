@@ -1,0 +1,106 @@
+"""Typed, validated TOML configuration: one clear line per mistake, exit code 2, never a traceback.
+
+Every program's configuration is a tree of `ConfigModel`s (pydantic, unknown keys forbidden). `load_toml`
+turns the first validation error into `ConfigError("file: [section] key: problem")`; the command-line
+entry points catch it through `exit_on_config_error` and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+import tomllib
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, TypeVar
+
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+M = TypeVar("M", bound=BaseModel)
+EXIT_CONFIG = 2
+
+
+class ConfigModel(BaseModel):
+    """Base of every configuration section: strict keys, immutable once validated."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class ConfigError(Exception):
+    """A configuration that cannot be used; the message is the one line shown to the user."""
+
+
+def _location(loc: tuple[int | str, ...]) -> str:
+    keys = [str(k) for k in loc]
+    if not keys:
+        return "(top level)"
+    if len(keys) == 1:
+        return f"key '{keys[0]}'"
+    return f"[{'.'.join(keys[:-1])}] key '{keys[-1]}'"
+
+
+def _problem(err: Mapping[str, Any]) -> str:
+    kind = str(err.get("type", ""))
+    given = err.get("input")
+    if kind == "missing":
+        return "missing (required)"
+    if kind == "extra_forbidden":
+        return "unknown key (not part of this configuration; check the spelling)"
+    msg = str(err.get("msg", "invalid"))
+    msg = msg.removeprefix("Value error, ")
+    if kind in {"greater_than", "greater_than_equal", "less_than", "less_than_equal"}:
+        return f"out of range: {given!r} ({msg.lower()})"
+    if kind.endswith("_type") or kind.endswith("_parsing") or kind in {"tuple_type", "list_type"}:
+        return f"wrong type: {given!r} ({msg.lower()})"
+    return f"{msg} (got {given!r})" if given is not None and not isinstance(given, dict) else msg
+
+
+def format_validation_error(source: str, exc: ValidationError) -> str:
+    """The first error of `exc` as one line naming the file, the key and the problem."""
+    errors = exc.errors()
+    first = errors[0]
+    more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+    return f"{source}: {_location(tuple(first['loc']))}: {_problem(first)}{more}"
+
+
+def parse_config(model: type[M], data: Mapping[str, Any], source: str) -> M:
+    """Validate already-parsed data (e.g. a section of a scenario file) against `model`."""
+    try:
+        return model.model_validate(dict(data))
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(source, exc)) from None
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{p}: is a directory, expected a TOML file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+
+
+def load_toml(model: type[M], path: str | Path) -> M:
+    """Read and validate one TOML file."""
+    return parse_config(model, read_toml(path), str(path))
+
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def exit_on_config_error(fn: F) -> F:
+    """Decorate a `main()` so a `ConfigError` prints its one line to stderr and exits with status 2."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except ConfigError as exc:
+            print(f"config error: {exc}", file=sys.stderr)
+            sys.exit(EXIT_CONFIG)
+
+    return wrapper  # type: ignore[return-value]

@@ -1,0 +1,45 @@
+"""Configuration sections both programs have: security (SecOC keys) and Zenoh telemetry."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import Field, model_validator
+
+from hil.config.base import ConfigModel
+from hil.config.types import RateHz
+
+DEFAULT_BUS = "udp_multicast:239.74.163.2"
+
+
+class SecurityConfig(ConfigModel):
+    """SecOC authentication of VALVE_CMD and OPERATOR_CMD (see hil.secoc)."""
+
+    mode: Literal["secoc", "off"] = "secoc"  # "off" only for bench experiments; the daemon warns loudly
+    key_file: Path | None = None  # TOML [keys]; must not be accessible by group or others
+    state_dir: Path | None = None  # where freshness trip counters persist; None keeps them in memory
+
+    @model_validator(mode="after")
+    def _needs_keys(self) -> SecurityConfig:
+        if self.mode == "secoc" and self.key_file is None:
+            raise ValueError("mode 'secoc' needs key_file (generate one with 'hil keys generate FILE')")
+        return self
+
+
+class ZenohConfig(ConfigModel):
+    mode: Literal["peer", "client"] = "peer"
+    connect: tuple[str, ...] = ()  # e.g. ("tcp/192.0.2.10:7447",) for a zenohd router
+    listen: tuple[str, ...] = ()
+    multicast_scouting: bool = False  # off by default: loopback peers find each other by `listen`/`connect`
+    config_file: Path | None = None  # a full zenoh JSON5 config (access control etc.); overrides the above
+
+
+class TelemetryConfig(ConfigModel):
+    enabled: bool = True
+    prefix: str = "mobman"
+    vehicle: Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]+$")] = "v0"
+    json_rate_hz: RateHz = 50.0  # decimated, human-readable samples
+    binary: bool = True  # compact samples at the full loop rate
+    queue: Annotated[int, Field(ge=1, le=100000)] = 256  # bounded hand-off from the loop; full -> dropped
+    zenoh: ZenohConfig = ZenohConfig()
