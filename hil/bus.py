@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import ipaddress
+import re
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
@@ -20,6 +21,7 @@ DEFAULT_UDP_PORT = 43113
 DEFAULT_UDP_GROUP = "239.74.163.2"
 KINDS = ("socketcan", "udp_multicast", "virtual")
 RX_BUFFER_BYTES = 4 * 1024 * 1024
+_IFNAME = re.compile(r"[A-Za-z0-9_.-]{1,15}")  # Linux: IFNAMSIZ - 1 characters, no '/', ':' or blanks
 
 
 class BusSpecError(ValueError):
@@ -45,6 +47,10 @@ def parse_spec(spec: str) -> BusSpec:
         )
     if kind not in KINDS:
         raise BusSpecError(f"bus spec {spec!r}: unknown kind {kind!r} (one of {', '.join(KINDS)})")
+    if kind == "socketcan" and not _IFNAME.fullmatch(rest):
+        raise BusSpecError(
+            f"bus spec {spec!r}: {rest!r} is not a network interface name (1-15 of A-Z a-z 0-9 _ . -)"
+        )
     if kind != "udp_multicast":
         return BusSpec(kind, rest)
     port: int | None = DEFAULT_UDP_PORT

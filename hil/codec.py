@@ -8,14 +8,14 @@ a `Rejection` with its reason and is counted in `Codec.stats`; nothing here rais
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 
 import can
 from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
 from cantools.autosar.secoc import compute_authenticator
-from cantools.database.can import Message
+from cantools.database.can import Message, Signal
 
 from hil.contract import Contract, default_contract
 from hil.secoc import FreshnessRx, FreshnessTx, TripStore, authenticator, truncate_mac
@@ -57,16 +57,55 @@ class Rejection:
     timestamp: float
 
 
+def _has_range(s: Signal) -> bool:
+    return s.minimum is not None and s.maximum is not None
+
+
+@dataclass(frozen=True, slots=True)
+class _Range:
+    """A signal's [min, max], checked in raw counts for integer signals.
+
+    The physical value a receiver decodes is raw * scale + offset, which for a value the sender encoded
+    exactly at a limit can land one rounding error outside it (78540 * 1e-5 > 0.7854); comparing the raw
+    count with the limits' own counts accepts exactly what a strict encoder can produce.
+    """
+
+    name: str
+    lo: float
+    hi: float
+    scale: float
+    offset: float
+    raw_lo: int | None  # None: a float signal, compared physically
+    raw_hi: int | None
+
+    @classmethod
+    def of(cls, s: Signal) -> _Range:
+        assert s.minimum is not None and s.maximum is not None
+        lo, hi, scale, offset = float(s.minimum), float(s.maximum), float(s.scale), float(s.offset)
+        if s.is_float or scale == 0.0:
+            return cls(s.name, lo, hi, scale, offset, None, None)
+        a, b = round((lo - offset) / scale), round((hi - offset) / scale)
+        return cls(s.name, lo, hi, scale, offset, min(a, b), max(a, b))
+
+    def contains(self, v: float) -> bool:
+        if self.raw_lo is None or self.raw_hi is None:
+            return self.lo <= v <= self.hi
+        return self.raw_lo <= round((v - self.offset) / self.scale) <= self.raw_hi
+
+
 class EncodeError(ValueError):
     """A sender asked for a value the contract does not allow (a bug in the caller, not bus input)."""
 
 
 class Codec:
-    """Encoder/decoder of one node. `node=None` consumes everything (the bench's logger)."""
+    """Encoder/decoder of one node (or of the several nodes one process emulates).
+
+    `node=None` consumes everything (the bench's logger); `consume` overrides what the node(s) read.
+    """
 
     def __init__(
         self,
-        node: str | None,
+        node: str | Sequence[str] | None,
         contract: Contract | None = None,
         keys: Mapping[str, bytes] | None = None,
         trip_store: TripStore | None = None,
@@ -75,19 +114,20 @@ class Codec:
         consume: Iterable[str] | None = None,
     ) -> None:
         self.contract = contract or default_contract()
-        self.node = node
+        nodes: tuple[str, ...] = () if node is None else (node,) if isinstance(node, str) else tuple(node)
+        self.node = "+".join(nodes) if nodes else None
         if consume is not None:
             self.consumed = frozenset(consume)
-        elif node is None:
+        elif not nodes:
             self.consumed = frozenset(self.contract.info)
         else:
-            self.consumed = frozenset(self.contract.receives(node))
+            self.consumed = frozenset(m for n in nodes for m in self.contract.receives(n))
         self.keys = dict(keys or {})
         self.require_auth = require_auth
         self.max_delta = max_counter_delta
         store = trip_store or TripStore(None)
         self._auth = {name: authenticator(k) for name, k in self.keys.items()}
-        sends = set(self.contract.sends(node)) if node is not None else set()
+        sends = {m for n in nodes for m in self.contract.sends(n)}
         self._fv_tx = {
             n: FreshnessTx(n, store) for n in sends if self.contract.info[n].secured and n in self._auth
         }
@@ -98,13 +138,10 @@ class Codec:
         }
         self._tx_counter: dict[str, int] = {}
         self._rx_counter: dict[int, int] = {}
-        self._ranges: dict[str, list[tuple[str, float, float]]] = {}
-        for m in self.contract.db.messages:
-            self._ranges[m.name] = [
-                (s.name, float(s.minimum), float(s.maximum))
-                for s in m.signals
-                if s.name not in PROTOCOL_SIGNALS and s.minimum is not None and s.maximum is not None
-            ]
+        self._ranges: dict[str, list[_Range]] = {
+            m.name: [_Range.of(s) for s in m.signals if s.name not in PROTOCOL_SIGNALS and _has_range(s)]
+            for m in self.contract.db.messages
+        }
         self.stats: Counter[tuple[str, str]] = Counter()  # (message or hex id, reason) -> count
         self.accepted: Counter[str] = Counter()
         self.lost: Counter[str] = Counter()
@@ -189,22 +226,28 @@ class Codec:
                     return self._reject(Reason.BAD_MAC, fid, name, "authenticator mismatch", ts)
         last = self._rx_counter.get(fid)
         lost = 0
-        if last is not None:
+        if fv_ok is not None:
+            # the authenticated freshness value orders the frame; it was chosen among values greater than
+            # the last accepted one (or of a newer trip: the sender restarted, its counter began again)
+            rx = self._fv_rx[name]
+            if fv_ok >> 32 == rx.trip and rx.count >= 0:
+                lost = (fv_ok & 0xFFFFFFFF) - rx.count - 1
+        elif last is not None:
             delta = (counter - last) % COUNTER_MODULO
             if delta == 0:
                 return self._reject(Reason.COUNTER_REPEATED, fid, name, f"counter {counter} repeated", ts)
-            if delta > self.max_delta and fv_ok is None:
+            if delta > self.max_delta:
                 self._rx_counter[fid] = counter  # resynchronise: the next in-sequence frame is accepted
                 return self._reject(Reason.COUNTER_JUMP, fid, name, f"counter {last} -> {counter}", ts)
             lost = delta - 1
         self._rx_counter[fid] = counter
         if fv_ok is not None:
             self._fv_rx[name].accept(fv_ok)
-        for sname, lo, hi in self._ranges[name]:
-            v = float(values[sname])  # type: ignore[arg-type]
-            if not lo <= v <= hi:
+        for r in self._ranges[name]:
+            v = float(values[r.name])  # type: ignore[arg-type]
+            if not r.contains(v):
                 return self._reject(
-                    Reason.OUT_OF_RANGE, fid, name, f"{sname}={v:g} outside [{lo:g}, {hi:g}]", ts
+                    Reason.OUT_OF_RANGE, fid, name, f"{r.name}={v:g} outside [{r.lo:g}, {r.hi:g}]", ts
                 )
         if lost:
             self.lost[name] += lost

@@ -49,8 +49,13 @@ def load_keys(path: str | Path) -> dict[str, bytes]:
         data = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise KeyFileError(f"{p}: not valid TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise KeyFileError(f"{p}: cannot read key file: {exc}") from None
+    table = data.get("keys", {})
+    if not isinstance(table, dict):
+        raise KeyFileError(f"{p}: 'keys' must be a table ([keys] NAME = \"hex\")")
     keys: dict[str, bytes] = {}
-    for name, value in dict(data.get("keys", {})).items():
+    for name, value in table.items():
         try:
             key = bytes.fromhex(str(value))
         except ValueError:

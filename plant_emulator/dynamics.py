@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from hil.config.plant import PlantConfig
 from hil.model.model import MobileManipulator
 from plant_emulator.hydraulics import Hydraulics
-from plant_emulator.suspension import Suspension
+from hil.model.suspension import Suspension
 
 Array = NDArray[np.float64]
 

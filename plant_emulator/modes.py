@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 
 from hil.config.plant import SuspensionConfig
 from hil.model.model import skew
+from hil.model.suspension import vehicle_linearisation
 from plant_emulator.dynamics import PlantDynamics
 
 Array = NDArray[np.float64]
@@ -36,36 +37,15 @@ class Mode:
         return DOF_NAMES[int(np.argmax(self.participation))]
 
 
-def vehicle_matrices(dyn: PlantDynamics, q_m: Array, eps: float = 1e-6) -> tuple[Array, Array, Array, Array]:
-    """M, K, C of the six vehicle coordinates (Pinocchio's body twist at the equilibrium), arm locked,
-    and the transform T from the twist of the combined centre of mass to that of O (v_O = T v_c)."""
+def vehicle_matrices(dyn: PlantDynamics, q_m: Array) -> tuple[Array, Array, Array, Array]:
+    """M, K, C of the six vehicle coordinates at the equilibrium, arm locked, and the transform T from the
+    twist of the combined centre of mass to that of O (v_O = T v_c)."""
     st = dyn.equilibrium(q_m)
-    q0 = st.q
-    model, data, susp = dyn.model, dyn.data, dyn.susp
-    M = np.array(pin.crba(model, data, q0))
-    M = np.triu(M) + np.triu(M, 1).T
-
-    def gen_force(q: Array, v6: Array) -> Array:
-        R = pin.Quaternion(q[3:7]).matrix()
-        w = susp.wrench_local(q[0:3], R, v6[0:3], v6[3:6])
-        g = np.array(pin.computeGeneralizedGravity(model, data, q))[0:6]
-        return w - g
-
-    K = np.zeros((6, 6))
-    C = np.zeros((6, 6))
-    for j in range(6):
-        dq = np.zeros(dyn.nv)
-        dq[j] = eps
-        fp = gen_force(pin.integrate(model, q0, dq), np.zeros(6))
-        fm = gen_force(pin.integrate(model, q0, -dq), np.zeros(6))
-        K[:, j] = -(fp - fm) / (2 * eps)
-        dv = np.zeros(6)
-        dv[j] = eps
-        C[:, j] = -(gen_force(q0, dv) - gen_force(q0, -dv)) / (2 * eps)
-    com = np.array(pin.centerOfMass(model, data, q0))
+    M, K, C, _ = vehicle_linearisation(dyn.mm, dyn.susp, q_m)
+    com = np.array(pin.centerOfMass(dyn.model, dyn.data, st.q))
     T = np.eye(6)
     T[0:3, 3:6] = skew(com)  # v_O = v_c - w x r_c
-    return M[0:6, 0:6], K, C, T
+    return M, K, C, T
 
 
 def modes(dyn: PlantDynamics, q_m: Array) -> list[Mode]:

@@ -30,13 +30,27 @@ class ConfigError(Exception):
     """A configuration that cannot be used; the message is the one line shown to the user."""
 
 
-def _location(loc: tuple[int | str, ...]) -> str:
-    keys = [str(k) for k in loc]
-    if not keys:
+def _path(loc: tuple[int | str, ...]) -> list[str]:
+    """Key names with list indices attached as in TOML's arrays of tables: ('faults', 0) -> ['faults[0]']."""
+    parts: list[str] = []
+    for k in loc:
+        if isinstance(k, int) and parts:
+            parts[-1] += f"[{k}]"
+        else:
+            parts.append(str(k))
+    return parts
+
+
+def _location(loc: tuple[int | str, ...], section: bool = False) -> str:
+    """`[section] key 'name'`, or `[section]` alone for a problem of a whole table (a cross-field check)."""
+    parts = _path(loc)
+    if not parts:
         return "(top level)"
-    if len(keys) == 1:
-        return f"key '{keys[0]}'"
-    return f"[{'.'.join(keys[:-1])}] key '{keys[-1]}'"
+    if section:
+        return f"[{'.'.join(parts)}]"
+    if len(parts) == 1:
+        return f"key '{parts[0]}'"
+    return f"[{'.'.join(parts[:-1])}] key '{parts[-1]}'"
 
 
 def _problem(err: Mapping[str, Any]) -> str:
@@ -60,7 +74,8 @@ def format_validation_error(source: str, exc: ValidationError) -> str:
     errors = exc.errors()
     first = errors[0]
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-    return f"{source}: {_location(tuple(first['loc']))}: {_problem(first)}{more}"
+    section = first.get("type") == "value_error" and isinstance(first.get("input"), dict)
+    return f"{source}: {_location(tuple(first['loc']), section)}: {_problem(first)}{more}"
 
 
 def parse_config(model: type[M], data: Mapping[str, Any], source: str) -> M:
@@ -82,6 +97,10 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{p}: is a directory, expected a TOML file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML: not UTF-8 text (byte {exc.start})") from None
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from None
 
 
 def load_toml(model: type[M], path: str | Path) -> M:

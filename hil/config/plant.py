@@ -25,7 +25,7 @@ class SuspensionConfig(ConfigModel):
 
 class HydraulicsConfig(ConfigModel):
     rated_torque: Vec3Pos = (1000.0, 3000.0, 1500.0)  # N m at +100 % (yaw, shoulder, elbow)
-    lag: tuple[Annotated[float, Field(gt=0.0, le=1.0)], ...] = (0.007, 0.007, 0.007)  # s, time constants
+    lag: tuple[Annotated[float, Field(gt=0.0, le=1.0)], ...] = (0.005, 0.005, 0.005)  # s, time constants
     deadband: Annotated[float, Field(ge=0.0, le=20.0)] = 0.3  # percent of full command (spool overlap)
     friction: Vec3NonNeg = (30.0, 60.0, 40.0)  # N m s/rad, V of eq. 5
     lock_stiffness: Vec3Pos = (3.0e6, 6.0e6, 1.5e6)  # N m/rad, trapped-oil stiffness (~30 Hz arm mode)
@@ -125,6 +125,7 @@ class OperatorScript(ConfigModel):
 class ClockConfig(ConfigModel):
     mode: Literal["lockstep", "realtime"] = "lockstep"
     duration: Seconds | None = None  # s of plant time; None runs until SIGTERM
+    start_timeout: Seconds = 120.0  # s of wall time to wait for the controller's first CTRL_STATUS (lockstep)
     lockstep_timeout: Seconds = 2.0  # s of wall time to wait for the controller's command in a step
     lockstep_absent_timeout: Seconds = 0.002  # s, after a timeout: how long later steps wait
 

@@ -85,7 +85,9 @@ def build_pinocchio_model(cfg: ModelConfig) -> pin.Model:
     if cfg.mass_scale != 1.0:
         for i in range(1, model.njoints):
             body = model.inertias[i]
-            model.inertias[i] = pin.Inertia(body.mass * cfg.mass_scale, body.lever, body.inertia * cfg.mass_scale)
+            model.inertias[i] = pin.Inertia(
+                body.mass * cfg.mass_scale, body.lever, body.inertia * cfg.mass_scale
+            )
     model.gravity.linear = np.array([0.0, 0.0, -cfg.gravity])
     return model
 

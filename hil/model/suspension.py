@@ -4,14 +4,17 @@ Each corner pulls its mount point (vehicle frame) back to where it was at the re
 world-axis stiffness K = diag(k_x, k_y, k_z) and damping C, plus a constant vertical preload. The potential
 is sum 1/2 d^T K d - P d_z, so the suspension is conservative when C = 0 (the energy test uses that).
 The preloads are solved from the static balance of the loaded vehicle (`solve_preloads`), not guessed.
+The plant integrates this force law; the controller linearises its own copy (`vehicle_linearisation`).
 """
 
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 from numpy.typing import NDArray
 
 from hil.config.plant import SuspensionConfig
+from hil.model.model import MobileManipulator
 
 Array = NDArray[np.float64]
 
@@ -116,3 +119,41 @@ class Suspension:
             raise ValueError(f"a corner would need a negative (tensile) preload: {np.round(sol, 1)} N")
         self.preload = sol
         return sol
+
+
+def vehicle_linearisation(
+    mm: MobileManipulator, susp: Suspension, q_m: Array, eps: float = 1e-6
+) -> tuple[Array, Array, Array, Array]:
+    """M, K, C of the six vehicle coordinates at the equilibrium with the arm locked at q_m, and the
+    reference gravity load G_v the preloads carry.
+
+    The vehicle is level at the origin; `susp.preload` is solved here for that load. K and C are central
+    differences of (suspension wrench - gravity) in Pinocchio's free-flyer tangent, so they contain the
+    elastic stiffness, the gravity stiffness and the geometric stiffness of the tilted preloads alike —
+    exactly the force law the plant integrates.
+    """
+    model, data = mm.model, mm.data
+    q0 = mm.q_full(np.zeros(3), np.zeros(3), q_m)
+    G_ref = np.array(pin.computeGeneralizedGravity(model, data, q0))[0:6]
+    susp.solve_preloads(G_ref)
+    Mf = np.array(pin.crba(model, data, q0))
+    M = (np.triu(Mf) + np.triu(Mf, 1).T)[0:6, 0:6]
+
+    def gen_force(q: Array, v6: Array) -> Array:
+        R = pin.Quaternion(q[3:7]).matrix()
+        w = susp.wrench_local(q[0:3], R, v6[0:3], v6[3:6])
+        return w - np.array(pin.computeGeneralizedGravity(model, data, q))[0:6]
+
+    K = np.zeros((6, 6))
+    C = np.zeros((6, 6))
+    for j in range(6):
+        dq = np.zeros(mm.nv)
+        dq[j] = eps
+        K[:, j] = -(
+            gen_force(pin.integrate(model, q0, dq), np.zeros(6))
+            - gen_force(pin.integrate(model, q0, -dq), np.zeros(6))
+        ) / (2 * eps)
+        dv = np.zeros(6)
+        dv[j] = eps
+        C[:, j] = -(gen_force(q0, dv) - gen_force(q0, -dv)) / (2 * eps)
+    return M, K, C, G_ref

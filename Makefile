@@ -1,0 +1,47 @@
+# mobman-hil: `make test` sets everything up and runs the whole suite; `.ci/run` is what CI runs.
+
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.setup-done
+
+# The throw-away QEMU guest with a real kernel and vcan0 (../shared/tools/vcan-guest next to the checkout).
+VCAN_GUEST ?= $(firstword $(wildcard ../shared/tools/vcan-guest /work/shared/tools/vcan-guest))
+VCAN_HOME ?= /var/tmp/vcan-guest
+GUEST_TIMEOUT ?= 900
+# in the guest / is read-only: no cache, no bytecode; a missing vcan0 is a failure there, not a skip
+GUEST_PYTEST := env HIL_REQUIRE_SOCKETCAN=1 PYTHONDONTWRITEBYTECODE=1 \
+	$(BIN)/pytest -v -rs --color=no -p no:cacheprovider -m socketcan tests/socketcan
+
+.PHONY: setup test lint socketcan-guest demo clean
+
+setup: $(STAMP)
+
+# idempotent: re-runs only when pyproject.toml changes (or the venv is gone)
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q -e '.[dev]'
+	@touch $@
+
+test: setup
+	$(BIN)/pytest -q
+
+lint: setup
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/mypy hil controller plant_emulator
+
+# The tests marked `socketcan`, inside the guest. Fails if none ran (pytest exit 5) or any was skipped.
+socketcan-guest: setup
+	@test -n "$(VCAN_GUEST)" || { echo "vcan-guest not found: set VCAN_GUEST=/path/to/vcan-guest" >&2; exit 1; }
+	@command -v candump >/dev/null || { apt-get update -qq && \
+		DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends can-utils; }
+	@ls $(VCAN_HOME)/kroot/boot/vmlinuz-* $(VCAN_HOME)/cache/initrd-*.cpio.gz >/dev/null 2>&1 || \
+		$(VCAN_GUEST) --setup
+	$(VCAN_GUEST) --timeout $(GUEST_TIMEOUT) -- $(GUEST_PYTEST)
+
+demo:
+	@echo "demo not yet available"
+
+clean:
+	rm -rf $(VENV) .pytest_cache .hypothesis .mypy_cache .ruff_cache

@@ -1,0 +1,371 @@
+"""The controller's pure cycle: decoded frames, the time and the configuration in; valve command, status and
+a cycle record out. No sockets, no clock: the same `ControllerCore.step` runs in unit tests, in lockstep
+HIL, in log replay and in real time on the vehicle (controller.daemon owns the bus and the clock).
+
+One cycle: ingest frames -> joint state -> Kalman predict/updates -> safety state machine -> law -> limits.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.estimator import Health, VehicleEstimator
+from controller.joint_observer import JointObserver
+from controller.laws import (
+    F_e_des,
+    PDGains,
+    VehicleView,
+    ee_from_view,
+    jt_torque,
+    pd_gains,
+    pd_torque,
+    torque_to_valve,
+)
+from controller.safety import TIMEOUT_FAULT, CommandLimiter, Fault, InputClock, Requests, SafetyMachine, State
+from controller.sensing import (
+    REQUIRED_INPUTS,
+    Law,
+    Sensing,
+    ideal_endpoint,
+    view_ideal_attitude,
+    view_limited,
+    view_limited_truth,
+    view_quasi_static,
+)  # fmt: skip
+from controller.trajectory import Line, hold
+from controller.vehicle_model import VehicleModel
+from hil.codec import Frame, Reason, Rejection
+from hil.config.controller import ControllerConfig
+from hil.contract import default_contract
+from hil.model.model import MobileManipulator
+
+Array = NDArray[np.float64]
+STATUS_PERIOD = 0.010
+
+
+@dataclass(slots=True)
+class CycleRecord:
+    """Everything one cycle decided, for telemetry, the daemon's record and log replay."""
+
+    t: float = 0.0
+    state: int = 0
+    law: int = 0
+    sensing: int = 0
+    move_id: int = 0
+    move_active: bool = False
+    faults: int = 0
+    estimator: int = 0
+    active: bool = False
+    q: Array = field(default_factory=lambda: np.zeros(3))
+    qd: Array = field(default_factory=lambda: np.zeros(3))
+    x_des: Array = field(default_factory=lambda: np.zeros(3))
+    x_e: Array = field(default_factory=lambda: np.zeros(3))
+    torque: Array = field(default_factory=lambda: np.zeros(3))
+    cmd: Array = field(default_factory=lambda: np.zeros(3))
+    est_delta: Array = field(default_factory=lambda: np.zeros(6))
+    est_sigma: Array = field(default_factory=lambda: np.zeros(6))
+    nis_incl: float = 0.0
+    nis_usnd: float = 0.0
+    rejected: int = 0
+    refused: str = ""
+
+
+@dataclass(slots=True)
+class CycleOutput:
+    valve: dict[str, float]  # VALVE_CMD signals (ACTIVE, VALVE_J1..3)
+    status: dict[str, float] | None  # CTRL_STATUS signals when due
+    record: CycleRecord
+
+
+class ControllerCore:
+    def __init__(self, cfg: ControllerConfig) -> None:
+        self.cfg = cfg
+        self.mm = MobileManipulator(cfg.model)
+        self.dt = cfg.cycle.dt
+        info = default_contract().info
+        self.clock = InputClock(
+            {n: cfg.cycle.timeout_factor * max(i.cycle_time_s, self.dt) for n, i in info.items()}
+        )
+        self.safety = SafetyMachine()
+        self.req = Requests()
+        self.limiter = CommandLimiter(cfg.limits, self.dt)
+        self.latest: dict[str, dict[str, float]] = {}
+        self.vm: VehicleModel | None = None
+        self.est: VehicleEstimator | None = None
+        self.obs = JointObserver(cfg.actuators, self.dt, cfg.actuators.observer_bandwidth_hz)
+        self.q = np.zeros(3)
+        self.qd = np.zeros(3)
+        self.qdd = np.zeros(3)
+        self._t_enc: float | None = None
+        self.law = Law.JT
+        self.sensing = Sensing.IDEAL
+        self.line: Line | None = None  # JT: inertial frame; PD: vehicle frame (fixed base)
+        self.q_des = np.zeros(3)
+        self.gains: PDGains | None = None
+        self.move_id = 0
+        self._qs_prev: Array | None = None
+        self._qs_rate = np.zeros(6)
+        self._rejections: deque[tuple[float, int]] = deque()
+        self.rejected_total = 0
+        self.overruns = 0
+        self._t_status = -np.inf
+        self._t_arm_force = -np.inf
+        self._load_prev: Array | None = None
+        self.shoulder_V = self.mm.shoulder_V()
+        self.record = CycleRecord()
+
+    # -- inputs --------------------------------------------------------------------------------------
+    def _ingest(self, frames: Sequence[Frame], rejections: Sequence[Rejection], now: float) -> Fault:
+        faults = Fault(0)
+        for r in rejections:
+            if r.name == "OPERATOR_CMD" and r.reason in (Reason.BAD_MAC, Reason.NO_KEY):
+                faults |= Fault.AUTH_FAIL
+        n_rej = sum(1 for r in rejections if r.reason != Reason.NOT_CONSUMED)
+        self.rejected_total += n_rej
+        if n_rej:
+            self._rejections.append((now, n_rej))
+        while self._rejections and self._rejections[0][0] <= now - 1.0:
+            self._rejections.popleft()
+        if sum(n for _, n in self._rejections) > self.cfg.cycle.max_rejected_per_s:
+            faults |= Fault.BAD_FRAMES
+        new_incl = new_usnd = None
+        q_meas = None
+        for f in frames:
+            self.latest[f.name] = f.values
+            self.clock.seen(f.name, now)
+            if f.name == "JOINT_ENCODERS":
+                q_meas = self._joint_state(f.values, now)
+            elif f.name == "INCLINOMETER" and f.values["SENSOR_OK"]:
+                new_incl = f.values
+            elif f.name == "ULTRASONIC" and f.values["ECHO_OK"]:
+                new_usnd = f.values
+            elif f.name == "OPERATOR_CMD":
+                self.req.operator_frame(f.values)
+            elif f.name == "ESTOP":
+                self.req.estop = bool(f.values["ESTOP_ACTIVE"])
+        if self.est is not None:
+            assert self.vm is not None
+            H, nle = self.vm.arm_dynamics(self.q, self.obs.qd)
+            held = not self.record.active
+            a_v = self.est.vehicle_acceleration()  # last cycle's: couples the arm to the moving base
+            self.obs.update(q_meas, H[6:9, 6:9], nle[6:9] + H[6:9, 0:6] @ a_v, held)
+            self.qd, self.qdd = self.obs.qd, self.obs.qdd
+            M_eff, u, W = self.vm.reaction(H, nle, self.q, None if held else self.obs.net_torque())
+            load = self.vm.u_static(self.q)[[2, 3, 4]]
+            rate = np.zeros(3) if self._load_prev is None else (load - self._load_prev) / self.dt
+            self._load_prev = load
+            self.est.predict(M_eff, self.vm.stiffness(self.q), u, W, rate)
+            if not held and q_meas is not None and self._arm_force_due(now):
+                self.est.update_arm_force(H[6:9, 6:9] @ self.obs.a_d, self.mm.J_fb(self.q)[0:3].T, now)
+            if new_incl is not None:
+                self.est.update_inclinometer(new_incl["PITCH"], new_incl["ROLL"], now)
+            if new_usnd is not None:
+                self.est.update_ultrasonic(new_usnd["RANGE"], now)
+        return faults
+
+    def _arm_force_due(self, now: float) -> bool:
+        if now - self._t_arm_force >= self.cfg.estimator.arm_force_period - 1e-9:
+            self._t_arm_force = now
+            return True
+        return False
+
+    def _joint_state(self, v: dict[str, float], now: float) -> Array:
+        q = np.array([v["Q1"], v["Q2"], v["Q3"]])
+        if self._t_enc is None:
+            self.vm = VehicleModel(self.mm, self.cfg.estimator.suspension, q)
+            incl_to = self.clock.timeouts["INCLINOMETER"]
+            usnd_to = self.clock.timeouts["ULTRASONIC"]
+            self.est = VehicleEstimator(
+                self.cfg.estimator, self.vm, self.dt, self.cfg.model.gravity, incl_to, usnd_to
+            )
+            self.obs.start(q, self.mm.G_m(np.zeros(3), q))
+        self.q, self._t_enc = q, now
+        return q
+
+    # -- where the vehicle and the end-effector are ----------------------------------------------------
+    def _view(self, now: float) -> tuple[VehicleView, Array, Array]:
+        """(vehicle view, x_e, x_e_dot) for the active sensing mode."""
+        s = self.sensing
+        if s == Sensing.IDEAL:
+            view = view_ideal_attitude(self.latest)
+            x_e, xd_e = ideal_endpoint(self.latest)
+            return view, x_e, xd_e
+        if s == Sensing.LIMITED_TRUTH:
+            view = view_limited_truth(self.latest)
+        elif s == Sensing.LIMITED:
+            assert self.est is not None
+            view = view_limited(self.est.est)
+        elif s == Sensing.QUASI_STATIC:
+            assert self.vm is not None
+            d = self.vm.static_deflection(self.q)
+            if self._qs_prev is not None:
+                self._qs_rate += 0.2 * ((d - self._qs_prev) / self.dt - self._qs_rate)
+            self._qs_prev = d
+            view = view_quasi_static(d, self._qs_rate)
+        else:
+            view = VehicleView()
+        x_e, xd_e = ee_from_view(self.mm, view, self.q, self.qd)
+        return view, x_e, xd_e
+
+    # -- safety conditions ---------------------------------------------------------------------------
+    def _required(self, sensing: Sensing) -> tuple[str, ...]:
+        names = ["JOINT_ENCODERS", *REQUIRED_INPUTS[sensing]]
+        if self.cfg.safety.operator_heartbeat:
+            names.append("OPERATOR_CMD")
+        if self.cfg.safety.plant_status_required:
+            names.append("PLANT_STATUS")
+        return tuple(names)
+
+    def _input_faults(self, sensing: Sensing, now: float) -> Fault:
+        f = Fault(0)
+        for name in self.clock.stale(self._required(sensing), now):
+            f |= TIMEOUT_FAULT.get(name, Fault.ENC_TIMEOUT)
+        if sensing == Sensing.LIMITED and self.est is not None and self.est.health(now) == Health.FAULT:
+            f |= Fault.ESTIMATOR_FAULT
+        if np.any(self.q < self.mm.lower + self.cfg.limits.joint_margin) or np.any(
+            self.q > self.mm.upper - self.cfg.limits.joint_margin
+        ):
+            f |= Fault.JOINT_LIMIT
+        return f
+
+    def _plant_faults(self) -> Fault:
+        ps = self.latest.get("PLANT_STATUS")
+        if ps is None:
+            return Fault(0)
+        f = Fault(0)
+        if ps["WATCHDOG_TRIPPED"] or ps["ESTOP_LATCHED"] or ps["AUTH_FAULT"]:
+            f |= Fault.PLANT_FAULT
+        if ps["LOCKSTEP_TIMEOUT"]:
+            f |= Fault.LOCKSTEP
+        return f
+
+    # -- the cycle -----------------------------------------------------------------------------------
+    def step(self, frames: Sequence[Frame], now: float, rejections: Sequence[Rejection] = ()) -> CycleOutput:
+        faults = self._ingest(frames, rejections, now)
+        rec = self.record
+        req = self.req
+        if self.safety.state != State.ENABLED:  # the mode is taken at the enable transition
+            self.law, self.sensing = Law(min(req.law, 1)), Sensing(min(req.sensing, 4))
+        faults |= self._input_faults(self.sensing, now)
+        enabled_faults = Fault(0)
+        torque = np.zeros(3)
+        cmd = np.zeros(3)
+        active = False
+        if self.safety.state == State.ENABLED and self._t_enc is not None:
+            torque, x_des, x_e, err = self._control(now)
+            cmd, saturated_too_long = self.limiter.apply(torque_to_valve(self.cfg.actuators, torque), now)
+            if saturated_too_long:
+                enabled_faults |= Fault.CMD_SATURATED
+            if err > self.cfg.limits.max_tracking_error:
+                enabled_faults |= Fault.TRACKING_ERROR
+            enabled_faults |= self._plant_faults()
+            rec.x_des, rec.x_e = x_des, x_e
+        blockers = [f"{n} stale" for n in self.clock.stale(self._required(self.sensing), now)]
+        if self._t_enc is None:
+            blockers.append("no encoder frame yet")
+        if self.sensing == Sensing.LIMITED and self.est is not None:
+            if self.est.health(now) != Health.OK:
+                blockers.append(f"estimator {self.est.health(now).name}")
+            elif not self.est.converged(now):
+                blockers.append("estimator not converged yet")
+        prev, state = self.safety.step(req, faults | enabled_faults, blockers)
+        if state == State.ENABLED and prev != State.ENABLED:
+            self._on_enable(now)
+        if state == State.ENABLED:
+            active = prev == State.ENABLED  # the first enabled cycle still sends neutral: setpoint captured
+            if not active:
+                cmd = np.zeros(3)
+        else:
+            cmd = np.zeros(3)
+            self.line = None
+        req.end_cycle()
+        self.obs.command(cmd, active, self.mm.G_m(np.zeros(3), self.q))
+        est = self.est
+        rec.t, rec.state, rec.law, rec.sensing = now, int(state), int(self.law), int(self.sensing)
+        rec.move_id, rec.move_active = self.move_id, self.line is not None and not self.line.done(now)
+        rec.faults, rec.active = int(self.safety.latched), active
+        rec.estimator = int(est.health(now)) if est is not None else int(Health.FAULT)
+        rec.q, rec.qd, rec.torque, rec.cmd = self.q, self.qd, torque, cmd
+        if est is not None:
+            rec.est_delta, rec.est_sigma = est.est.delta, est.est.sigma[0:6]
+            rec.nis_incl, rec.nis_usnd = est.incl.last_nis, est.usnd.last_nis
+        rec.rejected, rec.refused = self.rejected_total, self.safety.refused
+        valve = {"ACTIVE": float(active), "VALVE_J1": float(cmd[0]), "VALVE_J2": float(cmd[1]),
+                 "VALVE_J3": float(cmd[2])}  # fmt: skip
+        status = None
+        if now - self._t_status >= STATUS_PERIOD - 1e-9:
+            self._t_status = now
+            status = self.status()
+        return CycleOutput(valve, status, rec)
+
+    def status(self) -> dict[str, float]:
+        r = self.record
+        return {
+            "STATE": float(r.state), "LAW": float(r.law), "SENSING": float(r.sensing),
+            "MOVE_ID": float(r.move_id), "MOVE_ACTIVE": float(r.move_active), "ESTIMATOR": float(r.estimator),
+            "FAULTS": float(int(self.safety.latched) & 0xFFFFF), "REJECTED": float(min(self.rejected_total, 255)),
+            "OVERRUNS": float(min(self.overruns, 255)),
+        }  # fmt: skip
+
+    # -- enabled behaviour ---------------------------------------------------------------------------
+    def _on_enable(self, now: float) -> None:
+        """Start from the measured pose, never from a stale setpoint."""
+        view, x_e, _ = self._view(now)
+        self.move_id = 0
+        self.q_des = self.q.copy()
+        if self.law == Law.JT:
+            self.line = hold(x_e, now)
+            hold_torque = self.mm.G_m(view.rpy, self.q)
+        else:
+            self.line = hold(self.mm.r_e_V(self.q), now)
+            self.gains = pd_gains(self.mm, self.cfg.pd, self.cfg.actuators, self.q)
+            hold_torque = self.mm.G_m(np.zeros(3), self.q)
+        self.limiter.reset(torque_to_valve(self.cfg.actuators, hold_torque))
+
+    def _start_move(self, now: float) -> None:
+        move = next((m for m in self.cfg.moves if m.id == self.req.move_id), None)
+        if move is None or self.line is None:
+            self.safety.refused = f"move {self.req.move_id} is not configured"
+            return
+        target_V = self.shoulder_V + np.array(move.target)
+        try:
+            q_goal = self.mm.ik(target_V, self.q_des)
+        except ValueError:
+            self.safety.refused = f"move {move.id} ({move.name}): target out of reach"
+            return
+        if np.any(q_goal < self.mm.lower) or np.any(q_goal > self.mm.upper):
+            self.safety.refused = f"move {move.id} ({move.name}): target outside the joint limits"
+            return
+        start, _, _ = self.line.at(now)
+        self.line = Line(start, target_V, now, move.duration, move.profile)
+        self.move_id = move.id
+
+    def _control(self, now: float) -> tuple[Array, Array, Array, float]:
+        """Torques of the active law; returns (m, x_des, x_e, tracking error)."""
+        if self.req.move_edge:
+            self._start_move(now)
+        assert self.line is not None
+        p, pd_, _ = self.line.at(now)
+        if self.law == Law.JT:
+            view, x_e, xd_e = self._view(now)
+            F = F_e_des(self.cfg.jt, p, pd_, x_e, xd_e)
+            return (
+                jt_torque(self.mm, self.cfg.jt, view.rpy, self.q, F),
+                p,
+                x_e,
+                float(np.linalg.norm(p - x_e)),
+            )
+        # joint PD on the fixed-base inverse kinematics of the line (vehicle frame = inertial frame)
+        self.q_des = self.mm.ik(p, self.q_des)
+        qd_des = np.linalg.solve(self.mm.J_fb(self.q_des)[0:3], pd_)
+        assert self.gains is not None
+        m = pd_torque(self.gains, self.q_des, qd_des, self.q, self.qd)
+        if self.cfg.pd.gravity_compensation:
+            m = m + self.mm.G_m(np.zeros(3), self.q)
+        x_e = self.mm.r_e_V(self.q)
+        return m, p, x_e, float(np.linalg.norm(p - x_e))

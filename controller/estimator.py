@@ -1,0 +1,279 @@
+"""Kalman filter of the vehicle's motion on its suspension (filterpy), multirate, gated.
+
+State (20): delta (6, vehicle pose about the reference), delta_dot (6), d (3: unmodelled static loads on
+z, roll, pitch as random walks), y (2: the inclinometer's internally low-pass filtered pitch and roll), F (3:
+an unmodelled force at the end-effector, vehicle axes, a random walk: an unknown payload, mass errors). Process model: the linearised suspension of `VehicleModel`, driven by the
+arm's reaction u (computed from the encoders every cycle). Why this model: the arm's weight shift is what
+moves a vehicle on a soft suspension, and it is known from the joints; the filter then only has to correct
+model errors, which the disturbance states absorb (a mass error or an unmodelled payload is a static load).
+
+F acts on the vehicle through the arm (W = [I; [r_e]x] - H_vm H_mm^-1 J^T while the arm moves under its
+torques, [I; [r_e]x] while its valves hold it) and on the joints as J^T F, which the joint observer measures
+as its torque discrepancy H_mm a_d. Held, the filter sees only the sum of the static loads; once the arm
+moves, the torque discrepancy tells the payload from vehicle-side errors (no double counting: the
+cross-covariance of d and F carries what was learnt while held).
+
+Measurements, as they arrive:
+  inclinometer: tilt of the specific force, pitch = theta - a_x/g, roll = phi + a_y/g at the sensor, with the
+                accelerations taken from the process model (so the leak of vehicle accelerations is modelled),
+                seen through the sensor's own first-order filter (the y states; its cutoff is a datasheet value);
+  ultrasonic:   range - clearance = z + phi p_y - theta p_x, compared with the prediction of one latency ago.
+Each update is gated by its Mahalanobis distance (chi-square at `gate_probability`); after
+`gate_reset_after` gated frames in a row the filter admits it is lost rather than the sensor: it widens the
+covariance of what that sensor observes and takes the frame. A sensor that is late gives predict-only,
+then degraded, then fault (`health`).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+import scipy.stats
+from filterpy.kalman import KalmanFilter
+from numpy.typing import NDArray
+
+from controller.vehicle_model import VehicleModel
+from hil.config.controller import EstimatorConfig
+
+Array = NDArray[np.float64]
+NX = 20
+Y = slice(15, 17)  # inclinometer filter states
+FE = slice(17, 20)  # end-effector force states
+
+
+class Health(IntEnum):
+    OK = 0
+    PREDICT_ONLY = 1
+    DEGRADED = 2
+    FAULT = 3
+
+
+@dataclass
+class SensorTrack:
+    """Arrival and innovation statistics of one sensor."""
+
+    timeout: float
+    t_last: float | None = None
+    accepted: int = 0
+    gated: int = 0
+    last_nis: float = 0.0
+    nis_sum: float = 0.0
+    gated_in_row: int = 0
+    resets: int = 0
+
+    def age(self, now: float) -> float:
+        return float("inf") if self.t_last is None else now - self.t_last
+
+
+@dataclass
+class Estimate:
+    delta: Array = field(default_factory=lambda: np.zeros(6))
+    delta_dot: Array = field(default_factory=lambda: np.zeros(6))
+    disturbance: Array = field(default_factory=lambda: np.zeros(3))
+    ee_force: Array = field(default_factory=lambda: np.zeros(3))
+    sigma: Array = field(default_factory=lambda: np.zeros(NX))
+
+
+class VehicleEstimator:
+    def __init__(
+        self,
+        cfg: EstimatorConfig,
+        model: VehicleModel,
+        dt: float,
+        g: float,
+        incl_timeout: float,
+        usnd_timeout: float,
+    ) -> None:
+        self.cfg = cfg
+        self.vm = model
+        self.dt = dt
+        self.g = g
+        kf = KalmanFilter(dim_x=NX, dim_z=2, dim_u=6)
+        p0 = np.concatenate(
+            (np.full(6, 0.01), np.full(6, 0.01), np.full(3, 500.0), np.full(2, 0.01), np.full(3, 500.0))
+        )
+        kf.P = np.diag(p0**2)
+        kf.x = np.zeros(NX)  # 1-D state: filterpy keeps the shape it is given
+        self.kf = kf
+        sa2 = np.array(cfg.sigma_accel) ** 2
+        sd2 = cfg.sigma_disturbance**2
+        Q = np.zeros((NX, NX))
+        Q[0:6, 0:6] = np.diag(sa2) * dt**3 / 3
+        Q[0:6, 6:12] = Q[6:12, 0:6] = np.diag(sa2) * dt**2 / 2
+        Q[6:12, 6:12] = np.diag(sa2) * dt
+        Q[12:15, 12:15] = np.eye(3) * sd2 * dt
+        Q[FE, FE] = np.eye(3) * cfg.sigma_ee_force**2 * dt
+        self.R_force = np.eye(3) * cfg.sigma_joint_torque**2
+        self.Q = Q
+        self.R_incl = np.eye(2) * cfg.sigma_inclinometer**2
+        self.R_usnd = np.eye(1) * cfg.sigma_ultrasonic**2
+        self.gate = {n: float(scipy.stats.chi2.ppf(cfg.gate_probability, n)) for n in (1, 2, 3)}
+        ps = np.array(cfg.ultrasonic_position)
+        self.H_usnd = np.zeros((1, NX))
+        self.H_usnd[0, 2], self.H_usnd[0, 3], self.H_usnd[0, 4] = 1.0, ps[1], -ps[0]
+        pi = np.array(cfg.inclinometer_position)
+        # a_sensor = delta_ddot[0:3] + alpha x p = delta_ddot[0:3] - [p]x alpha
+        self._acc_sel = np.zeros((2, 6))
+        lin_x = np.array([1.0, 0.0, 0.0, 0.0, pi[2], -pi[1]])  # a_x: x + (alpha_y p_z - alpha_z p_y)
+        lin_y = np.array([0.0, 1.0, 0.0, -pi[2], 0.0, pi[0]])  # a_y: y + (alpha_z p_x - alpha_x p_z)
+        self._acc_sel[0] = -lin_x / g  # pitch reading: theta - a_x / g
+        self._acc_sel[1] = lin_y / g  # roll reading: phi + a_y / g
+        self._T_tilt = np.zeros((2, NX))  # the instantaneous tilt reading, before the sensor's filter
+        self._T_tilt[0, 4] = 1.0
+        self._T_tilt[1, 3] = 1.0
+        self.H_incl = np.zeros((2, NX))
+        self.H_incl[0, 15] = self.H_incl[1, 16] = 1.0
+        self.incl_alpha = 1.0 - float(np.exp(-2.0 * np.pi * cfg.inclinometer_cutoff_hz * dt))
+        lag = max(0, round(cfg.ultrasonic_latency / dt))
+        self._usnd_hist: deque[float] = deque(maxlen=lag + 1)
+        self.arm = SensorTrack(float("inf"))
+        self.incl = SensorTrack(incl_timeout)
+        self.usnd = SensorTrack(usnd_timeout)
+        self.F = np.eye(NX)
+        self.B = np.zeros((NX, 6))
+        self._A = np.zeros((NX, NX))
+        self._A[0:6, 6:12] = np.eye(6)
+        self._Bc = np.zeros((NX, 6))
+        self.W = np.zeros((6, 3))
+        self.u = np.zeros(6)
+        self.est = Estimate()
+        self._ok_since: float | None = None
+
+    # -- model ---------------------------------------------------------------------------------------
+    def _discretise(self, M: Array, K: Array, W: Array) -> None:
+        """F = I + A dt + A^2 dt^2 / 2 and B likewise, for the arm's current pose."""
+        Minv = np.linalg.inv(M)
+        A, Bc, dt = self._A, self._Bc, self.dt
+        A[6:12, 0:6] = -Minv @ K
+        A[6:12, 6:12] = -Minv @ self.vm.C
+        A[6:12, 12:15] = Minv @ self.vm.E
+        A[6:12, FE] = Minv @ W
+        Bc[6:12, :] = Minv
+        idx = np.r_[0:15, 17:20]  # every state but the sensor filter, which is set exactly below
+        Ar = A[np.ix_(idx, idx)] * dt
+        F = np.eye(NX)
+        F[np.ix_(idx, idx)] += Ar + Ar @ Ar / 2
+        B = np.zeros((NX, 6))
+        B[idx] = (np.eye(len(idx)) * dt + A[np.ix_(idx, idx)] * (dt * dt / 2)) @ Bc[idx]
+        # y <- y + alpha (T x + D u - y): the sensor's filter of the reading (tilt + acceleration leak)
+        T = self._T_tilt + self._acc_sel @ A[6:12, :]
+        D = self._acc_sel @ Bc[6:12, :]
+        a = self.incl_alpha
+        F[Y, :] = a * T
+        F[Y, Y] += (1.0 - a) * np.eye(2)
+        B[Y, :] = a * D
+        self.F, self.B = F, B
+
+    def predict(self, M_eff: Array, K: Array, u: Array, W: Array, load_rate: Array) -> None:
+        """One cycle of the process model with this cycle's inertia, stiffness, arm reaction and the map
+        W of an end-effector force onto the vehicle coordinates.
+
+        `load_rate` is how fast the modelled static load on z, roll, pitch changes (the arm's weight
+        shifting): a relative mass error makes the unmodelled load change at `mass_uncertainty` times that
+        rate, so the disturbance's random walk is widened accordingly while the arm moves.
+        """
+        self.W = W
+        self._discretise(M_eff, K, W)
+        self.u = u
+        Q = self.Q
+        extra = (self.cfg.mass_uncertainty * np.asarray(load_rate)) ** 2 * self.dt
+        if np.any(extra > 0.0):
+            Q = Q.copy()
+            Q[12:15, 12:15] += np.diag(extra)
+        self.kf.predict(u=self.u, B=self.B, F=self.F, Q=Q)
+        self._usnd_hist.append(float((self.H_usnd @ self.kf.x)[0]))
+        self._publish()
+
+    def vehicle_acceleration(self) -> Array:
+        """delta_ddot the process model gives for the current estimate and input."""
+        return np.asarray(self._A[6:12, :] @ self.kf.x + self._Bc[6:12, :] @ self.u)
+
+    # -- measurements --------------------------------------------------------------------------------
+    def _update(
+        self,
+        track: SensorTrack,
+        y: Array,
+        H: Array,
+        R: Array,
+        z: Array,
+        now: float,
+        observed: tuple[int, ...],
+    ) -> bool:
+        S = H @ self.kf.P @ H.T + R
+        nis = float(y @ np.linalg.solve(S, y))
+        track.t_last = now
+        track.last_nis = nis
+        if nis > self.gate[len(y)]:
+            track.gated += 1
+            track.gated_in_row += 1
+            if track.gated_in_row < self.cfg.gate_reset_after:
+                return False
+            # lost, not a bad sensor: widen what this sensor observes, then take the frame
+            track.resets += 1
+            for i in observed:
+                self.kf.P[i, i] += float(y @ y)
+        track.gated_in_row = 0
+        self.kf.dim_z = len(z)  # the inclinometer gives 2 values, the ultrasonic 1: one filter for both
+        self.kf.update(z, R=R, H=H)
+        track.accepted += 1
+        track.nis_sum += nis
+        self._publish()
+        return True
+
+    def update_inclinometer(self, pitch: float, roll: float, now: float) -> bool:
+        """Fuse one inclinometer frame; False when the Mahalanobis gate rejected it."""
+        z = np.array([pitch, roll])
+        return self._update(
+            self.incl, z - self.H_incl @ self.kf.x, self.H_incl, self.R_incl, z, now, (3, 4, 15, 16)
+        )
+
+    def update_arm_force(self, d_tau: Array, J_T: Array, now: float) -> bool:
+        """Fuse the joint observer's torque discrepancy d_tau = J^T F (only while the arm moves)."""
+        H = np.zeros((3, NX))
+        H[:, FE] = J_T
+        return self._update(self.arm, d_tau - H @ self.kf.x, H, self.R_force, d_tau, now, (17, 18, 19))
+
+    def update_ultrasonic(self, rng: float, now: float) -> bool:
+        """Fuse one range frame against the estimate of one sensor latency ago."""
+        meas = rng - self.cfg.ground_clearance
+        predicted_then = self._usnd_hist[0] if self._usnd_hist else float((self.H_usnd @ self.kf.x)[0])
+        y = np.array([meas - predicted_then])
+        z = np.array([float((self.H_usnd @ self.kf.x)[0]) + y[0]])  # same innovation, applied now
+        return self._update(self.usnd, y, self.H_usnd, self.R_usnd, z, now, (2, 3, 4))
+
+    # -- outputs -------------------------------------------------------------------------------------
+    def _publish(self) -> None:
+        x = self.kf.x
+        e = self.est
+        e.delta = x[0:6].copy()
+        e.delta_dot = x[6:12].copy()
+        e.disturbance = x[12:15].copy()
+        e.ee_force = x[FE].copy()
+        e.sigma = np.sqrt(np.maximum(np.diag(self.kf.P), 0.0))
+
+    def converged(self, now: float) -> bool:
+        """Whether the filter has fused both sensors without a gap for `enable_after` seconds.
+
+        (Its posterior sigma of roll and pitch stays near 0.5 mrad, set by the random walk it assumes for
+        unmodelled loads, while the actual error is far smaller; so the gate is time with both sensors.)
+        """
+        if self.health(now) != Health.OK:
+            self._ok_since = None
+            return False
+        if self._ok_since is None:
+            self._ok_since = now
+        return now - self._ok_since >= self.cfg.enable_after
+
+    def health(self, now: float) -> Health:
+        worst = max(self.incl.age(now) - self.incl.timeout, self.usnd.age(now) - self.usnd.timeout)
+        if worst <= 0.0:
+            return Health.OK
+        late = max(self.incl.age(now), self.usnd.age(now))
+        if late >= self.cfg.fault_after:
+            return Health.FAULT
+        if late >= self.cfg.degraded_after:
+            return Health.DEGRADED
+        return Health.PREDICT_ONLY

@@ -1,0 +1,92 @@
+"""Control laws: the paper's joint-PD baseline and the extended Jacobian-transpose law (eq. 8-9),
+and the sensing modes that tell the JT law where the vehicle and the end-effector are.
+
+All quantities in the inertial frame unless named _V (vehicle frame). The task is translational: three
+joints control the three coordinates of the end-effector, so F_e = [f; 0] and only the linear rows of
+J_fb act (the zero moment rows of eq. 8 contribute nothing).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hil.config.controller import ActuatorModelConfig, JointPDConfig, JTConfig
+from hil.model.model import MobileManipulator, R_v
+
+Array = NDArray[np.float64]
+
+
+@dataclass
+class VehicleView:
+    """What a sensing mode says about the vehicle this cycle (x, y, yaw are zero where not sensed)."""
+
+    r_v: Array = field(default_factory=lambda: np.zeros(3))  # position of O, m
+    rpy: Array = field(default_factory=lambda: np.zeros(3))  # roll, pitch, yaw, rad
+    v: Array = field(default_factory=lambda: np.zeros(3))  # velocity of O, m/s
+    w: Array = field(default_factory=lambda: np.zeros(3))  # angular velocity, rad/s
+
+
+def ee_from_view(mm: MobileManipulator, view: VehicleView, q_m: Array, qd_m: Array) -> tuple[Array, Array]:
+    """x_e = r_v + R_v r_e^V(q_m) and x_e_dot = J_v x_v_dot + J_m qd_m (eq. 1-3, linear rows)."""
+    x_e = mm.ee_world(view.r_v, view.rpy, q_m)
+    twist = np.concatenate((view.v, view.w))
+    xd_e = mm.J_v(view.rpy, q_m)[0:3] @ twist + mm.J_m(view.rpy, q_m)[0:3] @ qd_m
+    return x_e, xd_e
+
+
+def F_e_des(jt: JTConfig, x_des: Array, xd_des: Array, x_e: Array, xd_e: Array) -> Array:
+    """F_e_des = K_p (x_e_des - x_e) + K_d (x_e_des_dot - x_e_dot), eq. 9."""
+    return np.asarray(jt.kp) * (x_des - x_e) + np.asarray(jt.kd) * (xd_des - xd_e)
+
+
+def jt_torque(mm: MobileManipulator, jt: JTConfig, rpy: Array, q_m: Array, F: Array) -> Array:
+    """m = J_fb^T diag(R_v^T, R_v^T) F_e_des + G(v, q_m), eq. 8 (translational F_e)."""
+    m = mm.J_fb(q_m)[0:3].T @ (R_v(rpy).T @ F)
+    if jt.gravity_compensation:
+        m = m + mm.G_m(rpy, q_m)
+    return np.asarray(m)
+
+
+@dataclass(frozen=True)
+class PDGains:
+    kp: Array  # N m/rad
+    kd: Array  # N m s/rad
+
+
+def pd_gains(mm: MobileManipulator, cfg: JointPDConfig, act: ActuatorModelConfig, q_m: Array) -> PDGains:
+    """Per-joint PD gains for the requested bandwidth (natural frequency w) and damping ratio zeta.
+
+    Each joint is its own inertia I (diagonal of the fixed-base H at q_m) with viscous friction V.
+    Conventional (industrial) tuning, the paper's baseline: the rigid joint I s^2 + (V + K_d) s + K_p gets
+    both poles at the requested pair: K_p = I w^2, K_d = 2 zeta I w - V.
+    With `valve_lag_in_design`, the valve's first-order lag T is part of the joint,
+    T I s^3 + (I + T V) s^2 + (V + K_d) s + K_p, matched to (s^2 + 2 zeta w s + w^2)(T I s + c):
+    c = I + T V - 2 zeta w T I, K_p = c w^2, K_d = w^2 T I + 2 zeta w c - V (third pole -c / (T I)).
+    """
+    H = mm.H(np.zeros(3), q_m)[mm.idx.v_m, mm.idx.v_m]
+    inertia = np.diag(H).copy()
+    w = 2.0 * np.pi * cfg.bandwidth_hz
+    z = cfg.zeta
+    V = np.asarray(act.viscous_friction)
+    if not cfg.valve_lag_in_design:
+        return PDGains(kp=inertia * w * w, kd=2.0 * z * inertia * w - V)
+    T = np.asarray(act.lag)
+    c = inertia + T * V - 2.0 * z * w * T * inertia
+    if np.any(c <= 0.0):
+        raise ValueError(
+            f"PD bandwidth {cfg.bandwidth_hz} Hz with zeta {z} is not reachable through valve lags {act.lag} s"
+        )
+    return PDGains(kp=c * w * w, kd=w * w * T * inertia + 2.0 * z * w * c - V)
+
+
+def pd_torque(g: PDGains, q_des: Array, qd_des: Array, q_m: Array, qd_m: Array) -> Array:
+    """The baseline joint PD: m = K_p (q_des - q) + K_d (qd_des - qd)."""
+    return np.asarray(g.kp * (q_des - q_m) + g.kd * (qd_des - qd_m))
+
+
+def torque_to_valve(act: ActuatorModelConfig, m: Array) -> Array:
+    """Valve command in percent through the inverse of the valve's static gain (saturation is the limits')."""
+    return np.asarray(100.0 * m / np.asarray(act.rated_torque))

@@ -1,0 +1,101 @@
+"""The controller's linear model of the vehicle on its suspension, driven by the arm (estimator, quasi-static).
+
+Coordinates: delta = [x, y, z, roll, pitch, yaw] of the vehicle frame O about the reference pose (level at
+the origin), i.e. Pinocchio's free-flyer tangent; for the small motions of a suspension these equal the
+world-frame position and roll-pitch-yaw. With the arm's joint state (q_m, qd_m, qdd_m) as input:
+
+    M(q_m) delta_ddot + C delta_dot + K delta = u(q_m, qd_m, qdd_m) + E d
+
+M is the vehicle block of H (eq. 5) with the arm at q_m; K and C linearise the controller's own copy of the
+suspension force law with gravity (hil.model.suspension.vehicle_linearisation: elastic, gravity and
+preload geometric stiffness); u is the generalized force
+the arm's weight and motion exert on the vehicle, relative to the reference load that the preloads carry
+; d are unmodelled static loads on z, roll and pitch.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from hil.config.plant import SuspensionConfig
+from hil.model.model import MobileManipulator, skew
+from hil.model.suspension import Suspension, vehicle_linearisation
+
+Array = NDArray[np.float64]
+DISTURBED = (2, 3, 4)  # z, roll, pitch rows carry the disturbance states
+
+
+class VehicleModel:
+    def __init__(self, mm: MobileManipulator, susp: SuspensionConfig, q_ref: Array) -> None:
+        self.mm = mm
+        self.model, self.data = mm.model, mm.data
+        self.q_ref = np.array(q_ref, dtype=float)
+        _, K_ref, self.C, self.G_ref = vehicle_linearisation(mm, Suspension(susp), self.q_ref)
+        self._g = np.array(mm.model.gravity.linear)
+        self._q = mm.q_full(np.zeros(3), np.zeros(3), self.q_ref)
+        self.K_rest = K_ref - self.gravity_stiffness(self.q_ref)  # elastic + preload geometry: pose-free
+        self.K = K_ref
+        self.E = np.zeros((6, 3))
+        for i, row in enumerate(DISTURBED):
+            self.E[row, i] = 1.0
+        self._v = np.zeros(mm.nv)
+
+    def gravity_stiffness(self, q_m: Array) -> Array:
+        """-d(gravity wrench)/d(delta) for the whole system with the arm at q_m.
+
+        For a small rotation dtheta, R^T g = g - dtheta x g, so the gravity force -m R^T g and moment
+        -m c x R^T g (c: centre of mass in the vehicle frame) change by -m [g]x dtheta and -m [c]x [g]x
+        dtheta; translations do not change gravity. Closed form: cheap enough for every cycle, and it
+        matches the numerical linearisation (tests/controller/test_vehicle_model.py).
+        """
+        self._q[7:10] = q_m
+        c = np.array(pin.centerOfMass(self.model, self.data, self._q))
+        m = self.mm.total_mass
+        K = np.zeros((6, 6))
+        K[0:3, 3:6] = -m * skew(self._g)
+        K[3:6, 3:6] = -m * skew(c) @ skew(self._g)
+        return K
+
+    def stiffness(self, q_m: Array) -> Array:
+        """K of the vehicle coordinates with the arm at q_m (the suspension's plus the pose's gravity)."""
+        self.K = self.K_rest + self.gravity_stiffness(q_m)
+        return self.K
+
+    def arm_dynamics(self, q_m: Array, qd_m: Array) -> tuple[Array, Array]:
+        """H (9x9) and the nonlinear effects C + G (9) with the vehicle at the reference and at rest:
+        one crba and one nonLinearEffects per cycle serve the joint observer and the estimator."""
+        self._q[7:10] = q_m
+        self._v[6:9] = qd_m
+        Hf = np.array(pin.crba(self.model, self.data, self._q))
+        H = np.triu(Hf) + np.triu(Hf, 1).T
+        nle = np.array(pin.nonLinearEffects(self.model, self.data, self._q, self._v))
+        return H, nle
+
+    def reaction(self, H: Array, nle: Array, q_m: Array, tau_net: Array | None) -> tuple[Array, Array, Array]:
+        """Effective vehicle inertia, the arm's generalized force on the vehicle (relative to the reference
+        load) and the map W of an end-effector force onto the vehicle, for an arm driven by the net joint
+        torques `tau_net` (actuators minus friction), or held rigid by its valves when `tau_net` is None.
+
+        Eliminating q_ddot from eq. 5 with an end-effector force F (J^T F on the joints):
+          M_eff = H_vv - H_vm H_mm^-1 H_mv,  u = G_ref - (C+G)_v - H_vm H_mm^-1 (tau_net - (C+G)_m),
+          W = [I; [r_e]x] - H_vm H_mm^-1 J^T;   held: M_eff = H_vv, u = G_ref - (C+G)_v, W = [I; [r_e]x].
+        """
+        H_vv, H_vm, H_mm = H[0:6, 0:6], H[0:6, 6:9], H[6:9, 6:9]
+        r = self.mm.r_e_V(q_m)
+        W_rigid = np.vstack((np.eye(3), skew(r)))
+        if tau_net is None:
+            return H_vv, self.G_ref - nle[0:6], W_rigid
+        J_T = self.mm.J_fb(q_m)[0:3].T
+        X = np.linalg.solve(H_mm, np.column_stack((H_vm.T, tau_net - nle[6:9], J_T)))
+        return H_vv - H_vm @ X[:, 0:6], self.G_ref - nle[0:6] - H_vm @ X[:, 6], W_rigid - H_vm @ X[:, 7:10]
+
+    def u_static(self, q_m: Array) -> Array:
+        """The arm's gravity load on the vehicle at rest relative to the reference load (pose only)."""
+        self._q[7:10] = q_m
+        return self.G_ref - np.array(pin.computeGeneralizedGravity(self.model, self.data, self._q))[0:6]
+
+    def static_deflection(self, q_m: Array) -> Array:
+        """delta at rest with the arm held at q_m: K(q_m) delta = u_static(q_m) (the quasi-static pose)."""
+        return np.asarray(np.linalg.solve(self.stiffness(q_m), self.u_static(q_m)))

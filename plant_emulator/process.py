@@ -1,0 +1,247 @@
+"""hil-plant: the plant emulator as a process on the CAN bus, in lockstep or in real time.
+
+    hil-plant run --config plant.toml [--bus socketcan:vcan0] [--clock lockstep|realtime] [--truth out.npz]
+    hil-plant modes [--config plant.toml] [--tune]
+
+Lockstep: the emulator is the time master. It waits for the controller's first CTRL_STATUS, then at each
+step sends the frames due (BENCH_SYNC last), waits for one valid VALVE_CMD (timeout -> the step goes on
+without it and PLANT_STATUS.LOCKSTEP_TIMEOUT is set) and integrates. Same scenario, same result.
+Real time: 1 kHz on the monotonic clock; commands apply as they arrive; overruns are counted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import can
+import numpy as np
+
+from hil.bus import BusSpecError, open_bus
+from hil.codec import Codec, Frame
+from hil.config.base import ConfigError, exit_on_config_error, load_toml
+from hil.config.plant import PlantConfig
+from hil.secoc import KeyFileError, TripStore, load_keys
+from plant_emulator.core import PlantCore
+
+log = logging.getLogger("hil-plant")
+PLANT_NODES = ("ENC", "INCL", "USND", "VALVE", "OPER", "BENCH")
+CONSUMES = ("VALVE_CMD", "ESTOP", "CTRL_STATUS")
+EXIT_NO_CONTROLLER = 3
+
+
+def make_codec(cfg: PlantConfig) -> Codec:
+    sec = cfg.security
+    keys = {}
+    if sec.mode == "secoc":
+        assert sec.key_file is not None
+        try:
+            keys = load_keys(sec.key_file)
+        except KeyFileError as exc:
+            raise ConfigError(str(exc)) from None
+    store = TripStore(Path(sec.state_dir) / "plant_freshness.json" if sec.state_dir else None)
+    return Codec(PLANT_NODES, keys=keys, trip_store=store, require_auth=sec.mode == "secoc", consume=CONSUMES)
+
+
+class Runner:
+    """Owns the bus and the clock around a `PlantCore`."""
+
+    def __init__(self, cfg: PlantConfig, bus: can.BusABC, codec: Codec) -> None:
+        self.cfg = cfg
+        self.core = PlantCore(cfg)
+        self.bus = bus
+        self.codec = codec
+        self.running = True
+        self.sent = 0
+
+    def stop(self, *_: object) -> None:
+        self.running = False
+
+    def _send(self) -> None:
+        lockstep = self.cfg.clock.mode == "lockstep"
+        rng = self.core._rng_wire
+        for o in self.core.sample(lockstep):
+            msg = self.codec.encode(o.name, o.values)
+            if o.corrupt_probability > 0.0 and rng.random() < o.corrupt_probability:
+                data = bytearray(msg.data)
+                bit = int(rng.integers(0, 8 * len(data)))
+                data[bit // 8] ^= 1 << (bit % 8)
+                msg.data = data
+            self.bus.send(msg)
+            self.sent += 1
+
+    def _handle(self, msg: can.Message) -> Frame | None:
+        item = self.codec.decode(msg)
+        self.core.receive(item)
+        return item if isinstance(item, Frame) else None
+
+    def _done(self) -> bool:
+        d = self.cfg.clock.duration
+        return not self.running or (d is not None and self.core.t >= d - 1e-9)
+
+    def wait_for_controller(self) -> bool:
+        deadline = time.monotonic() + self.cfg.clock.start_timeout
+        while self.running and (remaining := deadline - time.monotonic()) > 0:
+            msg = self.bus.recv(timeout=min(remaining, 0.1))
+            if msg is not None:
+                f = self._handle(msg)
+                if f is not None and f.name == "CTRL_STATUS":
+                    return True
+        return False
+
+    def run_lockstep(self) -> int:
+        if not self.wait_for_controller():
+            log.error(
+                "no controller on %s within %.0f s (no CTRL_STATUS seen)",
+                self.cfg.bus,
+                self.cfg.clock.start_timeout,
+            )
+            return EXIT_NO_CONTROLLER
+        timeout = self.cfg.clock.lockstep_timeout
+        while not self._done():
+            self._send()
+            deadline = time.monotonic() + timeout
+            while True:
+                remaining = deadline - time.monotonic()
+                msg = self.bus.recv(timeout=max(remaining, 0.0)) if remaining > 0 else None
+                if msg is None:
+                    self.core.lockstep_timeout()
+                    timeout = self.cfg.clock.lockstep_absent_timeout
+                    break
+                f = self._handle(msg)
+                if f is not None and f.name == "VALVE_CMD":
+                    timeout = self.cfg.clock.lockstep_timeout
+                    break
+            self.core.advance()
+        return 0
+
+    def run_realtime(self) -> int:
+        dt = self.core.dt
+        t_next = time.monotonic()
+        while not self._done():
+            self._send()
+            deadline = t_next + dt
+            while (remaining := deadline - time.monotonic()) > 0:
+                msg = self.bus.recv(timeout=remaining)
+                if msg is not None:
+                    self._handle(msg)
+            self.core.advance()
+            t_next = deadline
+            if time.monotonic() - t_next > dt:  # a whole period late: count it and re-anchor the clock
+                self.core.overruns += 1
+                t_next = time.monotonic()
+        return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    cfg = load_toml(PlantConfig, args.config) if args.config else PlantConfig()
+    updates: dict[str, object] = {}
+    if args.bus:
+        updates["bus"] = args.bus
+    if args.clock or args.duration is not None:
+        clock = cfg.clock.model_copy(
+            update={k: v for k, v in (("mode", args.clock), ("duration", args.duration)) if v is not None}
+        )
+        updates["clock"] = clock
+    if args.truth:
+        updates["truth"] = cfg.truth.model_copy(update={"path": Path(args.truth)})
+    cfg = PlantConfig.model_validate({**cfg.model_dump(), **updates})
+    codec = make_codec(cfg)
+    try:
+        bus = open_bus(cfg.bus, receive=CONSUMES)
+    except BusSpecError as exc:
+        print(f"hil-plant: {exc}", file=sys.stderr)
+        return 2
+    runner = Runner(cfg, bus, codec)
+    signal.signal(signal.SIGTERM, runner.stop)
+    signal.signal(signal.SIGINT, runner.stop)
+    log.info(
+        "plant on %s, %s clock, start pose q_m0=%s", cfg.bus, cfg.clock.mode, np.round(runner.core.q_m0, 4)
+    )
+    try:
+        rc = runner.run_lockstep() if cfg.clock.mode == "lockstep" else runner.run_realtime()
+    finally:
+        bus.shutdown()
+        if cfg.truth.path is not None:
+            meta = runner.core.meta() | {
+                "codec_rejected": codec.rejected_by_reason(),
+                "frames_sent": runner.sent,
+            }
+            runner.core.truth.save(cfg.truth.path, meta)
+    log.info(
+        "plant stopped at t=%.3f s after %d steps (%d lockstep timeouts)",
+        runner.core.t,
+        runner.core.step_index,
+        runner.core.lockstep_timeouts,
+    )
+    return rc
+
+
+def cmd_modes(args: argparse.Namespace) -> int:
+    from plant_emulator.core import initial_joints
+    from plant_emulator.dynamics import PlantDynamics
+    from plant_emulator.modes import format_modes, modes, tune_suspension
+
+    cfg = load_toml(PlantConfig, args.config) if args.config else PlantConfig()
+    dyn = PlantDynamics(cfg)
+    q_m = initial_joints(cfg, dyn)
+    if args.tune:
+        susp = tune_suspension(
+            dyn,
+            q_m,
+            {"vertical": args.vertical, "forward": args.forward, "sideward": args.sideward},
+            args.zeta,
+        )
+        print("[suspension]")
+        print(f"stiffness = {list(susp.stiffness)}  # N/m per corner: forward, sideward, vertical")
+        print(f"damping = {list(susp.damping)}  # N s/m per corner")
+        dyn = PlantDynamics(cfg.model_copy(update={"suspension": susp}))
+    print(f"arm-locked vehicle modes at q_m = {np.round(q_m, 4).tolist()} rad:")
+    print(format_modes(modes(dyn, q_m)))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="hil-plant", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run the emulator on a bus")
+    r.add_argument("--config", help="plant TOML (default: the reference system)")
+    r.add_argument("--bus", help="bus spec, e.g. socketcan:vcan0 (overrides the config)")
+    r.add_argument("--clock", choices=("lockstep", "realtime"))
+    r.add_argument("--duration", type=float, help="seconds of plant time")
+    r.add_argument("--truth", help="write the ground truth to this .npz at exit")
+    r.add_argument("-v", "--verbose", action="store_true")
+    r.set_defaults(fn=cmd_run)
+    m = sub.add_parser(
+        "modes", help="linearise with the arm locked; print frequencies, damping, dominant DOF"
+    )
+    m.add_argument("--config")
+    m.add_argument("--tune", action="store_true", help="solve per-corner stiffness/damping for the targets")
+    m.add_argument("--vertical", type=float, default=1.0, help="Hz")
+    m.add_argument("--forward", type=float, default=2.5, help="Hz")
+    m.add_argument("--sideward", type=float, default=10.0, help="Hz")
+    m.add_argument("--zeta", type=float, default=0.55)
+    m.add_argument("-v", "--verbose", action="store_true")
+    m.set_defaults(fn=cmd_modes)
+    return p
+
+
+@exit_on_config_error
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO, format="%(name)s %(levelname)s %(message)s"
+    )
+    rc: int = args.fn(args)
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

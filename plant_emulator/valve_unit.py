@@ -1,0 +1,73 @@
+"""The hydraulic valve unit's own logic: command watchdog, e-stop latch, authentication-failure latch.
+
+It decides each step whether the servo valves follow the last command or the load-holding valves close.
+It trusts nothing but valid VALVE_CMD frames (the codec has already checked CRC, counter, MAC and range):
+* no valid command for `timeout` (20 ms) -> WATCHDOG_TRIPPED, valves closed, latched;
+* ESTOP_ACTIVE -> ESTOP_LATCHED, valves closed until the e-stop is released;
+* `auth_fail_limit` MAC failures within `auth_window` -> AUTH_FAULT, valves closed, latched.
+A latched trip clears only on a valid ACTIVE=0 command: the controller must acknowledge neutral first.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hil.codec import Reason
+from hil.config.plant import WatchdogConfig
+
+Array = NDArray[np.float64]
+
+
+class ValveUnit:
+    def __init__(self, cfg: WatchdogConfig) -> None:
+        self.cfg = cfg
+        self.cmd = np.zeros(3)  # percent
+        self.cmd_active = False
+        self.t_last: float | None = None  # time of the last valid command (None: never armed)
+        self.tripped = False
+        self.estop = False
+        self.auth_fault = False
+        self._auth_failures: deque[float] = deque()
+        self.rejected = 0
+
+    def on_command(self, values: dict[str, float], t: float) -> None:
+        active = bool(values["ACTIVE"])
+        if (self.tripped or self.auth_fault) and not active:
+            self.tripped = False
+            self.auth_fault = False
+            self._auth_failures.clear()
+        self.cmd_active = active
+        self.cmd = np.array([values["VALVE_J1"], values["VALVE_J2"], values["VALVE_J3"]])
+        self.t_last = t
+
+    def on_rejection(self, reason: Reason, t: float) -> None:
+        self.rejected += 1
+        if reason in (Reason.BAD_MAC, Reason.NO_KEY):
+            self._auth_failures.append(t)
+            while self._auth_failures and self._auth_failures[0] < t - self.cfg.auth_window:
+                self._auth_failures.popleft()
+            if len(self._auth_failures) >= self.cfg.auth_fail_limit:
+                self.auth_fault = True
+
+    def on_estop(self, active: bool) -> None:
+        self.estop = active
+
+    def update(self, t: float) -> bool:
+        """Whether the valves follow the command during the step starting at t."""
+        if self.t_last is not None and t - self.t_last > self.cfg.timeout + 1e-9:
+            self.tripped = True
+        return self.cmd_active and not (self.tripped or self.estop or self.auth_fault)
+
+    def status(self, active: bool, lockstep_timeout: bool, overruns: int) -> dict[str, float]:
+        return {
+            "VALVES_ACTIVE": float(active),
+            "WATCHDOG_TRIPPED": float(self.tripped),
+            "ESTOP_LATCHED": float(self.estop),
+            "AUTH_FAULT": float(self.auth_fault),
+            "LOCKSTEP_TIMEOUT": float(lockstep_timeout),
+            "REJECTED": float(min(self.rejected, 255)),
+            "OVERRUNS": float(min(overruns, 127)),
+        }
