@@ -37,12 +37,12 @@ from controller.sensing import (
     view_limited_truth,
     view_quasi_static,
 )  # fmt: skip
-from controller.trajectory import Line, hold
 from controller.vehicle_model import VehicleModel
 from hil.codec import Frame, Reason, Rejection
 from hil.config.controller import ControllerConfig
 from hil.contract import default_contract
 from hil.model.model import MobileManipulator
+from hil.trajectory import Line, hold
 
 Array = NDArray[np.float64]
 STATUS_PERIOD = 0.010

@@ -16,8 +16,8 @@ from numpy.typing import NDArray
 
 from hil.config.plant import PlantConfig
 from hil.model.model import MobileManipulator
-from plant_emulator.hydraulics import Hydraulics
 from hil.model.suspension import Suspension
+from plant_emulator.hydraulics import Hydraulics
 
 Array = NDArray[np.float64]
 
