@@ -177,6 +177,16 @@ class Codec:
             arbitration_id=msg.frame_id, data=bytes(protected), is_extended_id=False, dlc=msg.length
         )
 
+    def decode_values(self, name: str, values: Mapping[str, float]) -> dict[str, float]:
+        """The values as a receiver would see them after this message's encoding (quantisation, ranges),
+        without touching this codec's counters or freshness (for replay and tests)."""
+        msg = self.contract.by_name[name]
+        sig = dict(values)
+        for s in msg.signals:
+            sig.setdefault(s.name, 0)
+        raw = msg.decode(msg.encode(sig, strict=True), decode_choices=False, scaling=True)
+        return {k: float(v) for k, v in raw.items()}  # type: ignore[arg-type]
+
     def _mac(self, msg: Message, data: bytes, fv: int) -> int:
         assert msg.autosar is not None and msg.autosar.secoc is not None
         bits = msg.autosar.secoc.auth_tx_bit_length

@@ -47,6 +47,8 @@ class PlantDynamics:
         self._fext = pin.StdVec_Force()
         for _ in range(self.model.njoints):
             self._fext.append(pin.Force.Zero())
+        self._f_root = self._fext[self.mm.root_id]  # a reference into _fext: the suspension writes here
+        self._tau_full = np.zeros(self.model.nv)  # joint torques in the full velocity space (vehicle rows 0)
         self._reduced: tuple[pin.Model, pin.Data] | None = None
         self.damping_on = True
         self.actuators_on = True
@@ -93,12 +95,9 @@ class PlantDynamics:
             a = np.zeros(self.nv)
             a[self.idx.v_m] = pin.aba(red, rdata, q[self.idx.q_m], v[self.idx.v_m], tau_joint)
             return a
-        R = pin.Quaternion(q[3:7]).matrix()
-        w = self.susp.wrench_local(q[0:3], R, v[0:3], v[3:6], damped=self.damping_on)
-        self._fext[self.mm.root_id] = pin.Force(w[0:3], w[3:6])
-        tau_full = np.zeros(self.nv)
-        tau_full[self.idx.v_m] = tau_joint
-        return np.array(pin.aba(self.model, self.data, q, v, tau_full, self._fext))
+        self._f_root.vector[:] = self.susp.wrench_free_flyer(q, v, damped=self.damping_on)
+        self._tau_full[self.idx.v_m] = tau_joint
+        return np.array(pin.aba(self.model, self.data, q, v, self._tau_full, self._fext))
 
     def _deriv(
         self, q: Array, v: Array, tau: Array, demand: Array, st: PlantState

@@ -9,6 +9,8 @@ The plant integrates this force law; the controller linearises its own copy (`ve
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
@@ -26,13 +28,24 @@ class Suspension:
         self.P = np.array(cfg.corners, dtype=float)  # (n, 3) mount points, vehicle frame
         self.K = np.array(cfg.stiffness, dtype=float)
         self.C = np.array(cfg.damping, dtype=float)
-        self.preload = np.zeros(len(self.P))  # N, vertical, set by solve_preloads
+        self._preload_arr = np.zeros(len(self.P))
+        self._preload: tuple[float, ...] = tuple(self._preload_arr.tolist())
         self._Pt = np.ascontiguousarray(self.P.T)
         self._anchor_t = self._Pt.copy()
         self._Kc = self.K[:, None]
         self._corners = [tuple(p) for p in self.P.tolist()]
         self._k = tuple(self.K.tolist())
         self._c = tuple(self.C.tolist())
+
+    @property
+    def preload(self) -> Array:
+        """N, vertical, per corner; set by `solve_preloads` (or assigned)."""
+        return self._preload_arr
+
+    @preload.setter
+    def preload(self, value: Array) -> None:
+        self._preload_arr = np.array(value, dtype=float)
+        self._preload = tuple(self._preload_arr.tolist())
 
     def corner_state(self, r: Array, R: Array, v_l: Array, w_l: Array) -> tuple[Array, Array, Array]:
         """Levers R p_i, world positions and world velocities of the mounts, as 3 x n columns.
@@ -50,13 +63,46 @@ class Suspension:
         """[f; tau] at O in the vehicle frame, the 6-vector Pinocchio takes as external force on the root.
 
         Per corner i with lever a_i = R p_i: F_i = -K (r + a_i - p_i) - C (v + w x a_i) + P_i e_z (world),
-        tau = sum a_i x F_i; both rotated into the vehicle frame. Written in scalars on purpose: it runs four
-        times per integration step and numpy's per-call overhead on 3 x 4 arrays made it 5x slower.
+        tau = sum a_i x F_i; both rotated into the vehicle frame. (v_l, w_l) is the body-frame twist of O.
         """
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
-        rx, ry, rz = r.tolist()
-        vx0, vy0, vz0 = v_l.tolist()
-        wx0, wy0, wz0 = w_l.tolist()
+        return np.array(
+            self._wrench(
+                r.tolist(), (r00, r01, r02, r10, r11, r12, r20, r21, r22), v_l.tolist(), w_l.tolist(), damped
+            )
+        )
+
+    def wrench_free_flyer(self, q: Array, v: Array, damped: bool = True) -> tuple[float, ...]:
+        """`wrench_local` straight from Pinocchio's free-flyer configuration and velocity (the plant's path):
+        the rotation is built from the quaternion in scalars (Eigen's formula, bit for bit), which saves
+        the construction of a quaternion and a matrix object four times per integration step."""
+        rx, ry, rz, x, y, z, w = q[0:7].tolist()
+        tx, ty, tz = 2.0 * x, 2.0 * y, 2.0 * z
+        twx, twy, twz = tx * w, ty * w, tz * w
+        txx, txy, txz = tx * x, ty * x, tz * x
+        tyy, tyz, tzz = ty * y, tz * y, tz * z
+        R = (
+            1.0 - (tyy + tzz), txy - twz, txz + twy,
+            txy + twz, 1.0 - (txx + tzz), tyz - twx,
+            txz - twy, tyz + twx, 1.0 - (txx + tyy),
+        )  # fmt: skip
+        vv = v[0:6].tolist()
+        return self._wrench((rx, ry, rz), R, vv[0:3], vv[3:6], damped)
+
+    def _wrench(
+        self,
+        r: Sequence[float],
+        R: Sequence[float],
+        v_l: Sequence[float],
+        w_l: Sequence[float],
+        damped: bool,
+    ) -> tuple[float, float, float, float, float, float]:
+        """The corner force law in scalars (R row-major): numpy's per-call overhead on 3 x 4 arrays made the
+        vectorised form 5x slower, and this runs four times per integration step."""
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+        rx, ry, rz = r
+        vx0, vy0, vz0 = v_l
+        wx0, wy0, wz0 = w_l
         vx, vy, vz = (
             r00 * vx0 + r01 * vy0 + r02 * vz0,
             r10 * vx0 + r11 * vy0 + r12 * vz0,
@@ -70,7 +116,7 @@ class Suspension:
         kx, ky, kz = self._k
         cx, cy, cz = self._c if damped else (0.0, 0.0, 0.0)
         fx = fy = fz = tx = ty = tz = 0.0
-        for (px, py, pz), p0 in zip(self._corners, self.preload.tolist(), strict=True):
+        for (px, py, pz), p0 in zip(self._corners, self._preload, strict=True):
             ax = r00 * px + r01 * py + r02 * pz
             ay = r10 * px + r11 * py + r12 * pz
             az = r20 * px + r21 * py + r22 * pz
@@ -83,15 +129,13 @@ class Suspension:
             tx += ay * Fz - az * Fy
             ty += az * Fx - ax * Fz
             tz += ax * Fy - ay * Fx
-        return np.array(
-            [
-                r00 * fx + r10 * fy + r20 * fz,
-                r01 * fx + r11 * fy + r21 * fz,
-                r02 * fx + r12 * fy + r22 * fz,
-                r00 * tx + r10 * ty + r20 * tz,
-                r01 * tx + r11 * ty + r21 * tz,
-                r02 * tx + r12 * ty + r22 * tz,
-            ]
+        return (
+            r00 * fx + r10 * fy + r20 * fz,
+            r01 * fx + r11 * fy + r21 * fz,
+            r02 * fx + r12 * fy + r22 * fz,
+            r00 * tx + r10 * ty + r20 * tz,
+            r01 * tx + r11 * ty + r21 * tz,
+            r02 * tx + r12 * ty + r22 * tz,
         )
 
     def potential(self, r: Array, R: Array) -> float:
@@ -118,7 +162,7 @@ class Suspension:
         if np.any(sol <= 0.0):
             raise ValueError(f"a corner would need a negative (tensile) preload: {np.round(sol, 1)} N")
         self.preload = sol
-        return sol
+        return self.preload
 
 
 def vehicle_linearisation(

@@ -1,0 +1,307 @@
+"""Run one bench scenario: the emulator and the controller as separate processes on one bus.
+
+`run_scenario` writes the run's effective configurations and a fresh key file into its results folder,
+starts the CAN logger (python-can's BLF writer) and a progress listener on the bus, starts hil-controller
+and hil-plant, waits for the plant to finish the scenario, stops the controller with SIGTERM, and judges
+the plant's ground truth against the scenario's expectations. The results folder then holds: plant.toml,
+controller.toml, keys.toml (mode 600), can.blf, truth.npz, controller.npz, *.log, metrics.json, run.png.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from hil.bench.metrics import Metrics, Reference, compute
+from hil.bench.tomlio import write_config
+from hil.bus import open_bus
+from hil.codec import Codec, Frame
+from hil.config.controller import ControllerConfig
+from hil.config.plant import OperatorEvent, OperatorScript, PlantConfig
+from hil.config.scenario import ScenarioConfig
+from hil.contract import default_contract
+from hil.secoc import generate_keys
+
+STATES = ("INIT", "READY", "ENABLED", "FAULT", "ESTOP")
+EXIT_PASS, EXIT_FAIL, EXIT_CONFIG, EXIT_INFRA = 0, 1, 2, 3
+
+
+@dataclass
+class RunResult:
+    name: str
+    out: Path
+    rc: int
+    passed: bool
+    failures: list[str] = field(default_factory=list)
+    metrics: Metrics | None = None
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def effective_configs(scn: ScenarioConfig, out: Path, bus: str) -> tuple[PlantConfig, ControllerConfig]:
+    """The plant's and the controller's configurations for this run (scripted operator, paths, keys)."""
+    ev = [OperatorEvent(t=0.0, enable=False, law=scn.enable.law, sensing=scn.enable.sensing),
+          OperatorEvent(t=scn.enable.at, enable=True)]  # fmt: skip
+    if scn.move is not None:
+        ev.append(OperatorEvent(t=scn.move.at, move_id=scn.move.id))
+    ev += list(scn.plant.operator.events) if scn.plant.operator else []
+    sec: dict[str, Any] = {"mode": "off"}
+    if scn.security:
+        keys = generate_keys(out / "keys.toml", [n for n, i in default_contract().info.items() if i.secured])
+        sec = {"mode": "secoc", "key_file": str(keys), "state_dir": str(out / "state")}
+    p = scn.plant.model_dump()
+    p.update(
+        bus=bus,
+        operator={"events": [e.model_dump() for e in sorted(ev, key=lambda e: e.t)], "heartbeat": True},
+        faults=[f.model_dump() for f in (*scn.plant.faults, *scn.faults)],
+        truth={"path": str(out / "truth.npz"), "zenoh": scn.plant.truth.zenoh},
+        security=sec,
+    )
+    p["clock"].update(mode=scn.clock, duration=scn.duration)
+    c = scn.controller.model_dump()
+    c["daemon"].update(bus=bus, record=str(out / "controller.npz"))
+    c["cycle"]["clock"] = scn.clock
+    c["security"] = sec
+    c["telemetry"]["enabled"] = scn.telemetry
+    return PlantConfig.model_validate(p), ControllerConfig.model_validate(c)
+
+
+def reference(scn: ScenarioConfig, plant: PlantConfig, shoulder_V: np.ndarray) -> Reference | None:
+    """The nominal line the run is measured against (vehicle at its reference pose = inertial frame)."""
+    if scn.move is None:
+        return None
+    move = next(m for m in scn.controller.moves if m.id == scn.move.id)
+    start = plant.initial.ee_from_shoulder
+    if start is None:
+        raise ValueError(
+            "the bench measures moves from [plant.initial] ee_from_shoulder; q_m starts are not supported"
+        )
+    return Reference(shoulder_V + np.array(start), shoulder_V + np.array(move.target), scn.move.at, move.duration,
+                     move.profile)  # fmt: skip
+
+
+def judge(scn: ScenarioConfig, m: Metrics | None, final_state: str | None, rejected: int) -> list[str]:
+    e = scn.expect
+    fails: list[str] = []
+    if m is not None:
+        if e.max_error_mm and m.max_error_mm >= e.max_error_mm:
+            fails.append(f"max error {m.max_error_mm:.2f} mm >= {e.max_error_mm:g} mm")
+        if e.steady_state_mm and m.steady_state_mm >= e.steady_state_mm:
+            fails.append(f"steady-state error {m.steady_state_mm:.2f} mm >= {e.steady_state_mm:g} mm")
+        if e.settling_s and (m.settling_s >= e.settling_s or not m.settled):
+            fails.append(
+                f"settling {m.settling_s:.3f} s >= {e.settling_s:g} s"
+                + ("" if m.settled else " (never settled)")
+            )
+        if e.max_error_mm_min and m.max_error_mm < e.max_error_mm_min:
+            fails.append(
+                f"max error {m.max_error_mm:.2f} mm < {e.max_error_mm_min:g} mm (expected to fail the spec)"
+            )
+    if e.final_state is not None and final_state != e.final_state:
+        fails.append(f"controller ended {final_state}, expected {e.final_state}")
+    if e.max_rejected is not None and rejected > e.max_rejected:
+        fails.append(f"controller rejected {rejected} frames (allowed {e.max_rejected})")
+    return fails
+
+
+class Progress(can.Listener):
+    """Counts BENCH_SYNC steps (lockstep) or JOINT_ENCODERS frames (real time) and the controller's state."""
+
+    def __init__(self, clock: str) -> None:
+        self.codec = Codec(None)
+        self.step = 0
+        self.tick_id = (
+            default_contract().info["BENCH_SYNC" if clock == "lockstep" else "JOINT_ENCODERS"].frame_id
+        )
+        self.status_id = default_contract().info["CTRL_STATUS"].frame_id
+        self.ctrl_state: str | None = None
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.arbitration_id == self.tick_id:
+            self.step += 1
+        elif msg.arbitration_id == self.status_id:
+            f = self.codec.decode(msg)
+            if isinstance(f, Frame):
+                self.ctrl_state = STATES[int(f.values["STATE"])]
+
+
+def _tail(path: Path, n: int = 15) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-n:])
+    except OSError:
+        return ""
+
+
+def run_scenario(
+    scn: ScenarioConfig, out: Path, bus: str | None = None, progress: bool = True, plots: bool = True
+) -> RunResult:
+    out.mkdir(parents=True, exist_ok=True)
+    bus_spec = bus or scn.bus
+    plant_cfg, ctrl_cfg = effective_configs(scn, out, bus_spec)
+    write_config(plant_cfg, out / "plant.toml")
+    write_config(ctrl_cfg, out / "controller.toml")
+    (out / "scenario.json").write_text(json.dumps(scn.as_dict(), indent=2))
+    t_wall = time.monotonic()
+    listener = Progress(scn.clock)
+    logbus = open_bus(bus_spec)
+    writer = can.Logger(str(out / "can.blf"))
+    notifier = can.Notifier(logbus, [writer, listener], timeout=0.1)
+    py = sys.executable
+    logs = {n: (out / f"{n}.log").open("w") for n in ("controller", "plant")}
+    ctrl = subprocess.Popen([py, "-m", "controller.daemon", "--config", str(out / "controller.toml")],
+                            stdout=logs["controller"], stderr=subprocess.STDOUT)  # fmt: skip
+    plant = subprocess.Popen([py, "-m", "plant_emulator.process", "run", "--config", str(out / "plant.toml")],
+                             stdout=logs["plant"], stderr=subprocess.STDOUT)  # fmt: skip
+    steps = round(scn.duration / plant_cfg.dt)
+    bar = _progress_bar(scn.name, steps) if progress else None
+    deadline = time.monotonic() + plant_cfg.clock.start_timeout + 60.0 + scn.duration * 200.0
+    infra: list[str] = []
+    try:
+        while plant.poll() is None:
+            if ctrl.poll() is not None and not infra:
+                infra.append(
+                    f"controller exited early with {ctrl.returncode}:\n{_tail(out / 'controller.log')}"
+                )
+                plant.send_signal(signal.SIGTERM)
+            if time.monotonic() > deadline:
+                infra.append("the run did not finish in time")
+                plant.send_signal(signal.SIGTERM)
+            if bar is not None:
+                bar.update(min(listener.step, steps) - bar.n)
+            time.sleep(0.05)  # polling the progress counter, not synchronising anything
+        plant.wait(30)
+        if plant.returncode != 0:
+            infra.append(f"plant exited with {plant.returncode}:\n{_tail(out / 'plant.log')}")
+    finally:
+        if ctrl.poll() is None:
+            ctrl.send_signal(signal.SIGTERM)
+            try:
+                ctrl.wait(20)
+            except subprocess.TimeoutExpired:
+                ctrl.kill()
+                infra.append("controller did not stop on SIGTERM")
+        for p in (plant, ctrl):
+            if p.poll() is None:
+                p.kill()
+        notifier.stop()
+        logbus.shutdown()
+        for fh in logs.values():
+            fh.close()
+        if bar is not None:
+            bar.update(min(listener.step, steps) - bar.n)
+            bar.close()
+    return _evaluate(scn, out, plant_cfg, listener, infra, time.monotonic() - t_wall, plots)
+
+
+def _progress_bar(name: str, total: int) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=name, unit="step", leave=False, file=sys.stderr, dynamic_ncols=True)
+
+
+def _evaluate(scn: ScenarioConfig, out: Path, plant_cfg: PlantConfig, listener: Progress, infra: list[str],
+              wall: float, plots: bool) -> RunResult:  # fmt: skip
+    from plant_emulator.truth import load_truth
+
+    res = RunResult(scn.name, out, EXIT_INFRA, False, list(infra))
+    if not (out / "truth.npz").exists():
+        res.failures.append("no ground truth was written")
+        _write(res, scn, wall)
+        return res
+    cols, meta = load_truth(out / "truth.npz")
+    ref = reference(scn, plant_cfg, np.array(meta["shoulder_V"]))
+    metrics = compute(cols, ref, band=scn.expect.band_mm * 1e-3) if ref is not None else None
+    rec: dict[str, np.ndarray] = {}
+    if (out / "controller.npz").exists():
+        with np.load(out / "controller.npz") as z:
+            rec = {k: z[k] for k in z.files}
+    rejected = int(rec["rejected"][-1]) if "rejected" in rec and len(rec["rejected"]) else 0
+    final = STATES[int(rec["state"][-1])] if "state" in rec and len(rec["state"]) else listener.ctrl_state
+    res.metrics = metrics
+    res.failures += judge(scn, metrics, final, rejected)
+    res.passed = not res.failures
+    res.rc = EXIT_INFRA if infra else (EXIT_PASS if res.passed else EXIT_FAIL)
+    cu = rec.get("compute_us")
+    res.info = {
+        "final_state": final,
+        "controller_rejected": rejected,
+        "controller_cycles": int(len(rec.get("t", []))),
+        "controller_compute_us": (
+            {p: float(np.percentile(cu, p)) for p in (50, 99)} | {"max": float(cu.max())}
+            if cu is not None and len(cu)
+            else {}
+        ),
+        "plant_steps": int(meta.get("steps", 0)),
+        "lockstep_timeouts": int(meta.get("lockstep_timeouts", 0)),
+        "plant_rejected": meta.get("codec_rejected", {}),
+        "frames_logged": listener.step,
+        "wall_s": wall,
+        "realtime_factor": (scn.duration / wall) if wall > 0 else 0.0,
+    }
+    if plots and ref is not None:
+        from hil.bench.figures import run_figure
+
+        run_figure(cols, ref, scn.name, out / "run.png", rec)
+    _write(res, scn, wall)
+    return res
+
+
+def _write(res: RunResult, scn: ScenarioConfig, wall: float) -> None:
+    doc = {
+        "scenario": scn.name,
+        "description": scn.description,
+        "passed": res.passed,
+        "failures": res.failures,
+        "metrics": res.metrics.as_dict() if res.metrics else None,
+        "expect": scn.expect.model_dump(),
+        "paper": scn.paper,
+        "info": res.info,
+    }
+    (res.out / "metrics.json").write_text(json.dumps(doc, indent=2))
+
+
+def run_many(
+    items: list[tuple[ScenarioConfig, Path, str | None]], jobs: int, plots: bool = True
+) -> list[RunResult]:
+    """Run scenarios `jobs` at a time (each on its own bus), in order of the list."""
+    results: list[RunResult | None] = [None] * len(items)
+    lock = threading.Lock()
+    todo = list(enumerate(items))
+
+    def worker() -> None:
+        while True:
+            with lock:
+                if not todo:
+                    return
+                i, (scn, out, bus) = todo.pop(0)
+            results[i] = run_scenario(scn, out, bus, progress=False, plots=plots)
+            r = results[i]
+            assert r is not None
+            status = "PASS" if r.passed else ("FAIL" if r.rc == EXIT_FAIL else "ERROR")
+            m = r.metrics
+            figs = (
+                f" max {m.max_error_mm:.1f} mm, ss {m.steady_state_mm:.1f} mm, settle {m.settling_s:.2f} s"
+                if m
+                else ""
+            )
+            print(
+                f"  {status:5} {scn.name:<26}{figs}  ({r.info.get('wall_s', 0):.1f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    threads = [threading.Thread(target=worker) for _ in range(max(1, jobs))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return [r for r in results if r is not None]
