@@ -8,7 +8,7 @@ STAMP := $(VENV)/.setup-done
 # The throw-away QEMU guest with a real kernel and vcan0 (../shared/tools/vcan-guest next to the checkout).
 VCAN_GUEST ?= $(firstword $(wildcard ../shared/tools/vcan-guest /work/shared/tools/vcan-guest))
 VCAN_HOME ?= /var/tmp/vcan-guest
-GUEST_TIMEOUT ?= 900
+GUEST_TIMEOUT ?= 2400
 # in the guest / is read-only: no cache, no bytecode; a missing vcan0 is a failure there, not a skip
 GUEST_PYTEST := env HIL_REQUIRE_SOCKETCAN=1 PYTHONDONTWRITEBYTECODE=1 \
 	$(BIN)/pytest -v -rs --color=no -p no:cacheprovider -m socketcan tests/socketcan
@@ -40,8 +40,10 @@ socketcan-guest: setup
 		$(VCAN_GUEST) --setup
 	$(VCAN_GUEST) --timeout $(GUEST_TIMEOUT) -- $(GUEST_PYTEST)
 
-demo:
-	@echo "demo not yet available"
+# The main job: the paper's seven cases, plant and controller as two processes in lockstep over
+# udp_multicast on loopback (no vcan, no router): table.md, summary.json and the figures in results/paper.
+demo: setup
+	$(BIN)/hil bench paper --out results/paper
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis .mypy_cache .ruff_cache

@@ -115,7 +115,8 @@ def open_bus(
         with contextlib.suppress(AttributeError, OSError):  # a larger receive queue for bursts in lockstep
             import socket
 
-            bus._multicast._socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RX_BUFFER_BYTES)
+            sock = getattr(bus, "_multicast")._socket  # noqa: B009 -- python-can has no public knob for SO_RCVBUF
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RX_BUFFER_BYTES)
         return bus
     return can.Bus(interface="virtual", channel=s.channel, can_filters=filters, receive_own_messages=False)
 

@@ -6,7 +6,7 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 
-from hil.config.base import ConfigError, exit_on_config_error, load_toml
+from hil.config.base import ConfigError, ConfigModel, exit_on_config_error, load_toml
 
 CONFIG_KINDS = ("plant", "controller", "scenario")
 
@@ -45,7 +45,7 @@ def cmd_keys_generate(args: argparse.Namespace) -> int:
 
 
 def cmd_config_check(args: argparse.Namespace) -> int:
-    cfg = load_toml(_config_model(args.kind), args.file)
+    cfg: ConfigModel = load_toml(_config_model(args.kind), args.file)
     print(f"{args.file}: valid {args.kind} configuration")
     if args.show:
         print(cfg.model_dump_json(indent=2))
@@ -83,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _extensions() -> list[Callable[[argparse._SubParsersAction], None]]:  # type: ignore[type-arg]
     """Subcommands that live with their subsystem (bench, telemetry), registered if importable."""
-    out = []
+    out: list[Callable[[argparse._SubParsersAction], None]] = []  # type: ignore[type-arg]
     try:
         from hil.bench.cli import register as bench
 

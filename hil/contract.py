@@ -11,6 +11,7 @@ import functools
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import cast
 
 import cantools
 from cantools.database.can import Database, Message
@@ -33,13 +34,13 @@ def default_dbc_path() -> Path:
 def _attr(db: Database, msg: Message, name: str) -> str | int | float:
     attrs = msg.dbc.attributes if msg.dbc is not None else {}
     if name in attrs:
-        return attrs[name].value  # type: ignore[no-any-return]
+        return attrs[name].value
     assert db.dbc is not None
     definition = db.dbc.attribute_definitions[name]
     default = definition.default_value
     if definition.type_name == "ENUM" and isinstance(default, str):
         return default
-    return default  # type: ignore[no-any-return]
+    return cast("str | int | float", default)
 
 
 @dataclass(frozen=True)

@@ -121,6 +121,12 @@ class Runner:
         return 0
 
     def run_realtime(self) -> int:
+        # the plant's clock starts at first contact, as in lockstep: a controller still importing Pinocchio
+        # would otherwise miss the scripted operator's enable edge and the run would measure nothing
+        if not self.wait_for_controller():
+            log.error("no controller on %s within %.0f s (no CTRL_STATUS seen)", self.cfg.bus,
+                      self.cfg.clock.start_timeout)  # fmt: skip
+            return EXIT_NO_CONTROLLER
         dt = self.core.dt
         t_next = time.monotonic()
         while not self._done():

@@ -36,6 +36,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from hil.bench.run import EXIT_PASS, run_scenario
 
     scn = load_scenario(args.scenario)
+    if args.inprocess:
+        return _run_inprocess(scn, args)
     out = _results_dir(args.out, scn.name)
     r = run_scenario(scn, out, bus=args.bus, progress=not args.quiet, plots=not args.no_plots)
     m = r.metrics
@@ -46,6 +48,25 @@ def cmd_run(args: argparse.Namespace) -> int:
     for f in r.failures:
         print(f"  - {f}")
     return r.rc if r.rc != EXIT_PASS or r.passed else 1
+
+
+def _run_inprocess(scn: ScenarioConfig, args: argparse.Namespace) -> int:
+    """Both cores in this process, joined through their codecs without a bus: for tuning gains and filters
+    in seconds. Same metrics as the two-process lockstep run (tests/bench/test_bench_process.py)."""
+    import tempfile
+
+    from hil.bench.inprocess import run_scenario_inprocess
+
+    with tempfile.TemporaryDirectory() as tmp:
+        r = run_scenario_inprocess(scn, Path(tmp))
+    m = r.metrics
+    print(f"{scn.name} (in-process): {'PASS' if r.passed else 'FAIL'}")
+    if m is not None:
+        print(f"  max error {m.max_error_mm:.2f} mm | steady state {m.steady_state_mm:.2f} mm | settling "
+              f"{m.settling_s:.3f} s | peak heave {m.peak_heave_mm:.2f} mm, pitch {m.peak_pitch_mrad:.2f} mrad")  # fmt: skip
+    for f in r.failures:
+        print(f"  - {f}")
+    return 0 if r.passed else 1
 
 
 def cmd_paper(args: argparse.Namespace) -> int:
@@ -78,6 +99,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     r.add_argument("--out", help="results folder (default: results/<time>-<name>)")
     r.add_argument("--no-plots", action="store_true")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--inprocess", action="store_true", help="both cores in this process, no bus (fast tuning)")
     r.set_defaults(fn=cmd_run)
     p = bs.add_parser("paper", help="the paper's suite: table and figures side by side with the paper")
     p.add_argument("--out", default="results/paper")

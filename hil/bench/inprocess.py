@@ -68,3 +68,34 @@ def run_inprocess(
         plant.advance()
     out.truth = plant.truth.columns()
     return out
+
+
+@dataclass
+class InprocessRun:
+    """A scenario judged exactly as `hil bench run` judges it, but run in this process without a bus."""
+
+    name: str
+    passed: bool
+    failures: list[str]
+    metrics: Any  # hil.bench.metrics.Metrics | None
+    final_state: str
+    truth: dict[str, Array]
+    records: list[dict[str, Any]]
+
+
+def run_scenario_inprocess(scn: Any, out: Any, record: bool = False) -> InprocessRun:
+    """`scn` a ScenarioConfig, `out` a scratch folder (key files). For tests and tuning: fast, deterministic,
+    the same cores and codecs as the two-process bench, so the metrics agree with it to the bit in lockstep."""
+    from controller.safety import State
+    from hil.bench.metrics import compute
+    from hil.bench.run import effective_configs, judge, reference
+
+    plant_cfg, ctrl_cfg = effective_configs(scn, out, scn.bus)
+    res = run_inprocess(plant_cfg, ctrl_cfg, scn.duration, record=record)
+    assert res.plant is not None and res.controller is not None
+    ref = reference(scn, plant_cfg, np.array(res.plant.meta()["shoulder_V"]))
+    m = compute(res.truth, ref, band=scn.expect.band_mm * 1e-3) if ref is not None else None
+    final = State(int(res.controller.safety.state)).name
+    rejected = res.controller.rejected_total
+    fails = judge(scn, m, final, rejected)
+    return InprocessRun(scn.name, not fails, fails, m, final, res.truth, res.records)

@@ -27,7 +27,7 @@ from hil.bench.tomlio import write_config
 from hil.bus import open_bus
 from hil.codec import Codec, Frame
 from hil.config.controller import ControllerConfig
-from hil.config.plant import OperatorEvent, OperatorScript, PlantConfig
+from hil.config.plant import OperatorEvent, PlantConfig
 from hil.config.scenario import ScenarioConfig
 from hil.contract import default_contract
 from hil.secoc import generate_keys
@@ -234,7 +234,7 @@ def _evaluate(scn: ScenarioConfig, out: Path, plant_cfg: PlantConfig, listener: 
     res.info = {
         "final_state": final,
         "controller_rejected": rejected,
-        "controller_cycles": int(len(rec.get("t", []))),
+        "controller_cycles": len(rec.get("t", [])),
         "controller_compute_us": (
             {p: float(np.percentile(cu, p)) for p in (50, 99)} | {"max": float(cu.max())}
             if cu is not None and len(cu)
@@ -242,6 +242,7 @@ def _evaluate(scn: ScenarioConfig, out: Path, plant_cfg: PlantConfig, listener: 
         ),
         "plant_steps": int(meta.get("steps", 0)),
         "lockstep_timeouts": int(meta.get("lockstep_timeouts", 0)),
+        "plant_overruns": int(meta.get("overruns", 0)),
         "plant_rejected": meta.get("codec_rejected", {}),
         "frames_logged": listener.step,
         "wall_s": wall,

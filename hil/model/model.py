@@ -119,7 +119,7 @@ class MobileManipulator:
         self.arm_joint_ids = [self.model.getJointId(n) for n in ARM_JOINTS]
         self.nq, self.nv = self.model.nq, self.model.nv
         self.total_mass = float(sum(self.model.inertias[i].mass for i in range(1, self.model.njoints)))
-        self._q = pin.neutral(self.model)
+        self._q: Array = np.array(pin.neutral(self.model))
         self.lower = np.array(self.model.lowerPositionLimit[self.idx.q_m])
         self.upper = np.array(self.model.upperPositionLimit[self.idx.q_m])
 

@@ -161,7 +161,7 @@ class Suspension:
             raise ValueError(f"suspension preloads cannot balance the static load (residual {residual})")
         if np.any(sol <= 0.0):
             raise ValueError(f"a corner would need a negative (tensile) preload: {np.round(sol, 1)} N")
-        self.preload = sol
+        self.preload = np.asarray(sol, dtype=np.float64)
         return self.preload
 
 
@@ -186,7 +186,8 @@ def vehicle_linearisation(
     def gen_force(q: Array, v6: Array) -> Array:
         R = pin.Quaternion(q[3:7]).matrix()
         w = susp.wrench_local(q[0:3], R, v6[0:3], v6[3:6])
-        return w - np.array(pin.computeGeneralizedGravity(model, data, q))[0:6]
+        f: Array = w - np.array(pin.computeGeneralizedGravity(model, data, q))[0:6]
+        return f
 
     K = np.zeros((6, 6))
     C = np.zeros((6, 6))

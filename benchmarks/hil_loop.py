@@ -1,0 +1,208 @@
+"""The closed loop's speed: sensor -> command latency, missed cycles in real time, the lockstep HIL's
+real-time factor and the cost of telemetry, measured on two real processes over a real bus.
+
+    python benchmarks/hil_loop.py [--bus udp_multicast:239.74.171.1:43990] [--realtime-s 60] [--out DIR]
+    python benchmarks/hil_loop.py --only latency --bus socketcan:vcan0 --label emulated   # in the guest
+
+Everything is measured from outside the processes under test where it can be: the bench's own bus
+listener timestamps every frame as it arrives (the CAN log of the run), so latency is the time from a
+JOINT_ENCODERS frame on the bus to the VALVE_CMD it triggered, and a missed cycle is an encoder frame the
+controller did not answer before the next one. The controller's own cycle record gives compute times.
+Writes JSON (--out) and a markdown table beside it, and prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from hil.bench.cli import load_scenario
+from hil.bench.run import run_scenario
+from hil.config.scenario import ScenarioConfig
+from hil.contract import default_contract
+
+ID = {n: i.frame_id for n, i in default_contract().info.items()}
+
+
+def pct(x: np.ndarray, ps: tuple[float, ...] = (50, 99, 99.9)) -> dict[str, float]:
+    if len(x) == 0:
+        return {}
+    return {f"p{p:g}": float(np.percentile(x, p)) for p in ps} | {"max": float(np.max(x)), "n": len(x)}
+
+
+def read_log(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    ts, ids = [], []
+    with can.BLFReader(str(path)) as r:
+        for m in r:
+            ts.append(m.timestamp)
+            ids.append(m.arbitration_id)
+    return np.array(ts), np.array(ids)
+
+
+def loop_latency(ts: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """Per encoder frame: the delay to the first VALVE_CMD after it, if it came before the next encoder
+    frame; else a missed cycle. Returns (latencies s, cycles, missed)."""
+    enc = np.flatnonzero(ids == ID["JOINT_ENCODERS"])
+    valve = np.flatnonzero(ids == ID["VALVE_CMD"])
+    lat, missed = [], 0
+    j = 0
+    for k, i in enumerate(enc):
+        nxt = enc[k + 1] if k + 1 < len(enc) else len(ids)
+        while j < len(valve) and valve[j] < i:
+            j += 1
+        if j < len(valve) and valve[j] < nxt:
+            lat.append(ts[valve[j]] - ts[i])
+        else:
+            missed += 1
+    return np.array(lat), len(enc), missed
+
+
+def scenario(name: str, clock: str, duration: float, telemetry: bool) -> ScenarioConfig:
+    base = load_scenario("3-jt-ideal.toml").as_dict()
+    base.update(name=name, clock=clock, duration=duration, telemetry=telemetry)
+    base["expect"].update(final_state=None, max_rejected=None, max_error_mm=False, steady_state_mm=False,
+                          settling_s=False)  # fmt: skip
+    if duration < base["move"]["at"] + 3.0:
+        base["move"] = None
+    return ScenarioConfig.model_validate(base)
+
+
+def controller_compute(out: Path) -> np.ndarray:
+    with np.load(out / "controller.npz") as z:
+        return np.array(z["compute_us"]) if "compute_us" in z.files else np.zeros(0)
+
+
+def realtime_run(bus: str, seconds: float, telemetry: bool, work: Path) -> dict[str, Any]:
+    out = work / f"rt-{'tel' if telemetry else 'notel'}"
+    r = run_scenario(scenario(f"bench-rt-{int(telemetry)}", "realtime", seconds, telemetry), out, bus=bus,
+                     progress=False, plots=False)  # fmt: skip
+    ts, ids = read_log(out / "can.blf")
+    lat, cycles, missed = loop_latency(ts, ids)
+    meta = json.loads((out / "metrics.json").read_text())["info"]
+    cu = controller_compute(out)
+    return {
+        "seconds": seconds,
+        "telemetry": telemetry,
+        "final_state": r.info.get("final_state"),
+        "latency_us": pct(lat * 1e6),
+        "encoder_frames": cycles,
+        "missed_cycles": missed,
+        "missed_fraction": missed / cycles if cycles else None,
+        "controller_compute_us": pct(cu),
+        "controller_over_1ms": int(np.sum(cu > 1000.0)),
+        "plant_overruns": meta.get("plant_overruns"),
+        "controller_rejected": meta.get("controller_rejected"),
+    }
+
+
+def lockstep_factor(bus: str, work: Path) -> dict[str, Any]:
+    out = work / "lockstep"
+    scn = load_scenario("3-jt-ideal.toml")
+    run_scenario(scn, out, bus=bus, progress=False, plots=False)
+    ts, ids = read_log(out / "can.blf")
+    sync = ts[ids == ID["BENCH_SYNC"]]
+    stepping = float(sync[-1] - sync[0]) if len(sync) > 1 else float("nan")
+    sim = (len(sync) - 1) * 1e-3
+    info = json.loads((out / "metrics.json").read_text())["info"]
+    return {
+        "sim_s": sim,
+        "stepping_wall_s": stepping,
+        "realtime_factor_stepping": sim / stepping,
+        "realtime_factor_with_startup": info["realtime_factor"],
+        "step_wall_us": pct(np.diff(sync) * 1e6),
+    }
+
+
+def machine() -> dict[str, str]:
+    cpu = ""
+    with contextlib.suppress(OSError, StopIteration):
+        cpu = next(ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines()
+                   if ln.startswith("model name"))  # fmt: skip
+    import os
+
+    return {"cpu": cpu, "cores": str(os.cpu_count()), "python": platform.python_version(),
+            "kernel": platform.release(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}  # fmt: skip
+
+
+def table(doc: dict[str, Any]) -> str:
+    rows = [f"Measured {doc['machine']['date']} on {doc['machine']['cpu']} ({doc['machine']['cores']} cores), "
+            f"Python {doc['machine']['python']}, bus {doc['bus']} ({doc['label']}).", "",
+            "| measure | value | target |", "|---|---|---|"]  # fmt: skip
+    for tag, rt in (("telemetry off", doc.get("realtime")), ("telemetry on", doc.get("realtime_telemetry"))):
+        if not rt:
+            continue
+        lat = rt["latency_us"]
+        if lat:
+            rows.append(f"| sensor → command latency p50 / p99 / max ({tag}) | {lat['p50']:.0f} / {lat['p99']:.0f}"
+                        f" / {lat['max']:.0f} µs | p99 ≤ 500 µs |")  # fmt: skip
+        mf = rt["missed_fraction"]
+        rows.append(f"| missed cycles over {rt['seconds']:.0f} s at 1 kHz ({tag}) | {rt['missed_cycles']} of "
+                    f"{rt['encoder_frames']} ({100 * (mf or 0):.3f} %) | < 0.1 % |")  # fmt: skip
+        cu = rt["controller_compute_us"]
+        if cu:
+            rows.append(f"| controller cycle compute p50 / p99 in real time ({tag}) | {cu['p50']:.0f} / "
+                        f"{cu['p99']:.0f} µs | |")  # fmt: skip
+    if doc.get("realtime") and doc.get("realtime_telemetry"):
+        a, b = doc["realtime"]["controller_compute_us"], doc["realtime_telemetry"]["controller_compute_us"]
+        if a and b:
+            rows.append(
+                f"| full-rate telemetry: cycle p99 with / without | {b['p99'] / a['p99']:.2f} | ≤ 1.10 |"
+            )
+    ls = doc.get("lockstep")
+    if ls:
+        rows.append(f"| lockstep two-process HIL real-time factor | {ls['realtime_factor_stepping']:.2f}× "
+                    f"(step p50 {ls['step_wall_us']['p50']:.0f} µs) | ≥ 20× |")  # fmt: skip
+    bl = doc.get("busload")
+    if bl:
+        rows.append(f"| bus load, deployable schedule at 1 Mbit/s | {bl['deployable_pct']:.1f} % | ≤ 50 % |")
+    return "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--bus", default="udp_multicast:239.74.171.1:43990")
+    ap.add_argument("--label", default="host", help="e.g. 'emulated' for the QEMU guest's vcan0")
+    ap.add_argument("--realtime-s", type=float, default=60.0)
+    ap.add_argument("--only", choices=("latency", "lockstep", "all"), default="all")
+    ap.add_argument("--no-telemetry", action="store_true", help="skip the run with telemetry on")
+    ap.add_argument(
+        "--out", default="results/bench/hil_loop.json", help="JSON path (the .md table beside it)"
+    )
+    a = ap.parse_args(argv)
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    doc: dict[str, Any] = {"machine": machine(), "bus": a.bus, "label": a.label}
+    from hil.busload import schedule, totals
+
+    dep, full = totals(schedule())
+    doc["busload"] = {"deployable_pct": 100 * dep, "with_bench_pct": 100 * full}
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        if a.only in ("latency", "all"):
+            print(f"real-time run, {a.realtime_s:.0f} s, telemetry off ...", file=sys.stderr)
+            doc["realtime"] = realtime_run(a.bus, a.realtime_s, False, work)
+            if not a.no_telemetry:
+                print(f"real-time run, {a.realtime_s:.0f} s, telemetry on ...", file=sys.stderr)
+                doc["realtime_telemetry"] = realtime_run(a.bus, a.realtime_s, True, work)
+        if a.only in ("lockstep", "all"):
+            print("lockstep run (3-jt-ideal, 6 s) ...", file=sys.stderr)
+            doc["lockstep"] = lockstep_factor(a.bus, work)
+    out.write_text(json.dumps(doc, indent=2))
+    md = table(doc)
+    out.with_suffix(".md").write_text(md + "\n")
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

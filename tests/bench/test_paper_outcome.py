@@ -1,0 +1,61 @@
+"""The paper's outcome (section IV), asserted on the shipped paper suite run through the same cores.
+
+The in-process harness joins the plant and controller cores through their codecs frame for frame, exactly
+as the two processes do over the bus (test_bench_process.py checks that the two agree), so this runs the
+seven cases in about a minute instead of two. The spec is the paper's: < 20 mm during the move, < 10 mm
+steady state, settled into 0.5 mm within 0.4 s.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from hil.bench.cli import load_scenario, scenario_dir
+from hil.bench.inprocess import InprocessRun, run_scenario_inprocess
+
+PAPER = sorted(p.name for p in (scenario_dir() / "paper").glob("*.toml"))
+SPEC_MAX_MM, SPEC_SS_MM, SPEC_SETTLE_S = 20.0, 10.0, 0.4
+
+
+@pytest.fixture(scope="module")
+def suite(tmp_path_factory: pytest.TempPathFactory) -> dict[str, InprocessRun]:
+    out: dict[str, InprocessRun] = {}
+    for name in PAPER:
+        scn = load_scenario(name)
+        out[scn.name] = run_scenario_inprocess(scn, Path(tmp_path_factory.mktemp(scn.name)))
+    return out
+
+
+def test_the_suite_is_the_papers_seven_cases() -> None:
+    assert len(PAPER) == 7
+
+
+def test_each_case_meets_its_own_expectations(suite: dict[str, InprocessRun]) -> None:
+    failed = {n: r.failures for n, r in suite.items() if not r.passed}
+    assert not failed
+
+
+def test_joint_pd_with_the_vehicle_free_fails_by_an_order_of_magnitude(suite: dict[str, InprocessRun]) -> None:
+    locked, free = suite["pd-locked"].metrics, suite["pd-free"].metrics
+    assert locked is not None and free is not None
+    assert free.max_error_mm > 3 * SPEC_MAX_MM  # the paper: 73 mm against the 20 mm spec
+    ratio = free.max_error_mm / locked.max_error_mm
+    assert 5.0 < ratio < 20.0, f"free/locked = {ratio:.1f} (paper: 73/8.5 = 8.6)"
+
+
+def test_every_jacobian_transpose_variant_meets_the_spec(suite: dict[str, InprocessRun]) -> None:
+    jt = {n: r.metrics for n, r in suite.items() if n.startswith("jt-")}
+    assert len(jt) == 5
+    for name, m in jt.items():
+        assert m is not None
+        assert m.max_error_mm < SPEC_MAX_MM, name
+        assert m.steady_state_mm < SPEC_SS_MM, name
+        assert m.settled and m.settling_s < SPEC_SETTLE_S, name
+
+
+def test_the_extended_jt_beats_the_baseline_on_the_free_vehicle(suite: dict[str, InprocessRun]) -> None:
+    pd_free, jt = suite["pd-free"].metrics, suite["jt-ideal"].metrics
+    assert pd_free is not None and jt is not None
+    assert jt.max_error_mm < pd_free.max_error_mm / 10
