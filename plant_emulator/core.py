@@ -10,7 +10,7 @@ The lockstep and real-time runners in plant_emulator.process call these in that 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -35,10 +35,13 @@ BENCH_TRUTH = (
     "BENCH_VEH_VEL",
     "BENCH_VEH_RATE",
 )
+BENCH_KEYS = (("X", "Y", "Z"), ("VX", "VY", "VZ"), ("X", "Y", "Z"), ("ROLL", "PITCH", "YAW"), ("VX", "VY", "VZ"),
+              ("WX", "WY", "WZ"))  # fmt: skip
 
 
-@dataclass(frozen=True, slots=True)
-class Outgoing:
+class Outgoing(NamedTuple):
+    """A frame due now (a named tuple: ~8 per step, and a frozen dataclass costs 1.5 us to build)."""
+
     name: str
     values: dict[str, float]
     corrupt_probability: float = 0.0  # chance that the runner flips one bit of this frame on the wire
@@ -67,7 +70,14 @@ class PlantCore:
         self.incl = Inclinometer(cfg.sensors.inclinometer, self.dt, cfg.model.gravity, r_incl, self.faults)
         self.usnd = Ultrasonic(cfg.sensors.ultrasonic, self.dt, r_us, self.faults)
         self.valves = ValveUnit(cfg.watchdog)
-        info = default_contract().info
+        contract = default_contract()
+        info = contract.info
+        # the bench frames saturate at their DBC range like any instrument (a fast swing of the arm can exceed
+        # the 3.3 m/s of BENCH_EE_VEL): an out-of-range value must not stop the plant with an encode error
+        self._bench_keys = tuple(zip(BENCH_TRUTH, BENCH_KEYS, strict=True))
+        sigs = [contract.by_name[n].get_signal_by_name(k) for n, keys in self._bench_keys for k in keys]
+        self._bench_lo = np.array([x.minimum for x in sigs], dtype=float)
+        self._bench_hi = np.array([x.maximum for x in sigs], dtype=float)
         self._period = {n: max(1, round(i.cycle_time_s / self.dt)) for n, i in info.items()}
         self.operator = (
             ScriptedOperator(cfg.operator, self.dt, self._period["OPERATOR_CMD"]) if cfg.operator else None
@@ -77,6 +87,7 @@ class PlantCore:
         self.ctrl_state = -1.0
         self.lockstep_timeouts = 0
         self._timeout_this_step = False
+        self._timeout_unreported = False  # a step went on without the command since the last PLANT_STATUS
         self.overruns = 0
         self._observe()
         R = self._R
@@ -127,21 +138,22 @@ class PlantCore:
             add("ULTRASONIC", self.usnd.sample(t), "ultrasonic")
         if k % self._period["PLANT_STATUS"] == 0 and not self.faults.dropped("plant_status", t):
             active = self.valves.cmd_active and not self.state.locked
+            # the flag of a step's timeout can only reach the wire in a later step (sample() runs before the
+            # wait), so it is held until a PLANT_STATUS has carried it
             add(
                 "PLANT_STATUS",
-                self.valves.status(active, self._timeout_this_step, self.overruns),
+                self.valves.status(active, self._timeout_unreported, self.overruns),
                 "plant_status",
             )
+            self._timeout_unreported = False
         if self.cfg.sensors.bench_frames and not self.faults.dropped("bench", t):
-            for name, vec, keys in (
-                ("BENCH_EE_POS", self._ee, ("X", "Y", "Z")),
-                ("BENCH_EE_VEL", self._ee_vel, ("VX", "VY", "VZ")),
-                ("BENCH_VEH_POS", self.state.q[0:3], ("X", "Y", "Z")),
-                ("BENCH_VEH_ATT", self._rpy, ("ROLL", "PITCH", "YAW")),
-                ("BENCH_VEH_VEL", self._veh_vel, ("VX", "VY", "VZ")),
-                ("BENCH_VEH_RATE", self._veh_rate, ("WX", "WY", "WZ")),
-            ):
-                add(name, dict(zip(keys, (float(x) for x in vec), strict=True)), "bench")
+            st = self.state
+            vals = np.concatenate(
+                (self._ee, self._ee_vel, st.q[0:3], self._rpy, self._veh_vel, self._veh_rate)
+            )
+            vals = np.minimum(np.maximum(vals, self._bench_lo), self._bench_hi).tolist()
+            for i, (name, keys) in enumerate(self._bench_keys):
+                add(name, dict(zip(keys, vals[3 * i : 3 * i + 3], strict=True)), "bench")
         if self.encoders.due(k):
             add("JOINT_ENCODERS", self.encoders.sample(t), "encoders")
         if lockstep:
@@ -165,6 +177,7 @@ class PlantCore:
         """This step goes on without the controller's command (the controller is late or dead)."""
         self.lockstep_timeouts += 1
         self._timeout_this_step = True
+        self._timeout_unreported = True
 
     # -- phase 3: integrate ----------------------------------------------------------------------------
     def advance(self) -> None:
@@ -173,10 +186,13 @@ class PlantCore:
         self.dyn.set_locked(self.state, not active)
         demand = self.dyn.hyd.demand(self.valves.cmd) if active else self.state.tau
         st = self.state
+        q, v, tau = st.q, st.v, st.tau  # the step replaces these arrays, so they stay the start-of-step state
+        self.dyn.step(st, demand)
+        # the torque at the joints at the start of the step is the RK4's first stage (computed there once)
         self.truth.append(
             {
-                "t": t, "q": st.q, "v": st.v, "tau": st.tau,
-                "joint_torque": self.dyn._joint_torque(st.q, st.v, st.tau, st.locked, st.q_lock) + 0.0,
+                "t": t, "q": q, "v": v, "tau": tau,
+                "joint_torque": [x + 0.0 for x in self.dyn.last_joint_torque],
                 "cmd": self.valves.cmd, "valves_active": float(active), "watchdog": float(self.valves.tripped),
                 "estop": float(self.valves.estop), "auth_fault": float(self.valves.auth_fault),
                 "ee": self._ee, "ee_vel": self._ee_vel, "rpy": self._rpy, "veh_vel": self._veh_vel,
@@ -184,7 +200,6 @@ class PlantCore:
                 "lockstep_timeout": float(self._timeout_this_step),
             }
         )  # fmt: skip
-        self.dyn.step(st, demand)
         self.step_index += 1
         self._timeout_this_step = False
         self._observe()

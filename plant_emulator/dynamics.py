@@ -52,6 +52,14 @@ class PlantDynamics:
         self._reduced: tuple[pin.Model, pin.Data] | None = None
         self.damping_on = True
         self.actuators_on = True
+        # the fast step's scratch: stage derivatives, and the hydraulic constants as floats
+        self._S = np.zeros((4, 24))
+        self._inv_lag = self.hyd.inv_lag.tolist()
+        self._k_lock = self.hyd.k_lock.tolist()
+        self._c_lock = self.hyd.c_lock.tolist()
+        self._V = self.hyd.V.tolist()
+        self._stage_count = 0
+        self.last_joint_torque: list[float] = [0.0, 0.0, 0.0]  # at the start of the last step (the truth's)
 
     # -- initial state ---------------------------------------------------------------------------------
     def equilibrium(self, q_m0: Array) -> PlantState:
@@ -105,8 +113,8 @@ class PlantDynamics:
         tj = self._joint_torque(q, v, tau, st.locked, st.q_lock)
         return v, self.acceleration(q, v, tj), self.hyd.lag_rate(tau, demand)
 
-    def step(self, st: PlantState, demand: Array) -> PlantState:
-        """Advance by dt with the torque demand held constant (RK4 on the manifold)."""
+    def step_reference(self, st: PlantState, demand: Array) -> PlantState:
+        """The textbook form of `step` (kept as its specification: tests/plant compare the two bit for bit)."""
         h = self.dt
         m = self.model
         q, v, tau = st.q, st.v, st.tau
@@ -122,6 +130,76 @@ class PlantDynamics:
         st.v = v + dv
         st.tau = tau + (t1 + 2 * t2 + 2 * t3 + t4) * (h / 6)
         st.a = dv / h
+        st.t += h
+        return st
+
+    def _stage(self, q: Array, s: Array, demand: list[float], locked: bool, q_lock: list[float]) -> None:
+        """One RK4 stage in place on a row s = [v (9), tau (3) | a (9), tau rate (3)]: the first half is the
+        stage's input, the second half its derivatives (so the RK4 sums below also carry v, which the
+        configuration's increment needs, and the tau half of the sum is simply not used).
+
+        The same operations, in the same order, as `_deriv` (joint torque, suspension wrench, ABA, lag), with
+        the 3-vectors as Python floats (a numpy call on three numbers costs ~1 us, the arithmetic ~30 ns)."""
+        qm, qd, tau = q[7:10].tolist(), s[6:9].tolist(), s[9:12].tolist()
+        damped = self.damping_on
+        if locked:
+            k, c = self._k_lock, self._c_lock
+            tj = [k[0] * (q_lock[0] - qm[0]), k[1] * (q_lock[1] - qm[1]), k[2] * (q_lock[2] - qm[2])]
+            if damped:
+                tj = [tj[0] - c[0] * qd[0], tj[1] - c[1] * qd[1], tj[2] - c[2] * qd[2]]
+        elif self.actuators_on:
+            tj = tau
+        else:
+            tj = [0.0, 0.0, 0.0]
+        if damped:
+            V = self._V
+            tj = [tj[0] - V[0] * qd[0], tj[1] - V[1] * qd[1], tj[2] - V[2] * qd[2]]
+        if self._stage_count == 0:
+            self.last_joint_torque = tj
+        self._stage_count += 1
+        v = s[0:9]
+        if self._reduced is not None:
+            red, rdata = self._reduced
+            s[12:18] = 0.0
+            s[18:21] = pin.aba(red, rdata, q[7:10], v[6:9], np.array(tj))
+        else:
+            self._f_root.vector[:] = self.susp.wrench_free_flyer(q, v, damped=damped)
+            self._tau_full[6:9] = tj
+            s[12:21] = pin.aba(self.model, self.data, q, v, self._tau_full, self._fext)
+        il = self._inv_lag
+        s[21:24] = [(demand[0] - tau[0]) * il[0], (demand[1] - tau[1]) * il[1], (demand[2] - tau[2]) * il[2]]
+
+    def step(self, st: PlantState, demand: Array) -> PlantState:
+        """Advance by dt with the torque demand held constant (RK4 on the manifold).
+
+        Exactly `step_reference` (bit for bit, tests/plant/test_plant_dynamics.py), arranged for speed: the
+        velocity and the actuator torques travel as one vector, each stage as one row of S, so the RK4
+        combinations are a few numpy calls on 12- and 24-vectors instead of three each on 9- and 3-vectors.
+        """
+        h = self.dt
+        m = self.model
+        q = st.q
+        S = self._S
+        S[0, 0:9] = st.v
+        S[0, 9:12] = st.tau
+        w0 = S[0, 0:12].copy()
+        d = np.asarray(demand, dtype=float).tolist()
+        self._stage_count = 0
+        locked, q_lock = st.locked, st.q_lock.tolist()
+        stage = self._stage
+        stage(q, S[0], d, locked, q_lock)
+        np.add(w0, S[0, 12:24] * (h / 2), out=S[1, 0:12])
+        stage(pin.integrate(m, q, S[0, 0:9] * (h / 2)), S[1], d, locked, q_lock)
+        np.add(w0, S[1, 12:24] * (h / 2), out=S[2, 0:12])
+        stage(pin.integrate(m, q, S[1, 0:9] * (h / 2)), S[2], d, locked, q_lock)
+        np.add(w0, S[2, 12:24] * h, out=S[3, 0:12])
+        stage(pin.integrate(m, q, S[2, 0:9] * h), S[3], d, locked, q_lock)
+        inc = (S[0] + 2 * S[1] + 2 * S[2] + S[3]) * (h / 6)
+        st.q = pin.integrate(m, q, inc[0:9])
+        w = w0 + inc[12:24]
+        st.v = w[0:9]
+        st.tau = w[9:12]
+        st.a = inc[12:21] / h
         st.t += h
         return st
 

@@ -18,6 +18,8 @@ class FaultSchedule:
 
     def active(self, target: FaultTarget, kind: FaultKind, t: float) -> FaultConfig | None:
         """The first fault of `kind` acting on `target` at time t (start <= t < start + duration)."""
+        if not self.faults:  # the common case, asked ~25 times per step
+            return None
         for f in self._by_target.get(target, ()):
             if f.kind == kind and f.start <= t < f.start + f.duration:
                 return f
@@ -25,12 +27,16 @@ class FaultSchedule:
 
     def dropped(self, target: FaultTarget, t: float) -> bool:
         """No frame from `target` at t: its own dropout, or the whole bus silent."""
+        if not self.faults:
+            return False
         return self.active(target, "dropout", t) is not None or self.active("bus", "silence", t) is not None
 
     def corrupt_probability(self, target: FaultTarget, t: float) -> float:
+        if not self.faults:
+            return 0.0
         p = 0.0
         for tgt in (target, "bus"):
-            f = self.active(tgt, "corrupt", t)  # type: ignore[arg-type]
+            f = self.active(tgt, "corrupt", t)
             if f is not None:
                 p = max(p, f.magnitude)
         return p

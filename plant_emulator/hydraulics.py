@@ -24,18 +24,27 @@ class Hydraulics:
 
     def __init__(self, cfg: HydraulicsConfig) -> None:
         self.cfg = cfg
-        self.rated = np.array(cfg.rated_torque)
-        self.inv_lag = 1.0 / np.array(cfg.lag)
+        self.rated: Array = np.array(cfg.rated_torque, dtype=np.float64)
+        self._rated = self.rated.tolist()
+        self.inv_lag: Array = 1.0 / np.array(cfg.lag, dtype=np.float64)
         self.db = cfg.deadband
-        self.V = np.array(cfg.friction)
-        self.k_lock = np.array(cfg.lock_stiffness)
-        self.c_lock = np.array(cfg.lock_damping)
+        self.V: Array = np.array(cfg.friction, dtype=np.float64)
+        self.k_lock: Array = np.array(cfg.lock_stiffness, dtype=np.float64)
+        self.c_lock: Array = np.array(cfg.lock_damping, dtype=np.float64)
 
     def demand(self, cmd_pct: Array) -> Array:
-        """Static valve characteristic: percent command to torque demand (deadband, saturation)."""
-        u = np.clip(np.asarray(cmd_pct, dtype=float), -100.0, 100.0)
-        mag = np.maximum(np.abs(u) - self.db, 0.0) * (100.0 / (100.0 - self.db))
-        return np.sign(u) * mag * self.rated / 100.0
+        """Static valve characteristic: percent command to torque demand (deadband, saturation).
+
+        Written on Python floats (once per step; numpy's clip and sign cost ~10 us on three numbers), with
+        numpy's operations and rounding: clip to +-100 %, |u| - deadband rescaled to 0..100 %, sign."""
+        db, scale = self.db, 100.0 / (100.0 - self.db)
+        out = []
+        for x, rated in zip(np.asarray(cmd_pct, dtype=float).tolist(), self._rated, strict=True):
+            u = min(max(x, -100.0), 100.0)
+            mag = max(abs(u) - db, 0.0) * scale
+            sign = 1.0 if u > 0.0 else -1.0 if u < 0.0 else 0.0
+            out.append(sign * mag * rated / 100.0)
+        return np.array(out, dtype=np.float64)
 
     def lag_rate(self, tau: Array, demand: Array) -> Array:
         return (demand - tau) * self.inv_lag

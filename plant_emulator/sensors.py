@@ -84,8 +84,9 @@ class Encoders(_Sensor):
         out = self.read(t)
         if out is None:
             return None
-        q = np.clip(out, -math.pi, math.pi - 5e-5)
-        return {"Q1": float(q[0]), "Q2": float(q[1]), "Q3": float(q[2])}
+        hi = math.pi - 5e-5
+        q1, q2, q3 = (min(max(x, -math.pi), hi) for x in out.tolist())  # np.clip costs ~5 us on three numbers
+        return {"Q1": q1, "Q2": q2, "Q3": q3}
 
 
 class Inclinometer(_Sensor):
@@ -107,6 +108,9 @@ class Inclinometer(_Sensor):
         self.alpha = 1.0 - math.exp(-2.0 * math.pi * cfg.cutoff_hz * dt)
         self.f_filt = np.array([0.0, 0.0, g])
         self._v_prev: Array | None = None
+        self._p = self.p.tolist()
+        self._g = np.array([0.0, 0.0, g])
+        self._zero = np.zeros(3)
 
     def reset(self, R: Array) -> None:
         """Start settled at rest in orientation R."""
@@ -114,13 +118,17 @@ class Inclinometer(_Sensor):
         self._v_prev = None
 
     def update(self, R: Array, v_l: Array, w_l: Array) -> None:
-        """Advance the internal filter by one plant step from the vehicle's body-frame twist."""
-        v_world = R @ (v_l + np.cross(w_l, self.p))
-        a_world = np.zeros(3) if self._v_prev is None else (v_world - self._v_prev) / self.dt
+        """Advance the internal filter by one plant step from the vehicle's body-frame twist.
+
+        The cross product is written out: np.cross costs ~15 us on three numbers, the same arithmetic ~1 us.
+        """
+        (wx, wy, wz), (px, py, pz) = w_l.tolist(), self._p
+        v_world = R @ (v_l + np.array([wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px]))
+        a_world = self._zero if self._v_prev is None else (v_world - self._v_prev) / self.dt
         self._v_prev = v_world
-        f_sensor = R.T @ (a_world + np.array([0.0, 0.0, self.g]))
+        f_sensor = R.T @ (a_world + self._g)
         self.f_filt += self.alpha * (f_sensor - self.f_filt)
-        fx, fy, fz = self.f_filt
+        fx, fy, fz = self.f_filt.tolist()
         self.push(np.array([math.atan2(-fx, math.hypot(fy, fz)), math.atan2(fy, fz)]))
 
     def sample(self, t: float) -> Values | None:

@@ -55,7 +55,8 @@ class TruthRecorder:
     def save(self, path: str | Path, meta: dict[str, Any]) -> Path:
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(p, meta=np.array(json.dumps(meta)), **self.columns())
+        arrays: dict[str, Any] = {"meta": np.array(json.dumps(meta)), **self.columns()}
+        np.savez_compressed(p, **arrays)
         return p
 
 

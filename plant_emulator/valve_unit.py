@@ -2,7 +2,7 @@
 
 It decides each step whether the servo valves follow the last command or the load-holding valves close.
 It trusts nothing but valid VALVE_CMD frames (the codec has already checked CRC, counter, MAC and range):
-* no valid command for `timeout` (20 ms) -> WATCHDOG_TRIPPED, valves closed, latched;
+* no valid command for `timeout` (20 ms) -> WATCHDOG_TRIPPED, valves closed, latched (see `update`);
 * ESTOP_ACTIVE -> ESTOP_LATCHED, valves closed until the e-stop is released;
 * `auth_fail_limit` MAC failures within `auth_window` -> AUTH_FAULT, valves closed, latched.
 A latched trip clears only on a valid ACTIVE=0 command: the controller must acknowledge neutral first.
@@ -56,8 +56,13 @@ class ValveUnit:
         self.estop = active
 
     def update(self, t: float) -> bool:
-        """Whether the valves follow the command during the step starting at t."""
-        if self.t_last is not None and t - self.t_last > self.cfg.timeout + 1e-9:
+        """Whether the valves follow the command during the step starting at t.
+
+        The watchdog expires when `timeout` has passed since the last valid command: with 1 ms steps and a
+        20 ms timeout, the 20th step without a command (the one starting 20 ms after the last) already runs
+        with the valves closed, so a stale command never drives the arm for longer than the timeout.
+        """
+        if self.t_last is not None and t - self.t_last >= self.cfg.timeout - 1e-9:
             self.tripped = True
         return self.cmd_active and not (self.tripped or self.estop or self.auth_fault)
 
