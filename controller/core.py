@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.estimator import Health, VehicleEstimator
+from controller.goals import Goal, Verdict, apply_enable, apply_goal
 from controller.joint_observer import JointObserver
 from controller.laws import (
     F_e_des,
@@ -26,6 +27,7 @@ from controller.laws import (
     pd_torque,
     torque_to_valve,
 )
+from controller.model_cache import CachedModel
 from controller.safety import TIMEOUT_FAULT, CommandLimiter, Fault, InputClock, Requests, SafetyMachine, State
 from controller.sensing import (
     REQUIRED_INPUTS,
@@ -85,7 +87,7 @@ class CycleOutput:
 class ControllerCore:
     def __init__(self, cfg: ControllerConfig) -> None:
         self.cfg = cfg
-        self.mm = MobileManipulator(cfg.model)
+        self.mm: MobileManipulator = CachedModel(cfg.model)  # r_e^V, J_fb, G once per cycle
         self.dt = cfg.cycle.dt
         info = default_contract().info
         self.clock = InputClock(
@@ -115,9 +117,13 @@ class ControllerCore:
         self.overruns = 0
         self._t_status = -np.inf
         self._t_arm_force = -np.inf
-        self._load_prev: Array | None = None
         self.shoulder_V = self.mm.shoulder_V()
+        self._required_cache: dict[Sensing, tuple[str, ...]] = {}
+        self._q_low = self.mm.lower + cfg.limits.joint_margin
+        self._q_high = self.mm.upper - cfg.limits.joint_margin
+        self._zero3 = np.zeros(3)
         self.record = CycleRecord()
+        self._remote_disable = False  # a Zenoh disable (controller.goals), honoured in the next step
 
     # -- inputs --------------------------------------------------------------------------------------
     def _ingest(self, frames: Sequence[Frame], rejections: Sequence[Rejection], now: float) -> Fault:
@@ -153,13 +159,10 @@ class ControllerCore:
             H, nle = self.vm.arm_dynamics(self.q, self.obs.qd)
             held = not self.record.active
             a_v = self.est.vehicle_acceleration()  # last cycle's: couples the arm to the moving base
-            self.obs.update(q_meas, H[6:9, 6:9], nle[6:9] + H[6:9, 0:6] @ a_v, held)
+            self.obs.update(q_meas, H[6:9, 6:9], nle[6:9] + H[6:9, 0:6] @ a_v, held, self.vm.H_mm_inv)
             self.qd, self.qdd = self.obs.qd, self.obs.qdd
             M_eff, u, W = self.vm.reaction(H, nle, self.q, None if held else self.obs.net_torque())
-            load = self.vm.u_static(self.q)[[2, 3, 4]]
-            rate = np.zeros(3) if self._load_prev is None else (load - self._load_prev) / self.dt
-            self._load_prev = load
-            self.est.predict(M_eff, self.vm.stiffness(self.q), u, W, rate)
+            self.est.predict(M_eff, self.vm.stiffness(self.q), u, W, self.vm.arm_weight(self.q))
             if not held and q_meas is not None and self._arm_force_due(now):
                 self.est.update_arm_force(H[6:9, 6:9] @ self.obs.a_d, self.mm.J_fb(self.q)[0:3].T, now)
             if new_incl is not None:
@@ -214,12 +217,15 @@ class ControllerCore:
 
     # -- safety conditions ---------------------------------------------------------------------------
     def _required(self, sensing: Sensing) -> tuple[str, ...]:
-        names = ["JOINT_ENCODERS", *REQUIRED_INPUTS[sensing]]
-        if self.cfg.safety.operator_heartbeat:
-            names.append("OPERATOR_CMD")
-        if self.cfg.safety.plant_status_required:
-            names.append("PLANT_STATUS")
-        return tuple(names)
+        req = self._required_cache.get(sensing)
+        if req is None:  # the configuration is fixed: built once per sensing mode
+            names = ["JOINT_ENCODERS", *REQUIRED_INPUTS[sensing]]
+            if self.cfg.safety.operator_heartbeat:
+                names.append("OPERATOR_CMD")
+            if self.cfg.safety.plant_status_required:
+                names.append("PLANT_STATUS")
+            req = self._required_cache[sensing] = tuple(names)
+        return req
 
     def _input_faults(self, sensing: Sensing, now: float) -> Fault:
         f = Fault(0)
@@ -227,9 +233,7 @@ class ControllerCore:
             f |= TIMEOUT_FAULT.get(name, Fault.ENC_TIMEOUT)
         if sensing == Sensing.LIMITED and self.est is not None and self.est.health(now) == Health.FAULT:
             f |= Fault.ESTIMATOR_FAULT
-        if np.any(self.q < self.mm.lower + self.cfg.limits.joint_margin) or np.any(
-            self.q > self.mm.upper - self.cfg.limits.joint_margin
-        ):
+        if (self.q < self._q_low).any() or (self.q > self._q_high).any():
             f |= Fault.JOINT_LIMIT
         return f
 
@@ -265,7 +269,10 @@ class ControllerCore:
                 enabled_faults |= Fault.TRACKING_ERROR
             enabled_faults |= self._plant_faults()
             rec.x_des, rec.x_e = x_des, x_e
-        blockers = [f"{n} stale" for n in self.clock.stale(self._required(self.sensing), now)]
+        stale = (
+            self.clock.stale(self._required(self.sensing), now) if req.enable_edge else []
+        )  # only read then
+        blockers = [f"{n} stale" for n in stale]
         if self._t_enc is None:
             blockers.append("no encoder frame yet")
         if self.sensing == Sensing.LIMITED and self.est is not None:
@@ -273,7 +280,11 @@ class ControllerCore:
                 blockers.append(f"estimator {self.est.health(now).name}")
             elif not self.est.converged(now):
                 blockers.append("estimator not converged yet")
+        console_enable = req.enable
+        if self._remote_disable:  # a Zenoh disable (controller.goals): ENABLE reads low for this step only
+            req.enable, self._remote_disable = False, False
         prev, state = self.safety.step(req, faults | enabled_faults, blockers)
+        req.enable = console_enable
         if state == State.ENABLED and prev != State.ENABLED:
             self._on_enable(now)
         if state == State.ENABLED:
@@ -284,7 +295,7 @@ class ControllerCore:
             cmd = np.zeros(3)
             self.line = None
         req.end_cycle()
-        self.obs.command(cmd, active, self.mm.G_m(np.zeros(3), self.q))
+        self.obs.command(cmd, active, self._zero3 if active else self.mm.G_m(self._zero3, self.q))
         est = self.est
         rec.t, rec.state, rec.law, rec.sensing = now, int(state), int(self.law), int(self.sensing)
         rec.move_id, rec.move_active = self.move_id, self.line is not None and not self.line.done(now)
@@ -311,6 +322,15 @@ class ControllerCore:
             "FAULTS": float(int(self.safety.latched) & 0xFFFFF), "REJECTED": float(min(self.rejected_total, 255)),
             "OVERRUNS": float(min(self.overruns, 255)),
         }  # fmt: skip
+
+    # -- operator requests from outside the bus (controller.goals), applied by the daemon between cycles --
+    def request_goal(self, goal: Goal, now: float) -> Verdict:
+        """Start a target or named-move goal at `now` (the coming cycle's time), or reject it with a reason."""
+        return apply_goal(self, goal, now)
+
+    def request_enable(self, on: bool, now: float) -> Verdict | None:
+        """Enable or disable for the coming cycle; None = decided by that cycle's state machine."""
+        return apply_enable(self, on, now)
 
     # -- enabled behaviour ---------------------------------------------------------------------------
     def _on_enable(self, now: float) -> None:
@@ -362,7 +382,7 @@ class ControllerCore:
             )
         # joint PD on the fixed-base inverse kinematics of the line (vehicle frame = inertial frame)
         self.q_des = self.mm.ik(p, self.q_des)
-        qd_des = np.linalg.solve(self.mm.J_fb(self.q_des)[0:3], pd_)
+        qd_des = np.asarray(np.linalg.solve(self.mm.J_fb(self.q_des)[0:3], pd_), dtype=np.float64)
         assert self.gains is not None
         m = pd_torque(self.gains, self.q_des, qd_des, self.q, self.qd)
         if self.cfg.pd.gravity_compensation:

@@ -19,12 +19,13 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import ClassVar
+from typing import ClassVar, Protocol
 
 import can
 
 from controller import realtime
-from controller.core import ControllerCore, CycleOutput
+from controller.core import ControllerCore, CycleOutput, CycleRecord
+from controller.goals import GoalInbox
 from controller.record import CycleLog
 from hil.bus import BusSpecError, open_bus
 from hil.codec import Codec, Frame, Rejection
@@ -39,7 +40,13 @@ NEUTRAL = {"ACTIVE": 0.0, "VALVE_J1": 0.0, "VALVE_J2": 0.0, "VALVE_J3": 0.0}
 class JournalFormatter(logging.Formatter):
     """Under systemd (JOURNAL_STREAM set) prefix the syslog priority and leave timestamps to the journal."""
 
-    PRIO: ClassVar[dict[int, int]] = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3, logging.CRITICAL: 2}
+    PRIO: ClassVar[dict[int, int]] = {
+        logging.DEBUG: 7,
+        logging.INFO: 6,
+        logging.WARNING: 4,
+        logging.ERROR: 3,
+        logging.CRITICAL: 2,
+    }
 
     def format(self, record: logging.LogRecord) -> str:
         return f"<{self.PRIO.get(record.levelno, 6)}>{record.name}: {record.getMessage()}"
@@ -71,15 +78,28 @@ def make_codec(cfg: ControllerConfig) -> Codec:
     return Codec("CTRL", keys=keys, trip_store=store, require_auth=sec.mode == "secoc")
 
 
+class TelemetrySink(Protocol):
+    """What the loop needs of telemetry (hil.telemetry.publisher.Telemetry): a hand-off that never blocks."""
+
+    def offer(self, record: CycleRecord) -> None: ...
+    def close(self) -> None: ...
+
+
 class Daemon:
     def __init__(
-        self, cfg: ControllerConfig, bus: can.BusABC, codec: Codec, telemetry: object | None = None
+        self,
+        cfg: ControllerConfig,
+        bus: can.BusABC,
+        codec: Codec,
+        telemetry: TelemetrySink | None = None,
+        goals: GoalInbox | None = None,
     ) -> None:
         self.cfg = cfg
         self.core = ControllerCore(cfg)
         self.bus = bus
         self.codec = codec
         self.telemetry = telemetry
+        self.goals = goals  # operator requests from Zenoh, applied here between cycles, never from its thread
         self.running = True
         self.frames: list[Frame] = []
         self.rejections: list[Rejection] = []
@@ -100,18 +120,22 @@ class Daemon:
 
     def cycle(self, now: float) -> CycleOutput:
         t0 = time.perf_counter()
+        if self.goals is not None:
+            self.goals.apply(self.core, now)
         out = self.core.step(self.frames, now, self.rejections)
+        if self.goals is not None:
+            self.goals.settle(out.record)
         self.frames, self.rejections = [], []
         self.bus.send(self.codec.encode("VALVE_CMD", out.valve))
         if out.status is not None:
             self.bus.send(self.codec.encode("CTRL_STATUS", out.status))
+        if self.telemetry is not None:
+            self.telemetry.offer(out.record)  # inside the timed cycle: its cost is the loop's cost
         dt = time.perf_counter() - t0
         if self.cfg.cycle.clock == "realtime" and dt > self.cfg.cycle.dt:
             self.core.overruns += 1
         if self.log is not None:
             self.log.append(out.record, dt * 1e6)
-        if self.telemetry is not None:
-            self.telemetry.offer(out.record)  # type: ignore[attr-defined]
         self.cycles += 1
         return out
 
@@ -185,12 +209,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BusSpecError as exc:
         print(f"hil-controller: {exc}", file=sys.stderr)
         return 2
-    telemetry = None
+    telemetry: TelemetrySink | None = None
+    goals: GoalInbox | None = None
     if cfg.telemetry.enabled:
         from hil.telemetry.publisher import start_publisher
 
-        telemetry = start_publisher(cfg, cfg.telemetry)
-    d = Daemon(cfg, bus, codec, telemetry)
+        goals = GoalInbox()
+        telemetry = start_publisher(cfg, cfg.telemetry, goals=goals)
+    d = Daemon(cfg, bus, codec, telemetry, goals)
     signal.signal(signal.SIGTERM, d.stop)
     signal.signal(signal.SIGINT, d.stop)
     log.info(

@@ -1,17 +1,27 @@
 """Kalman filter of the vehicle's motion on its suspension (filterpy), multirate, gated.
 
-State (20): delta (6, vehicle pose about the reference), delta_dot (6), d (3: unmodelled static loads on
+State (21): delta (6, vehicle pose about the reference), delta_dot (6), d (3: unmodelled static loads on
 z, roll, pitch as random walks), y (2: the inclinometer's internally low-pass filtered pitch and roll), F (3:
-an unmodelled force at the end-effector, vehicle axes, a random walk: an unknown payload, mass errors). Process model: the linearised suspension of `VehicleModel`, driven by the
-arm's reaction u (computed from the encoders every cycle). Why this model: the arm's weight shift is what
-moves a vehicle on a soft suspension, and it is known from the joints; the filter then only has to correct
-model errors, which the disturbance states absorb (a mass error or an unmodelled payload is a static load).
+an unmodelled force at the end-effector, vehicle axes, a random walk: an unknown payload), eps (1: the
+relative error of the arm's masses, a random constant of prior sigma `mass_uncertainty`).
+
+Process model: the linearised suspension of `VehicleModel`, driven by the arm's reaction u (computed from
+the encoders every cycle). Why this model: the arm's weight shift is what moves a vehicle on a soft
+suspension, and it is known from the joints; the filter then only has to correct model errors, and each
+kind of error has the state of its own shape:
+  d    the vehicle's own loads (constant as the arm moves);
+  F    a payload: a force at the end-effector, reaching the vehicle through the arm's pose (W);
+  eps  a mass error of the arm: a scale on the arm's known weight on the vehicle, u_true = u + eps g_arm(q_m),
+       so the static load the filter expects moves with the pose as it really does. (Before eps, the
+       disturbance random walk was widened while the arm moved; after each move the filter had to relearn
+       d from the sensors, and the estimate lagged for 0.5 s: JT+Kalman+model errors missed the 0.4 s
+       settling spec. With eps nothing is relearnt: the same frames identify eps once and for all.)
 
 F acts on the vehicle through the arm (W = [I; [r_e]x] - H_vm H_mm^-1 J^T while the arm moves under its
 torques, [I; [r_e]x] while its valves hold it) and on the joints as J^T F, which the joint observer measures
 as its torque discrepancy H_mm a_d. Held, the filter sees only the sum of the static loads; once the arm
-moves, the torque discrepancy tells the payload from vehicle-side errors (no double counting: the
-cross-covariance of d and F carries what was learnt while held).
+moves, the torque discrepancy and the changing pose tell the payload and the mass error from vehicle-side
+errors (no double counting: the cross-covariances carry what was learnt while held).
 
 Measurements, as they arrive:
   inclinometer: tilt of the specific force, pitch = theta - a_x/g, roll = phi + a_y/g at the sensor, with the
@@ -33,15 +43,17 @@ from enum import IntEnum
 import numpy as np
 import scipy.stats
 from filterpy.kalman import KalmanFilter
+from filterpy.kalman import predict as kf_predict
 from numpy.typing import NDArray
 
 from controller.vehicle_model import VehicleModel
 from hil.config.controller import EstimatorConfig
 
 Array = NDArray[np.float64]
-NX = 20
+NX = 21
 Y = slice(15, 17)  # inclinometer filter states
 FE = slice(17, 20)  # end-effector force states
+EPS = 20  # relative error of the arm's masses
 
 
 class Health(IntEnum):
@@ -93,7 +105,14 @@ class VehicleEstimator:
         self.g = g
         kf = KalmanFilter(dim_x=NX, dim_z=2, dim_u=6)
         p0 = np.concatenate(
-            (np.full(6, 0.01), np.full(6, 0.01), np.full(3, 500.0), np.full(2, 0.01), np.full(3, 500.0))
+            (
+                np.full(6, 0.01),
+                np.full(6, 0.01),
+                np.full(3, 500.0),
+                np.full(2, 0.01),
+                np.full(3, 500.0),
+                [max(cfg.mass_uncertainty, 1e-6)],
+            )
         )
         kf.P = np.diag(p0**2)
         kf.x = np.zeros(NX)  # 1-D state: filterpy keeps the shape it is given
@@ -139,53 +158,70 @@ class VehicleEstimator:
         self._Bc = np.zeros((NX, 6))
         self.W = np.zeros((6, 3))
         self.u = np.zeros(6)
-        self.est = Estimate()
+        self._eye6 = np.eye(6)
+        self._rhs = np.zeros((6, NX))
+        self._rhs[:, 6:12] = -np.asarray(model.C)
+        self._rhs[:, 12:15] = np.asarray(model.E)
+        self._AR = np.zeros((6, NX))
+        self._disc_key: tuple[bytes, ...] | None = None
+        self._pos_eye = np.hstack((np.eye(6), np.eye(6) * dt))  # position rows of I + A dt
+        self._T_tilt_y = self.incl_alpha * self._T_tilt  # and the filter's memory on its own states:
+        self._T_tilt_y[:, Y] += (1.0 - self.incl_alpha) * np.eye(2)
+        self._acc_sel_a = self.incl_alpha * self._acc_sel
+        self._est = Estimate()
+        self._published = False
         self._ok_since: float | None = None
 
     # -- model ---------------------------------------------------------------------------------------
-    def _discretise(self, M: Array, K: Array, W: Array) -> None:
-        """F = I + A dt + A^2 dt^2 / 2 and B likewise, for the arm's current pose."""
-        Minv = np.linalg.inv(M)
-        A, Bc, dt = self._A, self._Bc, self.dt
-        A[6:12, 0:6] = -Minv @ K
-        A[6:12, 6:12] = -Minv @ self.vm.C
-        A[6:12, 12:15] = Minv @ self.vm.E
-        A[6:12, FE] = Minv @ W
-        Bc[6:12, :] = Minv
-        idx = np.r_[0:15, 17:20]  # every state but the sensor filter, which is set exactly below
-        Ar = A[np.ix_(idx, idx)] * dt
-        F = np.eye(NX)
-        F[np.ix_(idx, idx)] += Ar + Ar @ Ar / 2
-        B = np.zeros((NX, 6))
-        B[idx] = (np.eye(len(idx)) * dt + A[np.ix_(idx, idx)] * (dt * dt / 2)) @ Bc[idx]
-        # y <- y + alpha (T x + D u - y): the sensor's filter of the reading (tilt + acceleration leak)
-        T = self._T_tilt + self._acc_sel @ A[6:12, :]
-        D = self._acc_sel @ Bc[6:12, :]
-        a = self.incl_alpha
-        F[Y, :] = a * T
-        F[Y, Y] += (1.0 - a) * np.eye(2)
-        B[Y, :] = a * D
-        self.F, self.B = F, B
+    def _discretise(self, M: Array, K: Array, W: Array, g_arm: Array) -> None:
+        """F = I + A dt + A^2 dt^2 / 2 and B likewise, for the arm's current pose.
 
-    def predict(self, M_eff: Array, K: Array, u: Array, W: Array, load_rate: Array) -> None:
-        """One cycle of the process model with this cycle's inertia, stiffness, arm reaction and the map
-        W of an end-effector force onto the vehicle coordinates.
-
-        `load_rate` is how fast the modelled static load on z, roll, pitch changes (the arm's weight
-        shifting): a relative mass error makes the unmodelled load change at `mass_uncertainty` times that
-        rate, so the disturbance's random walk is widened accordingly while the arm moves.
+        A is sparse: its position rows are [0 I 0], its velocity rows R = M^-1 [-K -C E 0 W g_arm], every
+        other row zero (random walks, a constant; the sensor filter's rows are exact, below). So A^2 has
+        velocity rows A_v R + [0 A_p 0] and position rows R, and F, B follow from a few 6 x 21 products,
+        written in place into the preallocated F, B (the dense 19 x 19 version cost 3x as much). When the
+        inputs repeat bit for bit (a still arm), F and B do too and are kept.
         """
+        key = (M.tobytes(), K.tobytes(), W.tobytes(), g_arm.tobytes())
+        if key == self._disc_key:  # a still arm: 17-bit encoders repeat, and so do F and B, exactly
+            return
+        self._disc_key = key
+        Minv = np.linalg.inv(M)
+        dt, h = self.dt, self.dt * self.dt / 2
+        rhs = self._rhs  # [-K -C E 0 W g_arm] over all 21 columns (the y columns stay zero)
+        np.negative(K, out=rhs[:, 0:6])
+        rhs[:, FE] = W
+        rhs[:, EPS] = g_arm  # the arm's weight on the vehicle, scaled by (1 + eps)
+        R = np.matmul(Minv, rhs, out=self._A[6:12, :])  # the acceleration rows of A
+        self._Bc[6:12, :] = Minv
+        A_v = R[:, 6:12]
+        F, B = self.F, self.B
+        np.multiply(R, h, out=F[0:6, :])  # position rows: I + A dt + A^2 dt^2/2 = [I, I dt, 0] + R h
+        F[0:6, 0:12] += self._pos_eye
+        vel = F[6:12, :]  # velocity rows: I + R dt + (A_v R + [0, A_p, 0]) h
+        np.multiply(R, dt, out=vel)
+        vel += np.multiply(A_v @ R, h, out=self._AR)
+        vel[:, 6:12] += R[:, 0:6] * h + self._eye6
+        np.multiply(Minv, h, out=B[0:6, :])
+        B[6:12, :] = Minv * dt + (A_v @ Minv) * h
+        # y <- y + alpha (T x + D u - y): the sensor's filter of the reading (tilt + acceleration leak)
+        np.matmul(self._acc_sel_a, R, out=F[Y, :])
+        F[Y, :] += self._T_tilt_y
+        np.matmul(self._acc_sel_a, Minv, out=B[Y, :])
+
+    def predict(self, M_eff: Array, K: Array, u: Array, W: Array, g_arm: Array) -> None:
+        """One cycle of the process model with this cycle's inertia, stiffness, arm reaction, the map
+        W of an end-effector force onto the vehicle coordinates and the arm's weight g_arm on the vehicle
+        (which the mass-error state eps scales: the static load moves with the arm's pose, as modelled).
+
+        filterpy's `predict` function, not the method: same equations, without the prior copies."""
         self.W = W
-        self._discretise(M_eff, K, W)
+        self._discretise(M_eff, K, W, g_arm)
         self.u = u
-        Q = self.Q
-        extra = (self.cfg.mass_uncertainty * np.asarray(load_rate)) ** 2 * self.dt
-        if np.any(extra > 0.0):
-            Q = Q.copy()
-            Q[12:15, 12:15] += np.diag(extra)
-        self.kf.predict(u=self.u, B=self.B, F=self.F, Q=Q)
-        self._usnd_hist.append(float((self.H_usnd @ self.kf.x)[0]))
-        self._publish()
+        kf = self.kf
+        kf.x, kf.P = kf_predict(kf.x, kf.P, self.F, self.Q, u, self.B)
+        self._usnd_hist.append(float(self.H_usnd[0] @ kf.x))
+        self._published = False
 
     def vehicle_acceleration(self) -> Array:
         """delta_ddot the process model gives for the current estimate and input."""
@@ -220,7 +256,7 @@ class VehicleEstimator:
         self.kf.update(z, R=R, H=H)
         track.accepted += 1
         track.nis_sum += nis
-        self._publish()
+        self._published = False
         return True
 
     def update_inclinometer(self, pitch: float, roll: float, now: float) -> bool:
@@ -245,14 +281,19 @@ class VehicleEstimator:
         return self._update(self.usnd, y, self.H_usnd, self.R_usnd, z, now, (2, 3, 4))
 
     # -- outputs -------------------------------------------------------------------------------------
-    def _publish(self) -> None:
-        x = self.kf.x
-        e = self.est
-        e.delta = x[0:6].copy()
-        e.delta_dot = x[6:12].copy()
-        e.disturbance = x[12:15].copy()
-        e.ee_force = x[FE].copy()
-        e.sigma = np.sqrt(np.maximum(np.diag(self.kf.P), 0.0))
+    @property
+    def est(self) -> Estimate:
+        """The current estimate and its sigmas (copied out of the filter when first asked for after a
+        predict or an update: not every cycle needs them)."""
+        if not self._published:
+            x, e = self.kf.x, self._est
+            e.delta = x[0:6].copy()
+            e.delta_dot = x[6:12].copy()
+            e.disturbance = x[12:15].copy()
+            e.ee_force = x[FE].copy()
+            e.sigma = np.sqrt(np.maximum(np.diag(self.kf.P), 0.0))
+            self._published = True
+        return self._est
 
     def converged(self, now: float) -> bool:
         """Whether the filter has fused both sensors without a gap for `enable_after` seconds.

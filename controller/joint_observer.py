@@ -54,17 +54,20 @@ class JointObserver:
         """Actuator torque minus viscous friction: what accelerates the joints besides C + G."""
         return np.asarray(self.tau_hat - self.V * self.qd)
 
-    def update(self, q_meas: Array | None, H_mm: Array, b_m: Array, held: bool) -> None:
+    def update(
+        self, q_meas: Array | None, H_mm: Array, b_m: Array, held: bool, H_mm_inv: Array | None = None
+    ) -> None:
         """One cycle: predict with the arm's dynamics, correct with the encoder frame if one arrived.
 
         `b_m` is everything but the actuators acting on the joints: C + G and the coupling H_mv a_v to the
-        vehicle's acceleration.
+        vehicle's acceleration. `H_mm_inv`, when the caller has it, saves solving with H_mm again.
         """
         dt = self.dt
         if held:
             self.qdd = np.zeros(3)
         else:
-            self.qdd = np.linalg.solve(H_mm, self.net_torque() - b_m) + self.a_d
+            f = self.net_torque() - b_m
+            self.qdd = (np.linalg.solve(H_mm, f) if H_mm_inv is None else H_mm_inv @ f) + self.a_d
         q_pred = self.q + self.qd * dt + 0.5 * self.qdd * dt * dt
         qd_pred = self.qd + self.qdd * dt
         if q_meas is None:

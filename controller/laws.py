@@ -30,11 +30,16 @@ class VehicleView:
 
 
 def ee_from_view(mm: MobileManipulator, view: VehicleView, q_m: Array, qd_m: Array) -> tuple[Array, Array]:
-    """x_e = r_v + R_v r_e^V(q_m) and x_e_dot = J_v x_v_dot + J_m qd_m (eq. 1-3, linear rows)."""
-    x_e = mm.ee_world(view.r_v, view.rpy, q_m)
-    twist = np.concatenate((view.v, view.w))
-    xd_e = mm.J_v(view.rpy, q_m)[0:3] @ twist + mm.J_m(view.rpy, q_m)[0:3] @ qd_m
-    return x_e, xd_e
+    """x_e = r_v + R_v r_e^V(q_m) and x_e_dot = J_v x_v_dot + J_m qd_m (eq. 1-3, linear rows).
+
+    Written out: the linear rows of J_v x_v_dot are v - [R_v r_e^V]x w = v + w x (R_v r_e^V), those of
+    J_m qd_m are R_v J_fb qd_m; one R_v, one r_e^V and one J_fb instead of the full 6 x 6 and 6 x 3 products.
+    """
+    R = R_v(view.rpy)
+    r = R @ mm.r_e_V(q_m)
+    w = view.w
+    w_x_r = np.array([w[1] * r[2] - w[2] * r[1], w[2] * r[0] - w[0] * r[2], w[0] * r[1] - w[1] * r[0]])
+    return view.r_v + r, view.v + w_x_r + R @ (mm.J_fb(q_m)[0:3] @ qd_m)
 
 
 def F_e_des(jt: JTConfig, x_des: Array, xd_des: Array, x_e: Array, xd_e: Array) -> Array:
@@ -44,7 +49,7 @@ def F_e_des(jt: JTConfig, x_des: Array, xd_des: Array, x_e: Array, xd_e: Array) 
 
 def jt_torque(mm: MobileManipulator, jt: JTConfig, rpy: Array, q_m: Array, F: Array) -> Array:
     """m = J_fb^T diag(R_v^T, R_v^T) F_e_des + G(v, q_m), eq. 8 (translational F_e)."""
-    m = mm.J_fb(q_m)[0:3].T @ (R_v(rpy).T @ F)
+    m = mm.J_fb(q_m)[0:3].T @ (R_v(rpy).T @ F)  # J_fb^T diag(R_v^T, R_v^T) [F; 0]
     if jt.gravity_compensation:
         m = m + mm.G_m(rpy, q_m)
     return np.asarray(m)

@@ -42,5 +42,6 @@ class CycleLog:
     def save(self, path: str | Path, **meta: Any) -> Path:
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(p, **self.columns())
+        savez: Any = np.savez_compressed  # numpy's stub types **kwds as its own keyword arguments
+        savez(p, **self.columns())
         return p

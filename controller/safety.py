@@ -103,9 +103,9 @@ class CommandLimiter:
 
     def apply(self, cmd: Array, now: float) -> tuple[Array, bool]:
         """The limited command and whether clamping has lasted longer than allowed."""
-        lim = np.clip(cmd, -self.cmd_max, self.cmd_max)
-        lim = np.clip(lim, self.prev - self.step_max, self.prev + self.step_max)
-        self.clamped = bool(np.any(np.abs(lim - cmd) > 1e-9))
+        lim = np.minimum(np.maximum(cmd, -self.cmd_max), self.cmd_max)
+        lim = np.minimum(np.maximum(lim, self.prev - self.step_max), self.prev + self.step_max)
+        self.clamped = bool((np.abs(lim - cmd) > 1e-9).any())
         if self.clamped:
             self.clamped_since = now if self.clamped_since is None else self.clamped_since
         else:
@@ -178,6 +178,10 @@ class SafetyMachine:
         elif self.state == State.FAULT and req.reset_edge and not faults_now:
             self.latched = Fault(0)
             self.state = State.READY
+        if req.enable_edge and self.state in (State.FAULT, State.ESTOP):
+            why = f"latched faults {self.latched!r}: FAULT_RESET first" if self.state == State.FAULT else (
+                "e-stop active" if req.estop else "e-stop released: ENABLE low first")  # fmt: skip
+            self.refused = f"enable refused in {self.state.name} ({why})"
         if self.state == State.READY:
             always = faults_now & Fault.AUTH_FAIL
             if always:

@@ -34,6 +34,8 @@ class VehicleModel:
         self.q_ref = np.array(q_ref, dtype=float)
         _, K_ref, self.C, self.G_ref = vehicle_linearisation(mm, Suspension(susp), self.q_ref)
         self._g = np.array(mm.model.gravity.linear)
+        self._K_g_lin = -mm.total_mass * skew(self._g)  # the force rows of the gravity stiffness: pose-free
+        self._K_key = b""
         self._q = mm.q_full(np.zeros(3), np.zeros(3), self.q_ref)
         self.K_rest = K_ref - self.gravity_stiffness(self.q_ref)  # elastic + preload geometry: pose-free
         self.K = K_ref
@@ -41,6 +43,15 @@ class VehicleModel:
         for i, row in enumerate(DISTURBED):
             self.E[row, i] = 1.0
         self._v = np.zeros(mm.nv)
+        body = pin.Model(mm.model)  # the vehicle body alone: its weight does not move with the arm
+        for i in range(2, body.njoints):
+            body.inertias[i] = pin.Inertia.Zero()
+        self.G_body = np.array(pin.computeGeneralizedGravity(body, body.createData(), self._q))[0:6]
+        self._lower = np.tril_indices(9, -1)
+        self.H_mm_inv = np.eye(3)  # of the last `arm_dynamics`: shared by the joint observer and `reaction`
+        self._W = np.zeros((6, 3))
+        self._W[0:3, 0:3] = np.eye(3)
+        self._rhs = np.zeros((3, 10))
 
     def gravity_stiffness(self, q_m: Array) -> Array:
         """-d(gravity wrench)/d(delta) for the whole system with the arm at q_m.
@@ -52,25 +63,29 @@ class VehicleModel:
         """
         self._q[7:10] = q_m
         c = np.array(pin.centerOfMass(self.model, self.data, self._q))
-        m = self.mm.total_mass
         K = np.zeros((6, 6))
-        K[0:3, 3:6] = -m * skew(self._g)
-        K[3:6, 3:6] = -m * skew(c) @ skew(self._g)
+        K[0:3, 3:6] = self._K_g_lin
+        K[3:6, 3:6] = skew(c) @ self._K_g_lin
         return K
 
     def stiffness(self, q_m: Array) -> Array:
         """K of the vehicle coordinates with the arm at q_m (the suspension's plus the pose's gravity)."""
-        self.K = self.K_rest + self.gravity_stiffness(q_m)
+        key = q_m.tobytes()
+        if key != self._K_key:
+            self.K = self.K_rest + self.gravity_stiffness(q_m)
+            self._K_key = key
         return self.K
 
     def arm_dynamics(self, q_m: Array, qd_m: Array) -> tuple[Array, Array]:
         """H (9x9) and the nonlinear effects C + G (9) with the vehicle at the reference and at rest:
-        one crba and one nonLinearEffects per cycle serve the joint observer and the estimator."""
+        one crba and one nonLinearEffects per cycle serve the joint observer and the estimator; so does
+        H_mm^-1 (`H_mm_inv`), inverted once here instead of solved for twice."""
         self._q[7:10] = q_m
         self._v[6:9] = qd_m
-        Hf = np.array(pin.crba(self.model, self.data, self._q))
-        H = np.triu(Hf) + np.triu(Hf, 1).T
+        H = np.array(pin.crba(self.model, self.data, self._q))
+        H[self._lower] = H.T[self._lower]  # crba fills the upper triangle
         nle = np.array(pin.nonLinearEffects(self.model, self.data, self._q, self._v))
+        self.H_mm_inv = np.linalg.inv(H[6:9, 6:9])
         return H, nle
 
     def reaction(self, H: Array, nle: Array, q_m: Array, tau_net: Array | None) -> tuple[Array, Array, Array]:
@@ -82,19 +97,32 @@ class VehicleModel:
           M_eff = H_vv - H_vm H_mm^-1 H_mv,  u = G_ref - (C+G)_v - H_vm H_mm^-1 (tau_net - (C+G)_m),
           W = [I; [r_e]x] - H_vm H_mm^-1 J^T;   held: M_eff = H_vv, u = G_ref - (C+G)_v, W = [I; [r_e]x].
         """
-        H_vv, H_vm, H_mm = H[0:6, 0:6], H[0:6, 6:9], H[6:9, 6:9]
+        H_vv, H_vm = H[0:6, 0:6], H[0:6, 6:9]
         r = self.mm.r_e_V(q_m)
-        W_rigid = np.vstack((np.eye(3), skew(r)))
+        W_rigid = self._W.copy()
+        W_rigid[3:6] = skew(r)
         if tau_net is None:
             return H_vv, self.G_ref - nle[0:6], W_rigid
-        J_T = self.mm.J_fb(q_m)[0:3].T
-        X = np.linalg.solve(H_mm, np.column_stack((H_vm.T, tau_net - nle[6:9], J_T)))
+        rhs = self._rhs  # [H_mv, tau_net - (C+G)_m, J^T], solved with the H_mm^-1 of `arm_dynamics`
+        rhs[:, 0:6] = H_vm.T
+        rhs[:, 6] = tau_net - nle[6:9]
+        rhs[:, 7:10] = self.mm.J_fb(q_m)[0:3].T
+        X = self.H_mm_inv @ rhs
         return H_vv - H_vm @ X[:, 0:6], self.G_ref - nle[0:6] - H_vm @ X[:, 6], W_rigid - H_vm @ X[:, 7:10]
 
     def u_static(self, q_m: Array) -> Array:
         """The arm's gravity load on the vehicle at rest relative to the reference load (pose only)."""
         self._q[7:10] = q_m
-        return self.G_ref - np.array(pin.computeGeneralizedGravity(self.model, self.data, self._q))[0:6]
+        return np.asarray(
+            self.G_ref - np.array(pin.computeGeneralizedGravity(self.model, self.data, self._q))[0:6]
+        )
+
+    def arm_weight(self, q_m: Array) -> Array:
+        """The arm's (and modelled payload's) weight as a generalized force on the vehicle coordinates at
+        q_m: what a relative error eps of the arm's masses scales (u_true = u + eps arm_weight)."""
+        self._q[7:10] = q_m
+        G = np.array(pin.computeGeneralizedGravity(self.model, self.data, self._q))[0:6]
+        return np.asarray(self.G_body - G)
 
     def static_deflection(self, q_m: Array) -> Array:
         """delta at rest with the arm held at q_m: K(q_m) delta = u_static(q_m) (the quasi-static pose)."""

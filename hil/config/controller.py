@@ -45,7 +45,7 @@ class EstimatorConfig(ConfigModel):
     sigma_accel: tuple[Pos, Pos, Pos, Pos, Pos, Pos] = (0.01, 0.01, 0.01, 0.01, 0.01, 0.01)  # m/s2, rad/s2
     sigma_disturbance: Pos = 2.0  # N (or N m) per sqrt(s): random walk of the unmodelled static loads
     mass_uncertainty: Annotated[float, Field(ge=0.0, le=2.0)] = (
-        0.3  # relative; widens that walk as the arm moves
+        0.3  # relative, 1 sigma: prior of the arm's mass-error state (controller.estimator eps)
     )
     sigma_ee_force: Pos = 1.0  # N per sqrt(s): random walk of the unmodelled end-effector force (a payload)
     sigma_joint_torque: Pos = 100.0  # N m: the observer torque discrepancy (incl. inertia errors)
