@@ -203,19 +203,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.check:
         print(f"{args.config or '(defaults)'}: valid; bus {cfg.daemon.bus}; security {cfg.security.mode}")
         return 0
-    realtime.apply(cfg.daemon.realtime)
-    try:
-        bus = open_bus(cfg.daemon.bus, receive=codec.consumed)
-    except BusSpecError as exc:
-        print(f"hil-controller: {exc}", file=sys.stderr)
-        return 2
     telemetry: TelemetrySink | None = None
     goals: GoalInbox | None = None
+    # Telemetry first: threads inherit SCHED_FIFO and the CPU affinity of the thread that creates them, and
+    # only the loop should have them (not the publisher thread, not Zenoh's runtime).
     if cfg.telemetry.enabled:
         from hil.telemetry.publisher import start_publisher
 
         goals = GoalInbox()
         telemetry = start_publisher(cfg, cfg.telemetry, goals=goals)
+    realtime.apply(cfg.daemon.realtime)
+    try:
+        bus = open_bus(cfg.daemon.bus, receive=codec.consumed)
+    except BusSpecError as exc:
+        print(f"hil-controller: {exc}", file=sys.stderr)
+        if telemetry is not None:
+            telemetry.close()
+        return 2
     d = Daemon(cfg, bus, codec, telemetry, goals)
     signal.signal(signal.SIGTERM, d.stop)
     signal.signal(signal.SIGINT, d.stop)

@@ -18,6 +18,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import can
 import numpy as np
@@ -58,6 +59,7 @@ class Runner:
         self.codec = codec
         self.running = True
         self.sent = 0
+        self.truth_pub: Any = None  # hil.telemetry.truth.TruthPublisher when [truth] zenoh = true (bench)
 
     def stop(self, *_: object) -> None:
         self.running = False
@@ -118,6 +120,8 @@ class Runner:
                     timeout = self.cfg.clock.lockstep_timeout
                     break
             self.core.advance()
+            if self.truth_pub is not None:
+                self.truth_pub.offer(self.core.truth, self.core.t)
         return 0
 
     def run_realtime(self) -> int:
@@ -137,6 +141,8 @@ class Runner:
                 if msg is not None:
                     self._handle(msg)
             self.core.advance()
+            if self.truth_pub is not None:
+                self.truth_pub.offer(self.core.truth, self.core.t)
             t_next = deadline
             if time.monotonic() - t_next > dt:  # a whole period late: count it and re-anchor the clock
                 self.core.overruns += 1
@@ -164,6 +170,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"hil-plant: {exc}", file=sys.stderr)
         return 2
     runner = Runner(cfg, bus, codec)
+    if cfg.truth.zenoh:
+        from hil.telemetry.truth import TruthPublisher
+
+        runner.truth_pub = TruthPublisher(cfg.telemetry)
     signal.signal(signal.SIGTERM, runner.stop)
     signal.signal(signal.SIGINT, runner.stop)
     log.info(
@@ -173,6 +183,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         rc = runner.run_lockstep() if cfg.clock.mode == "lockstep" else runner.run_realtime()
     finally:
         bus.shutdown()
+        if runner.truth_pub is not None:
+            runner.truth_pub.close()
         if cfg.truth.path is not None:
             meta = runner.core.meta() | {
                 "codec_rejected": codec.rejected_by_reason(),

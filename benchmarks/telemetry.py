@@ -1,0 +1,324 @@
+"""What telemetry costs the control loop, with no subscriber, a live one, and one blocking 5 s inside
+every callback; and the hand-off's own cost (`Telemetry.offer`) alone.
+
+    python benchmarks/telemetry.py [--out results/bench/telemetry.json] [--repeats 2] [--quick]
+
+Two measurements, because a shared machine's load drifts more than telemetry costs:
+* interleaved (the budget's figures): one lockstep closed loop in this process (the cores and codecs of
+  hil.bench.inprocess), the variant switched every `--block` cycles, so all three see the same load. The
+  cycle time is what the daemon times (core step, command encoding, the offer); between cycles the loop
+  waits as the daemon waits on its bus, which is when the publisher thread runs;
+* bench: two-process bench runs (`hil bench run` machinery), alternating the variants; `compute_us` of
+  the daemon's own record. End to end, but at the mercy of the machine's load.
+Budgets (issue 6): a stalled subscriber raises the loop's p99 by <= 10 %, full-rate publishing costs
+<= 10 % of it (both against telemetry off). Wall-clock figures: on a quiet, ideally isolated core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from statistics import median
+from typing import Any
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+VARIANTS = ("off", "live", "stalled")
+BLOCK_S = 5.0
+WARMUP_S = 1.0  # s of plant time left out of the interleaved statistics
+BUS_WAIT_S = 5e-4  # s between cycles: the daemon waits about this long in bus.recv for the plant (lockstep)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def bus_for(base: str, i: int) -> str:
+    """A udp_multicast bus of this run alone (port offset), so a lingering process cannot cross runs."""
+    head, port = base.rsplit(":", 1)
+    return f"{head}:{int(port) + i}"
+
+
+def subscriber(endpoint: str, vehicle: str, block: float) -> int:
+    """Child: listen on `endpoint`, subscribe to every telemetry key; each callback blocks `block` s."""
+    from hil.config.common import ZenohConfig
+    from hil.telemetry.keys import Keys
+    from hil.telemetry.session import open_session, release
+
+    keys = Keys("mobman", vehicle)
+    session = open_session(ZenohConfig(listen=(endpoint,)), "tool")
+    n = [0]
+
+    def cb(_: Any) -> None:
+        n[0] += 1
+        if block > 0:
+            time.sleep(block)  # the point of the benchmark: a subscriber stuck in its callback
+
+    subs = [session.declare_subscriber(k, cb) for k in (*keys.json_topics, keys.raw)]
+    print("ready", flush=True)
+    sys.stdin.read()  # until the parent closes our stdin
+    print(json.dumps({"received": n[0]}), flush=True)
+    release(*subs, session)
+    return 0
+
+
+def bench_run(variant: str, duration: float, bus: str, work: Path) -> dict[str, Any]:
+    from hil.bench.cli import load_scenario
+    from hil.bench.run import run_scenario
+    from hil.config.scenario import ScenarioConfig
+
+    vehicle = f"bench-{variant}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    d = load_scenario("ci-vcan-short.toml").model_dump(mode="json")
+    d |= {"telemetry": variant != "off", "duration": duration}
+    d["expect"]["settling_s"] = False
+    d["controller"]["telemetry"] |= {"vehicle": vehicle, "zenoh": {"connect": [endpoint]}}
+    scn = ScenarioConfig.model_validate(d)
+    child = None
+    if variant != "off":
+        child = subprocess.Popen([sys.executable, __file__, "--subscriber", endpoint, vehicle,
+                                  str(BLOCK_S if variant == "stalled" else 0.0)],
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)  # fmt: skip
+        assert child.stdout is not None and child.stdout.readline().strip() == "ready"
+    out = work / f"{variant}-{time.monotonic_ns()}"
+    try:
+        res = run_scenario(scn, out, bus=bus, progress=False, plots=False)
+    except ValueError as exc:  # a run the bench cannot judge (e.g. the plant stopped early): report, skip
+        if child is not None:
+            child.kill()
+            child.wait(30)
+        tails = {
+            n: (out / f"{n}.log").read_text()[-800:]
+            for n in ("plant", "controller")
+            if (out / f"{n}.log").exists()
+        }
+        return {"variant": variant, "failed": str(exc), "logs": tails}
+    received = None
+    if child is not None:
+        assert child.stdin is not None and child.stdout is not None
+        child.stdin.close()
+        if variant == "live":
+            received = json.loads(child.stdout.readline())["received"]
+        else:  # stuck in a callback for BLOCK_S: no need to wait for it
+            child.kill()
+        child.wait(30)
+    with np.load(out / "controller.npz") as z:
+        cu = z["compute_us"]
+    counters = {}
+    m = re.search(r"telemetry closed: (\{.*\})", (out / "controller.log").read_text())
+    if m:
+        counters = json.loads(m.group(1).replace("'", '"'))
+    return {"variant": variant, "cycles": len(cu), "p50_us": float(np.percentile(cu, 50)),
+            "p99_us": float(np.percentile(cu, 99)), "max_us": float(cu.max()), "passed": res.passed,
+            "telemetry": counters, "subscriber_received": received}  # fmt: skip
+
+
+def start_subscriber(endpoint: str, vehicle: str, block: float) -> subprocess.Popen[str]:
+    child = subprocess.Popen([sys.executable, __file__, "--subscriber", endpoint, vehicle, str(block)],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)  # fmt: skip
+    assert child.stdout is not None and child.stdout.readline().strip() == "ready"
+    return child
+
+
+def interleaved(duration: float, block: int) -> dict[str, Any]:
+    """One lockstep closed loop in this process (hil.bench.inprocess's cores and codecs, no bus), the
+    telemetry variant switched every `block` cycles: off, full rate to a live subscriber, full rate to a
+    subscriber stuck in its callback. The same run for all three, so machine load drifts alike. Between
+    cycles the loop waits BUS_WAIT_S as the daemon waits on its bus (the publisher thread's turn at the
+    GIL), and after each block until that block's samples are published, so no block pays for another."""
+    from controller.core import ControllerCore
+    from hil.bench.cli import load_scenario
+    from hil.bench.run import effective_configs
+    from hil.codec import Codec, Frame, Rejection
+    from hil.config.common import TelemetryConfig, ZenohConfig
+    from hil.config.scenario import ScenarioConfig
+    from hil.telemetry.keys import Keys
+    from hil.telemetry.publisher import Telemetry
+    from hil.telemetry.session import open_session
+    from plant_emulator.core import PlantCore
+    from plant_emulator.process import CONSUMES, PLANT_NODES
+
+    d = load_scenario("ci-vcan-short.toml").model_dump(mode="json") | {
+        "security": False,
+        "duration": duration,
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        plant_cfg, ctrl_cfg = effective_configs(ScenarioConfig.model_validate(d), Path(tmp), "virtual:x")
+    sinks: dict[str, Telemetry | None] = {"off": None}
+    children = []
+    for variant, wait in (("live", 0.0), ("stalled", BLOCK_S)):
+        ep, vehicle = f"tcp/127.0.0.1:{free_port()}", f"inproc-{variant}"
+        children.append(start_subscriber(ep, vehicle, wait))
+        tcfg = TelemetryConfig(vehicle=vehicle, zenoh=ZenohConfig(connect=(ep,)))
+        sinks[variant] = Telemetry(open_session(tcfg.zenoh), Keys("mobman", vehicle), tcfg, "{}", None)
+    plant, ctrl = PlantCore(plant_cfg), ControllerCore(ctrl_cfg)
+    pcod, ccod = Codec(PLANT_NODES, consume=CONSUMES, require_auth=False), Codec("CTRL", require_auth=False)
+    steps = round(duration / plant_cfg.dt)
+    warmup = round(WARMUP_S / plant_cfg.dt)  # start, enable at 0.2 s, the move of 0.3-0.9 s: not steady
+    times: dict[str, list[float]] = {v: [] for v in VARIANTS}
+    for k in range(steps):
+        variant = VARIANTS[((k - warmup) // block) % len(VARIANTS)] if k >= warmup else "warmup"
+        frames: list[Frame] = []
+        rejections: list[Rejection] = []
+        for o in plant.sample(lockstep=True):
+            item = ccod.decode(pcod.encode(o.name, o.values))
+            (frames if isinstance(item, Frame) else rejections).append(item)  # type: ignore[arg-type]
+        sink = sinks.get(variant)
+        t0 = time.perf_counter()
+        cyc = ctrl.step(frames, k * plant_cfg.dt, rejections)
+        msg = ccod.encode("VALVE_CMD", cyc.valve)
+        if sink is not None:
+            sink.offer(cyc.record)
+        if k >= warmup:
+            times[variant].append(time.perf_counter() - t0)
+        time.sleep(BUS_WAIT_S)  # the daemon waits on the bus here (GIL released): the publisher's turn
+        if k >= warmup and (k - warmup + 1) % block == 0 and sink is not None:
+            while sink.backlog:  # untimed: the next block must not pay for this one's publishing
+                time.sleep(1e-3)
+        plant.receive(pcod.decode(msg))
+        if cyc.status is not None:
+            plant.receive(pcod.decode(ccod.encode("CTRL_STATUS", cyc.status)))
+        plant.advance()
+    counters = {}
+    for v, sink in sinks.items():
+        if sink is not None:
+            sink.close()
+            counters[v] = sink.counters()
+    for c in children:
+        c.kill()
+        c.wait(30)
+    out: dict[str, Any] = {"duration_s": duration, "warmup_s": WARMUP_S, "block_cycles": block,
+                           "telemetry": counters}  # fmt: skip
+    for v, ts in times.items():
+        a = np.array(ts) * 1e6
+        out[v] = {
+            "cycles": len(a),
+            "p50_us": float(np.percentile(a, 50)),
+            "p99_us": float(np.percentile(a, 99)),
+        }
+    return out
+
+
+def offer_cost(n: int) -> dict[str, float]:
+    """Telemetry.offer alone, with a real session and a live subscriber in this process."""
+    from controller.core import CycleRecord
+    from hil.config.common import TelemetryConfig, ZenohConfig
+    from hil.telemetry.keys import Keys
+    from hil.telemetry.publisher import Telemetry
+    from hil.telemetry.session import open_session, release
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    keys = Keys("mobman", "bench-offer")
+    sub_s = open_session(ZenohConfig(listen=(ep,)), "tool")
+    got = [0]
+    sub = sub_s.declare_subscriber(keys.raw, lambda _: got.__setitem__(0, got[0] + 1))
+    tcfg = TelemetryConfig(vehicle="bench-offer", queue=100000, zenoh=ZenohConfig(connect=(ep,)))
+    tel = Telemetry(open_session(tcfg.zenoh), keys, tcfg, "{}", None)
+    rec = CycleRecord()
+    ts = np.empty(n)
+    for i in range(n):
+        rec.t = i * 1e-3
+        t0 = time.perf_counter()
+        tel.offer(rec)
+        ts[i] = time.perf_counter() - t0
+    tel.close()
+    release(sub, sub_s)
+    return {"n": n, "p50_us": float(np.percentile(ts, 50) * 1e6), "p99_us": float(np.percentile(ts, 99) * 1e6),
+            "max_us": float(ts.max() * 1e6), "received": got[0]}  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="results/bench/telemetry.json")
+    ap.add_argument("--repeats", type=int, default=2, help="bench runs per variant (two processes on a bus)")
+    ap.add_argument("--inproc-s", type=float, default=12.0, help="s of plant time of the interleaved run")
+    ap.add_argument("--block", type=int, default=200, help="cycles per variant block in the interleaved run")
+    ap.add_argument("--duration", type=float, default=3.0, help="s of plant time per run")
+    ap.add_argument(
+        "--bus", default="udp_multicast:239.74.171.7:44600", help="base; the port goes up per run"
+    )
+    ap.add_argument("--quick", action="store_true", help="one 1.6 s run per variant (a smoke test)")
+    ap.add_argument(
+        "--subscriber", nargs=3, metavar=("ENDPOINT", "VEHICLE", "BLOCK_S"), help=argparse.SUPPRESS
+    )
+    a = ap.parse_args(argv)
+    if a.subscriber:
+        return subscriber(a.subscriber[0], a.subscriber[1], float(a.subscriber[2]))
+    repeats, duration = (1, 1.6) if a.quick else (a.repeats, a.duration)
+    inproc = interleaved(4.0 if a.quick else a.inproc_s, a.block)
+    print(
+        "  interleaved: " + ", ".join(f"{v} p99 {inproc[v]['p99_us']:.0f} us" for v in VARIANTS),
+        file=sys.stderr,
+    )
+    runs: list[dict[str, Any]] = []
+    failed: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory(prefix="telemetry-bench-") as tmp:
+        for r in range(repeats):
+            for v in VARIANTS:
+                run = bench_run(v, duration, bus_for(a.bus, len(runs) + len(failed)), Path(tmp))
+                if "failed" in run:
+                    print(
+                        f"  run {r + 1}/{repeats} {v:<8} FAILED: {run['failed']}\n{run['logs']}",
+                        file=sys.stderr,
+                    )
+                    failed.append(run)
+                    continue
+                runs.append(run)
+                print(
+                    f"  run {r + 1}/{repeats} {v:<8} p99 {run['p99_us']:8.0f} us", file=sys.stderr, flush=True
+                )
+    bench = {v: [x for x in runs if x["variant"] == v] for v in VARIANTS}
+    b99 = {v: median(x["p99_us"] for x in rs) if rs else float("nan") for v, rs in bench.items()}
+    b50 = {v: median(x["p50_us"] for x in rs) if rs else float("nan") for v, rs in bench.items()}
+    offer = offer_cost(2000 if a.quick else 20000)
+    i99 = {v: inproc[v]["p99_us"] for v in VARIANTS}
+    i50 = {v: inproc[v]["p50_us"] for v in VARIANTS}
+    stalled_rise = i99["stalled"] / i99["off"] - 1.0
+    publish_cost = i99["live"] / i99["off"] - 1.0
+    doc = {
+        "interleaved": inproc, "stalled_vs_off_p99": stalled_rise, "live_vs_off_p99": publish_cost,
+        "offer": offer, "offer_p99_over_loop_p99": offer["p99_us"] / i99["off"],
+        "bench": {"duration_s": duration, "repeats": repeats, "p99_us": b99, "p50_us": b50, "runs": runs,
+                  "failed_runs": failed},
+        "block_s": BLOCK_S, "budget": {"stalled_vs_off_p99": 0.10, "live_vs_off_p99": 0.10},
+    }  # fmt: skip
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=2))
+
+    def ok(x: float) -> str:
+        return "ok" if x <= 0.10 else "OVER"
+
+    def pct(x: float, ref: float) -> str:
+        return f"{100 * (x / ref - 1):+.1f} %"
+
+    print("| telemetry | loop p50 (us) | loop p99 (us) | p99 vs off | budget | bench p50 / p99 (us) |")
+    print("|---|---:|---:|---:|---|---:|")
+    rows = (("off", "off", ""), ("live", "full rate, live subscriber", ok(publish_cost)),
+            ("stalled", f"full rate, subscriber blocking {BLOCK_S:g} s per callback", ok(stalled_rise)))  # fmt: skip
+    for v, label, verdict in rows:
+        print(f"| {label} | {i50[v]:.0f} | {i99[v]:.0f} | {pct(i99[v], i99['off']) if v != 'off' else 'reference'} | "
+              f"{'<= 10 %: ' + verdict if verdict else ''} | {b50[v]:.0f} / {b99[v]:.0f} |")  # fmt: skip
+    print(f"| `Telemetry.offer` alone | {offer['p50_us']:.1f} | {offer['p99_us']:.1f} | "
+          f"{100 * doc['offer_p99_over_loop_p99']:.2f} % of loop p99 | | |")  # fmt: skip
+    print(
+        f"\nLoop p50/p99: one in-process lockstep run of {inproc['duration_s']:g} s plant time (JT holding after "
+        f"the first {WARMUP_S:g} s), the variant switched every {a.block} cycles (the same run for all three). Bench: median over {repeats} "
+        f"two-process runs of {duration:g} s each (machine load shows there). JSON: {out}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

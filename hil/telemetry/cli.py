@@ -1,0 +1,189 @@
+"""`hil telemetry ...`: echo, record (MCAP), plot, goal, status, config — the operator's tools on Zenoh.
+
+Every command joins the network the same way: by default it connects to the local daemon's loopback
+endpoint (hil.telemetry.session.DAEMON_ENDPOINT); `--connect`/`--listen` pick others (a zenohd router for
+a fleet), `--zenoh-config` a full zenoh JSON5 file (the operator's credentials for the ACL example).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+from typing import Any
+
+import zenoh
+
+from hil.config.common import ZenohConfig
+from hil.telemetry.keys import Keys
+from hil.telemetry.session import open_session, release
+
+
+def _session(args: argparse.Namespace) -> tuple[zenoh.Session, Keys]:
+    fields: dict[str, Any] = {"connect": tuple(args.connect or ()), "listen": tuple(args.listen or ())}
+    if args.zenoh_config:
+        fields["config_file"] = args.zenoh_config
+    if args.mode:
+        fields["mode"] = args.mode
+    return open_session(ZenohConfig(**fields), "tool"), Keys(args.prefix, args.vehicle)
+
+
+def _stop_event() -> threading.Event:
+    """Set by SIGINT or SIGTERM: the tools end cleanly (the MCAP file gets its summary)."""
+    ev = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: ev.set())
+    return ev
+
+
+def _line(key: str, doc: dict[str, Any]) -> str:
+    tail = key.rsplit("/", 1)[-1]
+    if tail == "state":
+        return (f"t={doc['t']:9.3f} {doc['state']:<7} {doc['law']}/{doc['sensing']} move {doc['move_id']}"
+                f"{' (moving)' if doc['move_active'] else ''}  ee err {1e3 * doc['ee_error']:7.2f} mm  "
+                f"q=[{', '.join(f'{v:+.4f}' for v in doc['q'])}] rad  cmd=[{', '.join(f'{v:+6.1f}' for v in doc['cmd'])}] %")  # fmt: skip
+    if tail == "estimate":
+        d = doc["delta"]
+        return (f"t={doc['t']:9.3f} estimate {doc['health']:<12} heave {1e3 * d[2]:+7.2f} mm  "
+                f"pitch {1e3 * d[4]:+7.2f} mrad  roll {1e3 * d[3]:+7.2f} mrad")  # fmt: skip
+    if tail == "health":
+        faults = ",".join(doc["fault_names"]) or "none"
+        return (f"t={doc['t']:9.3f} health   {doc['state']:<7} faults {faults}  rejected {doc['rejected']}  "
+                f"dropped {doc['telemetry']['dropped']}{'  FINAL' if doc['final'] else ''}"
+                f"{'  refused: ' + doc['refused'] if doc['refused'] else ''}")  # fmt: skip
+    return f"{key}: {json.dumps(doc)}"
+
+
+def cmd_echo(args: argparse.Namespace) -> int:
+    from hil.telemetry.schema import unpack_raw
+
+    session, keys = _session(args)
+    stop, n, lock = _stop_event(), [0], threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        doc = unpack_raw(data) if key.endswith("/controller/raw") else json.loads(data)
+        with lock:
+            print(json.dumps({"key": key, **doc}) if args.json else _line(key, doc), flush=True)
+            n[0] += 1
+            if args.count and n[0] >= args.count:
+                stop.set()
+
+    subs = [session.declare_subscriber(k, on_sample) for k in keys.json_topics]
+    if args.raw:
+        subs.append(session.declare_subscriber(keys.raw, on_sample))
+    print(f"# {keys.prefix}/{keys.vehicle}: {', '.join(k.rsplit('/', 1)[-1] for k in keys.json_topics)}"
+          f"{' + raw' if args.raw else ''} (Ctrl-C ends)", file=sys.stderr, flush=True)  # fmt: skip
+    stop.wait()
+    release(*subs, session)
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from hil.telemetry.record import McapRecorder
+
+    session, keys = _session(args)
+    stop = _stop_event()
+    rec = McapRecorder(session, keys, args.out, raw=not args.no_raw)
+    print(f"recording {keys.prefix}/{keys.vehicle}/controller/* to {args.out}", flush=True)
+    if args.until_final:
+
+        def until_final() -> None:
+            rec.final.wait()
+            stop.set()
+
+        threading.Thread(target=until_final, daemon=True).start()
+    stop.wait(args.duration)
+    counts = rec.close()
+    release(session)
+    print(
+        json.dumps({"out": str(args.out), "messages": counts, "final_seen": rec.final.is_set()}), flush=True
+    )
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from hil.telemetry.plot import run_plot
+
+    session, keys = _session(args)
+    run_plot(session, keys, window=args.window)
+    release(session)
+    return 0
+
+
+def cmd_goal(args: argparse.Namespace) -> int:
+    from hil.telemetry.operator import send_request
+
+    body: dict[str, Any]
+    if args.target is not None:
+        body = {"target": args.target, "duration": args.duration, "profile": args.profile}
+    elif args.move is not None:
+        body = {"move": int(args.move) if args.move.isdigit() else args.move}
+    else:
+        body = {"enable": args.enable}
+    session, keys = _session(args)
+    verdict = send_request(session, keys, body, timeout=args.timeout)
+    release(session)
+    print(json.dumps(verdict))
+    return 0 if verdict.get("accepted") else 1
+
+
+def cmd_query(args: argparse.Namespace) -> int:
+    session, keys = _session(args)
+    key = keys.status if args.telemetry_command == "status" else keys.config
+    found = False
+    for reply in session.get(key, timeout=args.timeout):
+        if reply.ok is not None:
+            print(json.dumps(json.loads(reply.ok.payload.to_bytes()), indent=2))
+            found = True
+    release(session)
+    if not found:
+        print(f"no reply on {key}", file=sys.stderr)
+    return 0 if found else 1
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--prefix", default="mobman")
+    p.add_argument("--vehicle", default="v0")
+    p.add_argument("--connect", action="append", help="zenoh endpoint, e.g. tcp/192.0.2.10:7447 (repeatable)")
+    p.add_argument("--listen", action="append", help="zenoh endpoint to listen on (repeatable)")
+    p.add_argument("--mode", choices=("peer", "client"))
+    p.add_argument("--zenoh-config", help="a full zenoh JSON5 file (credentials, TLS); endpoints go over it")
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    t = sub.add_parser("telemetry", help="telemetry and the operator interface over Zenoh")
+    ts = t.add_subparsers(dest="telemetry_command", required=True)
+    e = ts.add_parser("echo", help="print the controller's telemetry, readable (or --json lines)")
+    e.add_argument("--json", action="store_true", help="one JSON object per line")
+    e.add_argument("--raw", action="store_true", help="also the binary cycle record at the full loop rate")
+    e.add_argument("--count", type=int, default=0, help="stop after this many samples")
+    e.set_defaults(fn=cmd_echo)
+    r = ts.add_parser("record", help="record every channel to an MCAP file (JSON-schema channels, Foxglove)")
+    r.add_argument("out")
+    r.add_argument("--no-raw", action="store_true", help="leave out the full-rate cycle record")
+    r.add_argument("--until-final", action="store_true", help="stop at the daemon's final health sample")
+    r.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    r.set_defaults(fn=cmd_record)
+    p = ts.add_parser("plot", help="live plot of the end-effector error (matplotlib)")
+    p.add_argument("--window", type=float, default=10.0, help="seconds shown")
+    p.set_defaults(fn=cmd_plot)
+    g = ts.add_parser("goal", help="send a goal, a named move, enable or disable (exit 0 if accepted)")
+    what = g.add_mutually_exclusive_group(required=True)
+    what.add_argument("--target", type=float, nargs=3, metavar=("X", "Y", "Z"), help="m from the shoulder")
+    what.add_argument("--move", help="name or id of a configured move")
+    what.add_argument("--enable", action="store_true", default=None)
+    what.add_argument("--disable", dest="enable", action="store_false")
+    g.add_argument("--duration", type=float, default=2.0, help="s, for --target")
+    g.add_argument("--profile", choices=("one_minus_cos", "half_sine"), default="one_minus_cos")
+    g.add_argument("--timeout", type=float, default=5.0)
+    g.set_defaults(fn=cmd_goal)
+    for name, text in (("status", "the daemon's status"), ("config", "the daemon's active configuration")):
+        q = ts.add_parser(name, help=text)
+        q.add_argument("--timeout", type=float, default=3.0)
+        q.set_defaults(fn=cmd_query)
+    for p_ in (e, r, p, g, *(ts.choices[n] for n in ("status", "config"))):
+        _common(p_)

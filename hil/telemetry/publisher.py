@@ -1,0 +1,191 @@
+"""The controller daemon's telemetry: a bounded hand-off from the loop to a publisher thread, and the
+daemon's presence and queryables on Zenoh.
+
+Why it never blocks control:
+* the loop only packs the cycle record (about 2 us; it must copy, the core reuses its record) and appends
+  it to a deque; a full deque drops the sample and counts it, it never waits;
+* everything Zenoh does happens on the publisher thread or in Zenoh's own threads; publications use
+  congestion control DROP at their own priority (DATA_LOW, below anything else on the link), so a
+  subscriber that stalls or vanishes costs dropped samples, never a blocked put;
+* JSON is made on the publisher thread and decimated to `json_rate_hz` of controller time.
+One priority for every telemetry sample also keeps them in order on a link: the final health sample
+(`final: true`, sent at close) arrives after every sample before it, so a recorder knows it has them all.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import struct
+import threading
+import time
+from collections import deque
+from typing import Any
+
+import zenoh
+
+from controller.core import CycleRecord
+from controller.goals import GoalInbox
+from hil.config.common import TelemetryConfig
+from hil.config.controller import ControllerConfig
+from hil.telemetry.keys import Keys
+from hil.telemetry.operator import OperatorServer
+from hil.telemetry.schema import (
+    JSON_ENCODINGS,
+    RAW_ENCODING,
+    SCHEMA_VERSION,
+    estimate_json,
+    health_json,
+    pack_raw,
+    state_json,
+    unpack_raw,
+)
+from hil.telemetry.session import open_session, release
+
+log = logging.getLogger("hil-controller.telemetry")
+PRIORITY = zenoh.Priority.DATA_LOW
+_T = struct.Struct("<d")  # t at offset 8 of the binary record: decimation without a full decode
+CYCLING_WITHIN = 0.5  # s (wall): a loop that offered nothing for this long is not cycling
+
+
+class Telemetry:
+    """Publishes what `offer` hands over; owns the session, the token and the queryables."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, tcfg: TelemetryConfig, config_json: str,
+                 goals: GoalInbox | None = None) -> None:  # fmt: skip
+        self.session, self.keys, self.tcfg = session, keys, tcfg
+        self._config_json = config_json
+        self._dq: deque[tuple[int, bytes, str]] = deque()
+        self._maxlen = tcfg.queue
+        self._wake = threading.Event()
+        self._stop = False
+        self.offered = 0  # written by the loop thread only
+        self.dropped = 0  # idem: samples the full hand-off refused
+        self.last_offer = -1e9  # time.monotonic() of the last offer
+        self.published_raw = self.published_json = self.errors = 0  # publisher thread only
+        self._period = 1.0 / tcfg.json_rate_hz
+        self._next_json = -1e300
+        self._latest: dict[str, Any] = unpack_raw(pack_raw(0, CycleRecord()))
+        self._latest_refused = ""
+        self._started = time.time()
+        opts: dict[str, Any] = {"congestion_control": zenoh.CongestionControl.DROP, "priority": PRIORITY,
+                                "express": False}  # fmt: skip
+        self._raw = (
+            session.declare_publisher(keys.raw, encoding=RAW_ENCODING, **opts) if tcfg.binary else None
+        )
+        self._json = {
+            name: session.declare_publisher(key, encoding=JSON_ENCODINGS[name], **opts)
+            for name, key in zip(("state", "estimate", "health"), keys.json_topics, strict=True)
+        }
+        self._status_q = session.declare_queryable(keys.status, self._on_status, complete=True)
+        self._config_q = session.declare_queryable(keys.config, self._on_config, complete=True)
+        self._operator = OperatorServer(session, keys, goals, self.cycling) if goals is not None else None
+        self._thread = threading.Thread(target=self._run, name="telemetry", daemon=True)
+        self._thread.start()
+        # last: a reader that sees the token can rely on every declaration above (they travel in order)
+        self._token = session.liveliness().declare_token(keys.alive)
+
+    # -- the loop's side -------------------------------------------------------------------------------
+    def offer(self, record: CycleRecord) -> None:
+        """Hand one cycle over; never blocks, drops (and counts) when the publisher is behind."""
+        seq = self.offered
+        self.offered = seq + 1
+        self.last_offer = time.monotonic()
+        if len(self._dq) >= self._maxlen:
+            self.dropped += 1
+            return
+        self._dq.append((seq, pack_raw(seq, record), record.refused))
+        if not self._wake.is_set():
+            self._wake.set()
+
+    @property
+    def backlog(self) -> int:
+        """Samples handed over and not yet published."""
+        return len(self._dq)
+
+    def cycling(self) -> bool:
+        return time.monotonic() - self.last_offer < CYCLING_WITHIN
+
+    # -- the publisher thread --------------------------------------------------------------------------
+    def _run(self) -> None:
+        while True:
+            self._wake.wait(0.5)
+            self._wake.clear()
+            while self._dq:
+                self._publish(*self._dq.popleft())
+            if self._stop:
+                return
+
+    def _put(self, pub: zenoh.Publisher, payload: bytes | str) -> bool:
+        try:
+            pub.put(payload)
+            return True
+        except zenoh.ZError as exc:  # a closing session; never let it kill the thread
+            self.errors += 1
+            if self.errors == 1:
+                log.warning("telemetry put failed: %s", exc)
+            return False
+
+    def _publish(self, seq: int, raw: bytes, refused: str) -> None:
+        if self._raw is not None and self._put(self._raw, raw):
+            self.published_raw += 1
+        t = _T.unpack_from(raw, 8)[0]
+        if t < self._next_json - 1e-6:
+            return
+        self._next_json = t + self._period
+        c = unpack_raw(raw)
+        self._latest, self._latest_refused = c, refused
+        for name, doc in (("state", state_json(c)), ("estimate", estimate_json(c)),
+                          ("health", health_json(c, refused, self.counters(), final=False))):  # fmt: skip
+            if self._put(self._json[name], json.dumps(doc)):
+                self.published_json += 1
+
+    def counters(self) -> dict[str, int]:
+        return {"offered": self.offered, "dropped": self.dropped, "published_raw": self.published_raw,
+                "published_json": self.published_json, "errors": self.errors}  # fmt: skip
+
+    # -- queryables (Zenoh's threads: read snapshots only) ---------------------------------------------
+    def status(self) -> dict[str, Any]:
+        c = self._latest
+        return {
+            "v": SCHEMA_VERSION, "vehicle": self.keys.vehicle, "prefix": self.keys.prefix,
+            "zid": str(self.session.zid()), "pid": os.getpid(), "started": self._started,
+            "uptime_s": time.time() - self._started, "cycling": self.cycling(),
+            "last": {"seq": c["seq"], "t": c["t"], "state": state_json(c)["state"],
+                     "faults": health_json(c, "", {}, False)["fault_names"], "refused": self._latest_refused},
+            "telemetry": self.counters(), "json_rate_hz": self.tcfg.json_rate_hz, "binary": self.tcfg.binary,
+            "keys": {"state": self.keys.state, "estimate": self.keys.estimate, "health": self.keys.health,
+                     "raw": self.keys.raw, "goal": self.keys.goal},
+        }  # fmt: skip
+
+    def _on_status(self, query: zenoh.Query) -> None:
+        query.reply(self.keys.status, json.dumps(self.status()), encoding=JSON_ENCODINGS["status"])
+
+    def _on_config(self, query: zenoh.Query) -> None:
+        query.reply(self.keys.config, self._config_json, encoding=JSON_ENCODINGS["config"])
+
+    # -- shutdown --------------------------------------------------------------------------------------
+    def close(self) -> None:
+        """Flush what the loop handed over, send the final health sample, leave the network."""
+        self._stop = True
+        self._wake.set()
+        self._thread.join(timeout=5.0)
+        final = health_json(self._latest, self._latest_refused, self.counters(), final=True)
+        self._put(self._json["health"], json.dumps(final))
+        if self._operator is not None:
+            self._operator.close()
+        release(self._status_q, self._config_q, self._token, *self._json.values(), self._raw, self.session)
+        log.info("telemetry closed: %s", self.counters())
+
+
+def start_publisher(
+    cfg: ControllerConfig, tcfg: TelemetryConfig, goals: GoalInbox | None = None
+) -> Telemetry:
+    """Open the session and start publishing; raises ConfigError (exit 2) if Zenoh cannot start."""
+    session = open_session(tcfg.zenoh, "daemon")
+    keys = Keys(tcfg.prefix, tcfg.vehicle)
+    tel = Telemetry(session, keys, tcfg, cfg.model_dump_json(), goals)
+    log.info("telemetry on %s/%s/** (zid %s), JSON at %g Hz, binary %s", keys.prefix, keys.vehicle,
+             session.zid(), tcfg.json_rate_hz, "on" if tcfg.binary else "off")  # fmt: skip
+    return tel

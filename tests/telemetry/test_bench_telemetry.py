@@ -1,0 +1,176 @@
+"""Telemetry during bench runs (two processes on a bus, lockstep): a recorder in a third process gets every
+cycle, equal to the controller's own record; and the operator interface moves the arm on the bench."""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from subprocess import Popen
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+from mcap.reader import make_reader
+
+from hil.bench.cli import load_scenario
+from hil.bench.run import EXIT_INFRA, RunResult, run_scenario
+from hil.config.common import ZenohConfig
+from hil.config.scenario import ScenarioConfig
+from hil.telemetry.keys import Keys
+from hil.telemetry.operator import send_request
+from hil.telemetry.schema import VECTORS
+from hil.telemetry.session import open_session, release
+from tests.telemetry.conftest import Collector, LogWatch
+
+pytestmark = pytest.mark.slow
+Spawn = Callable[..., Popen[str]]
+SCALARS = ("t", "state", "law", "sensing", "move_id", "move_active", "faults", "estimator", "active",
+           "nis_incl", "nis_usnd", "rejected")  # fmt: skip
+
+
+def with_telemetry(
+    scn: ScenarioConfig, vehicle: str, zenoh_cfg: dict[str, Any], **changes: Any
+) -> ScenarioConfig:
+    d = scn.model_dump(mode="json") | {"telemetry": True} | changes
+    d["controller"]["telemetry"] |= {"vehicle": vehicle, "zenoh": zenoh_cfg}
+    return ScenarioConfig.model_validate(d)
+
+
+def decimated(t: np.ndarray, rate: float) -> np.ndarray:
+    """Indices of the cycles the publisher's decimation picks (the rule of hil.telemetry.publisher)."""
+    out, nxt = [], -1e300
+    for i, ti in enumerate(t):
+        if ti >= nxt - 1e-6:
+            out.append(i)
+            nxt = ti + 1.0 / rate
+    return np.array(out)
+
+
+def test_recorder_in_another_process_gets_every_cycle_as_the_controller_recorded_it(
+    tmp_path: Path, udp_spec: str, endpoint: str, vehicle: str, spawn: Spawn
+) -> None:
+    scn = with_telemetry(load_scenario("ci-vcan-short.toml"), vehicle, {"connect": [endpoint]})
+    out_mcap = tmp_path / "run.mcap"
+    rec = spawn("-m", "hil.cli", "telemetry", "record", str(out_mcap), "--listen", endpoint,
+                "--vehicle", vehicle, "--until-final")  # fmt: skip
+    watch = LogWatch(rec, "recording")
+    assert watch.ready.wait(120) and rec.poll() is None, watch.text()
+
+    res = run_scenario(scn, tmp_path / "run", bus=udp_spec, progress=False, plots=False)
+    assert res.rc != EXIT_INFRA, res.failures
+    assert rec.wait(120) == 0, watch.text()  # it stops on the daemon's final health sample
+    summary = json.loads(watch.lines[-1])
+    assert summary["final_seen"]
+
+    keys = Keys("mobman", vehicle)
+    with (tmp_path / "run" / "controller.npz").open("rb") as fh, np.load(fh) as z:
+        log = {k: z[k] for k in z.files}
+    n = len(log["t"])
+    msgs: dict[str, list[dict[str, Any]]] = {}
+    with out_mcap.open("rb") as fh:
+        reader = make_reader(fh)
+        summ = reader.get_summary()
+        assert summ is not None
+        channels = {c.topic: c for c in summ.channels.values()}
+        assert set(channels) == {keys.state, keys.estimate, keys.health, keys.raw}
+        for c in channels.values():
+            assert c.message_encoding == "json" and summ.schemas[c.schema_id].encoding == "jsonschema"
+        for _, channel, message in reader.iter_messages():
+            msgs.setdefault(channel.topic, []).append(json.loads(message.data))
+        assert summ.statistics is not None
+        counts = {channels_by_id.topic: k for channels_by_id, k in
+                  ((summ.channels[i], k) for i, k in summ.statistics.channel_message_counts.items())}  # fmt: skip
+    assert counts == {k: len(v) for k, v in msgs.items()}
+
+    final = msgs[keys.health][-1]
+    assert final["final"] and final["telemetry"]["offered"] == n
+    assert final["telemetry"]["dropped"] == 0 and final["telemetry"]["errors"] == 0
+    # every cycle at the full loop rate, each equal to the controller's own record of that cycle
+    raw = msgs[keys.raw]
+    assert [m["seq"] for m in raw] == list(range(n))
+    for m in raw:
+        i = m["seq"]
+        for k in SCALARS:
+            assert float(m[k]) == log[k][i], (i, k)
+        for k, _ in VECTORS:
+            assert np.array_equal(np.array(m[k]), log[k][i]), (i, k)
+    # the JSON forms at the configured rate of controller time, the same values
+    rate = scn.controller.telemetry.json_rate_hz
+    picks = decimated(log["t"], rate)
+    state = msgs[keys.state]
+    assert [m["seq"] for m in state] == picks.tolist()
+    assert np.allclose(np.diff([m["t"] for m in state]), 1.0 / rate, atol=1e-9)
+    for m in state:
+        assert np.array_equal(m["q"], log["q"][m["seq"]]) and np.array_equal(m["cmd"], log["cmd"][m["seq"]])
+    assert [m["seq"] for m in msgs[keys.estimate]] == picks.tolist()
+    assert len(msgs[keys.health]) == len(picks) + 1  # and the final one
+
+
+def test_goals_are_validated_and_a_valid_goal_moves_the_arm(
+    tmp_path: Path, udp_spec: str, endpoint: str, vehicle: str
+) -> None:
+    base = load_scenario("ci-vcan-short.toml")
+    scn = with_telemetry(base, vehicle, {"connect": [endpoint]}, move=None, duration=2.5,
+                         expect=base.expect.model_dump() | {"settling_s": False})  # fmt: skip
+    d = scn.model_dump(mode="json")
+    d["plant"]["truth"]["zenoh"] = True  # and the plant publishes its ground truth (plant/truth)
+    d["plant"]["telemetry"] |= {"vehicle": vehicle, "zenoh": {"connect": [endpoint]}}
+    scn = ScenarioConfig.model_validate(d)
+    keys = Keys("mobman", vehicle)
+    session = open_session(ZenohConfig(listen=(endpoint,)), "tool")
+    states, truths = Collector(), Collector()
+    sub = session.declare_subscriber(keys.state, lambda s: states.add(json.loads(s.payload.to_bytes())))
+    sub_truth = session.declare_subscriber(keys.truth, lambda s: truths.add(json.loads(s.payload.to_bytes())))
+    result: list[RunResult] = []
+    runner = threading.Thread(target=lambda: result.append(
+        run_scenario(scn, tmp_path / "run", bus=udp_spec, progress=False, plots=False)))  # fmt: skip
+    runner.start()
+    try:
+        states.wait_for(lambda d: d["state"] == "ENABLED", timeout=300)  # the console enabled at 0.2 s
+
+        def ask(body: dict[str, Any]) -> dict[str, Any]:
+            return send_request(session, keys, body, timeout=30.0)
+
+        v = ask({"target": [4.0, 0.0, 0.0]})
+        assert not v["accepted"] and "reach" in v["reason"], v
+        v = ask({"move": "no-such-move"})
+        assert not v["accepted"] and "not configured" in v["reason"], v
+        v = ask({"enable": False})
+        assert v["accepted"] and v["reason"] == "READY", v
+        target = [1.0, 0.0, 0.2]
+        v = ask({"target": target, "duration": 1.0})
+        assert not v["accepted"] and "READY" in v["reason"], v
+        v = ask({"enable": True})  # the console still holds ENABLE: the remote enable replaces its edge
+        assert v["accepted"], v
+        v = ask({"target": target, "duration": 1.0})
+        assert v["accepted"], v
+        t_goal = v["t"]
+        v = ask({"move": "short"})
+        assert not v["accepted"] and "still running" in v["reason"], v
+    finally:
+        runner.join(600)
+        release(sub, sub_truth, session)
+    res = result[0]
+    assert res.rc != EXIT_INFRA, res.failures
+    from plant_emulator.truth import load_truth
+
+    truth, meta = load_truth(tmp_path / "run" / "truth.npz")
+    goal_I = np.array(meta["shoulder_V"]) + np.array(target)
+    at_goal = int(np.searchsorted(truth["t"], t_goal))
+    assert np.linalg.norm(truth["ee"][at_goal] - goal_I) > 0.1  # it had somewhere to go
+    assert np.linalg.norm(truth["ee"][-1] - goal_I) < 0.005  # ground truth: it got there (5 mm)
+    assert res.info["final_state"] == "ENABLED"
+    assert len(truths.items) > 50  # ~50 Hz of 2.5 s plant time, each the plant's own record of that step
+    for doc in truths.items:
+        assert doc["t"] == truth["t"][doc["step"]] and np.array_equal(doc["ee"], truth["ee"][doc["step"]])
+
+
+def test_zenoh_sample_encodings_are_declared(endpoint: str) -> None:
+    """The encodings the publisher declares carry the schema version (what subscribers dispatch on)."""
+    from hil.telemetry.schema import JSON_ENCODINGS, RAW_ENCODING, SCHEMA_VERSION
+
+    assert str(RAW_ENCODING) == f"application/octet-stream;mobman.cycle.v{SCHEMA_VERSION}"
+    assert str(JSON_ENCODINGS["state"]).startswith(str(zenoh.Encoding.APPLICATION_JSON))

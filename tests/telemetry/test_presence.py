@@ -1,0 +1,101 @@
+"""The daemon's presence and queryables on Zenoh, and access control on the goal queryable.
+
+The daemon runs alone (lockstep, nobody on its bus), so it is up and READY but never cycles: enough for
+presence, status, config and the operator interface's refusals."""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from subprocess import Popen
+
+import pytest
+import zenoh
+
+from hil.config.base import ConfigError
+from hil.config.common import ZenohConfig
+from hil.telemetry.keys import Keys
+from hil.telemetry.operator import send_request
+from hil.telemetry.session import open_session, release
+from tests.telemetry.conftest import REPO, Collector, LogWatch, write_controller_toml
+
+Spawn = Callable[..., Popen[str]]
+
+
+def test_liveliness_token_goes_within_1s_of_sigkill(
+    tmp_path: Path, udp_spec: str, endpoint: str, vehicle: str, spawn: Spawn
+) -> None:
+    keys = Keys("mobman", vehicle)
+    session = open_session(ZenohConfig(listen=(endpoint,)), "tool")
+    events = Collector()
+    gone = threading.Event()
+
+    def on_token(s: zenoh.Sample) -> None:
+        events.add((s.kind, str(s.key_expr)))
+        if s.kind == zenoh.SampleKind.DELETE:
+            gone.set()
+
+    sub = session.liveliness().declare_subscriber(keys.alive, on_token, history=True)
+    toml = write_controller_toml(tmp_path / "c.toml", udp_spec, vehicle, {"connect": [endpoint]})
+    daemon = spawn("-m", "controller.daemon", "--config", str(toml))
+    events.wait_for(lambda e: e == (zenoh.SampleKind.PUT, keys.alive), timeout=120)
+
+    status = [json.loads(r.ok.payload.to_bytes()) for r in session.get(keys.status, timeout=10) if r.ok]
+    assert len(status) == 1 and status[0]["vehicle"] == vehicle and status[0]["cycling"] is False
+    assert status[0]["pid"] == daemon.pid
+    config = [json.loads(r.ok.payload.to_bytes()) for r in session.get(keys.config, timeout=10) if r.ok]
+    assert config[0]["telemetry"]["vehicle"] == vehicle and config[0]["cycle"]["clock"] == "lockstep"
+    v = send_request(session, keys, {"target": [1.0, 0.0, 0.3]})
+    assert not v["accepted"] and "not cycling" in v["reason"]
+    v = send_request(session, keys, {"target": [1.0, 0.0]})
+    assert not v["accepted"] and "malformed" in v["reason"]
+
+    daemon.send_signal(signal.SIGKILL)
+    t_kill = time.monotonic()
+    assert gone.wait(timeout=10.0), "the token never disappeared"
+    elapsed = time.monotonic() - t_kill
+    assert elapsed <= 1.0, f"liveliness token disappeared {elapsed:.3f} s after SIGKILL"
+    release(sub, session)
+
+
+def _client(cfg_file: str, endpoint: str) -> zenoh.Session:
+    return open_session(ZenohConfig(config_file=REPO / "config" / cfg_file, connect=(endpoint,)), "tool")
+
+
+def test_acl_only_the_operator_may_call_the_goal_queryable(
+    tmp_path: Path, udp_spec: str, endpoint: str, vehicle: str, spawn: Spawn
+) -> None:
+    keys = Keys("mobman", vehicle)
+    acl = str(REPO / "config" / "zenoh-acl.json5")
+    toml = write_controller_toml(
+        tmp_path / "c.toml", udp_spec, vehicle, {"config_file": acl, "listen": [endpoint]}
+    )
+    daemon = spawn("-m", "controller.daemon", "--config", str(toml))
+    watch = LogWatch(daemon, "telemetry on")
+    assert watch.ready.wait(120) and daemon.poll() is None, watch.text()
+
+    operator, viewer = _client("zenoh-operator.json5", endpoint), _client("zenoh-viewer.json5", endpoint)
+    for s in (operator, viewer):  # both see the daemon's presence and status: they are connected and allowed
+        seen = Collector()
+
+        def on_token(smp: zenoh.Sample, c: Collector = seen) -> None:
+            c.add(str(smp.key_expr))
+
+        sub = s.liveliness().declare_subscriber(keys.alive, on_token, history=True)
+        seen.wait_for(lambda k: k == keys.alive, timeout=30)
+        release(sub)
+        assert [r for r in s.get(keys.status, timeout=10) if r.ok], "status refused to an allowed reader"
+
+    v = send_request(operator, keys, {"target": [1.0, 0.0, 0.3]})
+    assert not v["accepted"] and "not cycling" in v["reason"], v  # the daemon itself answered
+    v = send_request(viewer, keys, {"target": [1.0, 0.0, 0.3]}, timeout=3.0)
+    assert not v["accepted"] and v["reason"].startswith("no reply"), v  # access control: never reached it
+    with pytest.raises(ConfigError):  # no credentials: the daemon does not even accept the link
+        open_session(ZenohConfig(mode="client", connect=(endpoint,)), "tool")
+    release(operator, viewer)
+    daemon.send_signal(signal.SIGTERM)
+    assert daemon.wait(30) == 0, watch.text()
