@@ -13,7 +13,7 @@ GUEST_TIMEOUT ?= 2400
 GUEST_PYTEST := env HIL_REQUIRE_SOCKETCAN=1 PYTHONDONTWRITEBYTECODE=1 \
 	$(BIN)/pytest -v -rs --color=no -p no:cacheprovider -m socketcan tests/socketcan
 
-.PHONY: setup test lint socketcan-guest demo clean
+.PHONY: setup test lint socketcan-guest demo bench bench-guest clean
 
 setup: $(STAMP)
 
@@ -44,6 +44,17 @@ socketcan-guest: setup
 # udp_multicast on loopback (no vcan, no router): table.md, summary.json and the figures in results/paper.
 demo: setup
 	$(BIN)/hil bench paper --out results/paper
+
+# Every benchmark (benchmarks/run_all.py): JSON and results/bench/summary.md. Run on a quiet machine.
+bench: setup
+	$(BIN)/python benchmarks/run_all.py --out results/bench
+
+# The loop latency on vcan0 inside the emulated guest (15-25x slower than the host: labelled "emulated").
+bench-guest: setup
+	@mkdir -p results/bench
+	$(VCAN_GUEST) --timeout $(GUEST_TIMEOUT) --rwdir $(CURDIR)/results/bench -- env PYTHONDONTWRITEBYTECODE=1 \
+		MPLCONFIGDIR=/tmp/mpl $(BIN)/python benchmarks/hil_loop.py --only latency --bus socketcan:vcan0 \
+		--label emulated --realtime-s 10 --no-telemetry --out $(CURDIR)/results/bench/hil_loop-vcan-emulated.json
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis .mypy_cache .ruff_cache
