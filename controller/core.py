@@ -21,6 +21,7 @@ from controller.laws import (
     F_e_des,
     PDGains,
     VehicleView,
+    distance,
     ee_from_view,
     jt_torque,
     pd_gains,
@@ -28,7 +29,7 @@ from controller.laws import (
     torque_to_valve,
 )
 from controller.model_cache import CachedModel
-from controller.safety import TIMEOUT_FAULT, CommandLimiter, Fault, InputClock, Requests, SafetyMachine, State
+from controller.safety import NO_FAULT, Bit, CommandLimiter, Fault, InputClock, Requests, SafetyMachine, State
 from controller.sensing import (
     REQUIRED_INPUTS,
     Law,
@@ -39,15 +40,17 @@ from controller.sensing import (
     view_limited_truth,
     view_quasi_static,
 )  # fmt: skip
-from controller.vehicle_model import VehicleModel
+from controller.vehicle_model import VehicleModel, solve_small
 from hil.codec import Frame, Reason, Rejection
 from hil.config.controller import ControllerConfig
 from hil.contract import default_contract
-from hil.model.model import MobileManipulator
 from hil.trajectory import Line, hold
 
 Array = NDArray[np.float64]
 STATUS_PERIOD = 0.010
+# enum members as module constants: a member lookup on an Enum class costs 150 ns, and the cycle makes
+# some fifteen of them
+_ENABLED, _LIMITED, _JT, _OK, _FAULT = State.ENABLED, Sensing.LIMITED, Law.JT, Health.OK, Health.FAULT
 
 
 @dataclass(slots=True)
@@ -87,7 +90,7 @@ class CycleOutput:
 class ControllerCore:
     def __init__(self, cfg: ControllerConfig) -> None:
         self.cfg = cfg
-        self.mm: MobileManipulator = CachedModel(cfg.model)  # r_e^V, J_fb, G once per cycle
+        self.mm = CachedModel(cfg.model)  # r_e^V, J_fb, G once per cycle
         self.dt = cfg.cycle.dt
         info = default_contract().info
         self.clock = InputClock(
@@ -102,7 +105,6 @@ class ControllerCore:
         self.obs = JointObserver(cfg.actuators, self.dt, cfg.actuators.observer_bandwidth_hz)
         self.q = np.zeros(3)
         self.qd = np.zeros(3)
-        self.qdd = np.zeros(3)
         self._t_enc: float | None = None
         self.law = Law.JT
         self.sensing = Sensing.IDEAL
@@ -113,6 +115,7 @@ class ControllerCore:
         self._qs_prev: Array | None = None
         self._qs_rate = np.zeros(6)
         self._rejections: deque[tuple[float, int]] = deque()
+        self._rejections_in_window = 0  # the sum over _rejections, kept as they come and go
         self.rejected_total = 0
         self.overruns = 0
         self._t_status = -np.inf
@@ -121,29 +124,40 @@ class ControllerCore:
         self._required_cache: dict[Sensing, tuple[str, ...]] = {}
         self._q_low = self.mm.lower + cfg.limits.joint_margin
         self._q_high = self.mm.upper - cfg.limits.joint_margin
+        self._limits = tuple(zip(self._q_low.tolist(), self._q_high.tolist(), strict=True))
+        self._beyond_limits = self._outside_limits(self.q)
         self._zero3 = np.zeros(3)
         self.record = CycleRecord()
         self._remote_disable = False  # a Zenoh disable (controller.goals), honoured in the next step
 
+    @property
+    def qdd(self) -> Array:
+        """The joint observer's acceleration estimate."""
+        return self.obs.qdd
+
     # -- inputs --------------------------------------------------------------------------------------
-    def _ingest(self, frames: Sequence[Frame], rejections: Sequence[Rejection], now: float) -> Fault:
-        faults = Fault(0)
-        for r in rejections:
-            if r.name == "OPERATOR_CMD" and r.reason in (Reason.BAD_MAC, Reason.NO_KEY):
-                faults |= Fault.AUTH_FAIL
-        n_rej = sum(1 for r in rejections if r.reason != Reason.NOT_CONSUMED)
-        self.rejected_total += n_rej
-        if n_rej:
-            self._rejections.append((now, n_rej))
-        while self._rejections and self._rejections[0][0] <= now - 1.0:
-            self._rejections.popleft()
-        if sum(n for _, n in self._rejections) > self.cfg.cycle.max_rejected_per_s:
-            faults |= Fault.BAD_FRAMES
+    def _ingest(self, frames: Sequence[Frame], rejections: Sequence[Rejection], now: float) -> int:
+        faults = 0
+        if rejections:
+            for r in rejections:
+                if r.name == "OPERATOR_CMD" and r.reason in (Reason.BAD_MAC, Reason.NO_KEY):
+                    faults |= Bit.AUTH_FAIL
+            n_rej = sum(1 for r in rejections if r.reason != Reason.NOT_CONSUMED)
+            self.rejected_total += n_rej
+            if n_rej:
+                self._rejections.append((now, n_rej))
+                self._rejections_in_window += n_rej
+        window = self._rejections
+        while window and window[0][0] <= now - 1.0:
+            self._rejections_in_window -= window.popleft()[1]
+        if self._rejections_in_window > self.cfg.cycle.max_rejected_per_s:
+            faults |= Bit.BAD_FRAMES
         new_incl = new_usnd = None
         q_meas = None
+        latest, seen = self.latest, self.clock.t_last  # InputClock.seen, inlined: it runs for every frame
         for f in frames:
-            self.latest[f.name] = f.values
-            self.clock.seen(f.name, now)
+            latest[f.name] = f.values
+            seen[f.name] = now
             if f.name == "JOINT_ENCODERS":
                 q_meas = self._joint_state(f.values, now)
             elif f.name == "INCLINOMETER" and f.values["SENSOR_OK"]:
@@ -154,21 +168,25 @@ class ControllerCore:
                 self.req.operator_frame(f.values)
             elif f.name == "ESTOP":
                 self.req.estop = bool(f.values["ESTOP_ACTIVE"])
-        if self.est is not None:
-            assert self.vm is not None
-            H, nle = self.vm.arm_dynamics(self.q, self.obs.qd)
-            held = not self.record.active
-            a_v = self.est.vehicle_acceleration()  # last cycle's: couples the arm to the moving base
-            self.obs.update(q_meas, H[6:9, 6:9], nle[6:9] + H[6:9, 0:6] @ a_v, held, self.vm.H_mm_inv)
-            self.qd, self.qdd = self.obs.qd, self.obs.qdd
-            M_eff, u, W = self.vm.reaction(H, nle, self.q, None if held else self.obs.net_torque())
-            self.est.predict(M_eff, self.vm.stiffness(self.q), u, W, self.vm.arm_weight(self.q))
+        est, vm = self.est, self.vm
+        if est is not None:
+            assert vm is not None
+            held = not self.record.active  # held by its valves: no arm model, no driven reaction
+            H, nle = vm.arm_dynamics(self.q, self.obs.qd, inverse=not held)
+            if held:
+                self.obs.update(q_meas, H[6:9, 6:9], None, True)
+            else:
+                a_v = est.vehicle_acceleration()  # last cycle's: couples the arm to the moving base
+                self.obs.update(q_meas, H[6:9, 6:9], nle[6:9] + H[6:9, 0:6] @ a_v, False, vm.H_mm_inv)
+            self.qd = self.obs.qd
+            M_eff, u, W = vm.reaction(H, nle, self.q, None if held else self.obs.net_torque())
+            est.predict(M_eff, vm.stiffness(self.q), u, W, vm.arm_weight(self.q))
             if not held and q_meas is not None and self._arm_force_due(now):
-                self.est.update_arm_force(H[6:9, 6:9] @ self.obs.a_d, self.mm.J_fb(self.q)[0:3].T, now)
+                est.update_arm_force(H[6:9, 6:9] @ self.obs.a_d, self.mm.kin(self.q)[1][0:3].T, now)
             if new_incl is not None:
-                self.est.update_inclinometer(new_incl["PITCH"], new_incl["ROLL"], now)
+                est.update_inclinometer(new_incl["PITCH"], new_incl["ROLL"], now)
             if new_usnd is not None:
-                self.est.update_ultrasonic(new_usnd["RANGE"], now)
+                est.update_ultrasonic(new_usnd["RANGE"], now)
         return faults
 
     def _arm_force_due(self, now: float) -> bool:
@@ -188,7 +206,11 @@ class ControllerCore:
             )
             self.obs.start(q, self.mm.G_m(np.zeros(3), q))
         self.q, self._t_enc = q, now
+        self._beyond_limits = self._outside_limits(q)  # the joints change only with an encoder frame
         return q
+
+    def _outside_limits(self, q: Array) -> bool:
+        return any(v < lo or v > hi for v, (lo, hi) in zip(q.tolist(), self._limits, strict=True))
 
     # -- where the vehicle and the end-effector are ----------------------------------------------------
     def _view(self, now: float) -> tuple[VehicleView, Array, Array]:
@@ -200,7 +222,7 @@ class ControllerCore:
             return view, x_e, xd_e
         if s == Sensing.LIMITED_TRUTH:
             view = view_limited_truth(self.latest)
-        elif s == Sensing.LIMITED:
+        elif s == _LIMITED:
             assert self.est is not None
             view = view_limited(self.est.est)
         elif s == Sensing.QUASI_STATIC:
@@ -227,25 +249,23 @@ class ControllerCore:
             req = self._required_cache[sensing] = tuple(names)
         return req
 
-    def _input_faults(self, sensing: Sensing, now: float) -> Fault:
-        f = Fault(0)
-        for name in self.clock.stale(self._required(sensing), now):
-            f |= TIMEOUT_FAULT.get(name, Fault.ENC_TIMEOUT)
-        if sensing == Sensing.LIMITED and self.est is not None and self.est.health(now) == Health.FAULT:
-            f |= Fault.ESTIMATOR_FAULT
-        if (self.q < self._q_low).any() or (self.q > self._q_high).any():
-            f |= Fault.JOINT_LIMIT
+    def _input_faults(self, sensing: Sensing, now: float) -> int:
+        f = self.clock.stale_faults(self._required(sensing), now)
+        if sensing == _LIMITED and self.est is not None and self.est.health(now) == _FAULT:
+            f |= Bit.ESTIMATOR_FAULT
+        if self._beyond_limits:
+            f |= Bit.JOINT_LIMIT
         return f
 
-    def _plant_faults(self) -> Fault:
+    def _plant_faults(self) -> int:
         ps = self.latest.get("PLANT_STATUS")
         if ps is None:
-            return Fault(0)
-        f = Fault(0)
+            return 0
+        f = 0
         if ps["WATCHDOG_TRIPPED"] or ps["ESTOP_LATCHED"] or ps["AUTH_FAULT"]:
-            f |= Fault.PLANT_FAULT
+            f |= Bit.PLANT_FAULT
         if ps["LOCKSTEP_TIMEOUT"]:
-            f |= Fault.LOCKSTEP
+            f |= Bit.LOCKSTEP
         return f
 
     # -- the cycle -----------------------------------------------------------------------------------
@@ -253,20 +273,19 @@ class ControllerCore:
         faults = self._ingest(frames, rejections, now)
         rec = self.record
         req = self.req
-        if self.safety.state != State.ENABLED:  # the mode is taken at the enable transition
+        if self.safety.state != _ENABLED:  # the mode is taken at the enable transition
             self.law, self.sensing = Law(min(req.law, 1)), Sensing(min(req.sensing, 4))
         faults |= self._input_faults(self.sensing, now)
-        enabled_faults = Fault(0)
-        torque = np.zeros(3)
-        cmd = np.zeros(3)
+        enabled_faults = 0
+        torque = cmd = self._zero3
         active = False
-        if self.safety.state == State.ENABLED and self._t_enc is not None:
+        if self.safety.state == _ENABLED and self._t_enc is not None:
             torque, x_des, x_e, err = self._control(now)
             cmd, saturated_too_long = self.limiter.apply(torque_to_valve(self.cfg.actuators, torque), now)
             if saturated_too_long:
-                enabled_faults |= Fault.CMD_SATURATED
+                enabled_faults |= Bit.CMD_SATURATED
             if err > self.cfg.limits.max_tracking_error:
-                enabled_faults |= Fault.TRACKING_ERROR
+                enabled_faults |= Bit.TRACKING_ERROR
             enabled_faults |= self._plant_faults()
             rec.x_des, rec.x_e = x_des, x_e
         stale = (
@@ -275,39 +294,45 @@ class ControllerCore:
         blockers = [f"{n} stale" for n in stale]
         if self._t_enc is None:
             blockers.append("no encoder frame yet")
-        if self.sensing == Sensing.LIMITED and self.est is not None:
-            if self.est.health(now) != Health.OK:
-                blockers.append(f"estimator {self.est.health(now).name}")
-            elif not self.est.converged(now):
+        if self.sensing == _LIMITED and self.est is not None:
+            health = self.est.health(now)
+            if health != _OK:
+                blockers.append(f"estimator {health.name}")
+            elif not self.est.converged(now):  # every cycle: it times how long the filter has been OK
                 blockers.append("estimator not converged yet")
         console_enable = req.enable
         if self._remote_disable:  # a Zenoh disable (controller.goals): ENABLE reads low for this step only
             req.enable, self._remote_disable = False, False
-        prev, state = self.safety.step(req, faults | enabled_faults, blockers)
+        all_faults = faults | enabled_faults
+        prev, state = self.safety.step(req, Fault(all_faults) if all_faults else NO_FAULT, blockers)
         req.enable = console_enable
-        if state == State.ENABLED and prev != State.ENABLED:
+        if state == _ENABLED and prev != _ENABLED:
             self._on_enable(now)
-        if state == State.ENABLED:
-            active = prev == State.ENABLED  # the first enabled cycle still sends neutral: setpoint captured
+        if state == _ENABLED:
+            active = prev == _ENABLED  # the first enabled cycle still sends neutral: setpoint captured
             if not active:
                 cmd = np.zeros(3)
         else:
             cmd = np.zeros(3)
             self.line = None
+        if torque is self._zero3:
+            torque = np.zeros(3)  # the record's own arrays, never the shared zero
+        if cmd is self._zero3:
+            cmd = np.zeros(3)
         req.end_cycle()
-        self.obs.command(cmd, active, self._zero3 if active else self.mm.G_m(self._zero3, self.q))
+        self.obs.command(cmd, active, self._zero3 if active else self.mm.G_arm(self._zero3, self.q))
         est = self.est
         rec.t, rec.state, rec.law, rec.sensing = now, int(state), int(self.law), int(self.sensing)
         rec.move_id, rec.move_active = self.move_id, self.line is not None and not self.line.done(now)
         rec.faults, rec.active = int(self.safety.latched), active
-        rec.estimator = int(est.health(now)) if est is not None else int(Health.FAULT)
+        rec.estimator = int(est.health(now)) if est is not None else int(_FAULT)
         rec.q, rec.qd, rec.torque, rec.cmd = self.q, self.qd, torque, cmd
         if est is not None:
             rec.est_delta, rec.est_sigma = est.est.delta, est.est.sigma[0:6]
             rec.nis_incl, rec.nis_usnd = est.incl.last_nis, est.usnd.last_nis
         rec.rejected, rec.refused = self.rejected_total, self.safety.refused
-        valve = {"ACTIVE": float(active), "VALVE_J1": float(cmd[0]), "VALVE_J2": float(cmd[1]),
-                 "VALVE_J3": float(cmd[2])}  # fmt: skip
+        c = cmd.tolist()
+        valve = {"ACTIVE": float(active), "VALVE_J1": c[0], "VALVE_J2": c[1], "VALVE_J3": c[2]}
         status = None
         if now - self._t_status >= STATUS_PERIOD - 1e-9:
             self._t_status = now
@@ -338,7 +363,7 @@ class ControllerCore:
         view, x_e, _ = self._view(now)
         self.move_id = 0
         self.q_des = self.q.copy()
-        if self.law == Law.JT:
+        if self.law == _JT:
             self.line = hold(x_e, now)
             hold_torque = self.mm.G_m(view.rpy, self.q)
         else:
@@ -371,21 +396,16 @@ class ControllerCore:
             self._start_move(now)
         assert self.line is not None
         p, pd_, _ = self.line.at(now)
-        if self.law == Law.JT:
+        if self.law == _JT:
             view, x_e, xd_e = self._view(now)
             F = F_e_des(self.cfg.jt, p, pd_, x_e, xd_e)
-            return (
-                jt_torque(self.mm, self.cfg.jt, view.rpy, self.q, F),
-                p,
-                x_e,
-                float(np.linalg.norm(p - x_e)),
-            )
+            return jt_torque(self.mm, self.cfg.jt, view.rpy, self.q, F), p, x_e, distance(p, x_e)
         # joint PD on the fixed-base inverse kinematics of the line (vehicle frame = inertial frame)
         self.q_des = self.mm.ik(p, self.q_des)
-        qd_des = np.asarray(np.linalg.solve(self.mm.J_fb(self.q_des)[0:3], pd_), dtype=np.float64)
+        qd_des = solve_small(self.mm.kin(self.q_des)[1][0:3], pd_)
         assert self.gains is not None
         m = pd_torque(self.gains, self.q_des, qd_des, self.q, self.qd)
         if self.cfg.pd.gravity_compensation:
-            m = m + self.mm.G_m(np.zeros(3), self.q)
+            m = m + self.mm.G_arm(self._zero3, self.q)
         x_e = self.mm.r_e_V(self.q)
-        return m, p, x_e, float(np.linalg.norm(p - x_e))
+        return m, p, x_e, distance(p, x_e)

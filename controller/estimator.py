@@ -46,7 +46,7 @@ from filterpy.kalman import KalmanFilter
 from filterpy.kalman import predict as kf_predict
 from numpy.typing import NDArray
 
-from controller.vehicle_model import VehicleModel
+from controller.vehicle_model import VehicleModel, inv_spd, solve_small
 from hil.config.controller import EstimatorConfig
 
 Array = NDArray[np.float64]
@@ -116,6 +116,7 @@ class VehicleEstimator:
         )
         kf.P = np.diag(p0**2)
         kf.x = np.zeros(NX)  # 1-D state: filterpy keeps the shape it is given
+        kf.inv = inv_spd  # filterpy's hook for its inverse: numpy's own gufunc, without inv's per-call checks
         self.kf = kf
         sa2 = np.array(cfg.sigma_accel) ** 2
         sd2 = cfg.sigma_disturbance**2
@@ -164,13 +165,16 @@ class VehicleEstimator:
         self._rhs[:, 12:15] = np.asarray(model.E)
         self._AR = np.zeros((6, NX))
         self._disc_key: tuple[bytes, ...] | None = None
-        self._pos_eye = np.hstack((np.eye(6), np.eye(6) * dt))  # position rows of I + A dt
+        self._pos_eye = np.hstack((np.eye(6), np.eye(6) * dt, np.zeros((6, NX - 12))))  # rows of I + A dt
+        self._t6 = np.zeros((6, 6))
         self._T_tilt_y = self.incl_alpha * self._T_tilt  # and the filter's memory on its own states:
         self._T_tilt_y[:, Y] += (1.0 - self.incl_alpha) * np.eye(2)
         self._acc_sel_a = self.incl_alpha * self._acc_sel
         self._est = Estimate()
         self._published = False
         self._ok_since: float | None = None
+        self._health_key: tuple[float, float | None, float | None] | None = None
+        self._health = Health.FAULT
 
     # -- model ---------------------------------------------------------------------------------------
     def _discretise(self, M: Array, K: Array, W: Array, g_arm: Array) -> None:
@@ -186,7 +190,7 @@ class VehicleEstimator:
         if key == self._disc_key:  # a still arm: 17-bit encoders repeat, and so do F and B, exactly
             return
         self._disc_key = key
-        Minv = np.linalg.inv(M)
+        Minv = inv_spd(M)
         dt, h = self.dt, self.dt * self.dt / 2
         rhs = self._rhs  # [-K -C E 0 W g_arm] over all 21 columns (the y columns stay zero)
         np.negative(K, out=rhs[:, 0:6])
@@ -196,14 +200,24 @@ class VehicleEstimator:
         self._Bc[6:12, :] = Minv
         A_v = R[:, 6:12]
         F, B = self.F, self.B
-        np.multiply(R, h, out=F[0:6, :])  # position rows: I + A dt + A^2 dt^2/2 = [I, I dt, 0] + R h
-        F[0:6, 0:12] += self._pos_eye
+        # (whole contiguous rows and preallocated temporaries where the sums allow: a ufunc on a strided
+        # block costs twice one on whole rows; adding the zeros of the full-width identity rows is exact)
+        pos = F[0:6, :]  # position rows: I + A dt + A^2 dt^2/2 = [I, I dt, 0] + R h
+        np.multiply(R, h, out=pos)
+        pos += self._pos_eye
         vel = F[6:12, :]  # velocity rows: I + R dt + (A_v R + [0, A_p, 0]) h
         np.multiply(R, dt, out=vel)
-        vel += np.multiply(A_v @ R, h, out=self._AR)
-        vel[:, 6:12] += R[:, 0:6] * h + self._eye6
+        AR = np.matmul(A_v, R, out=self._AR)
+        AR *= h
+        vel += AR
+        t6 = np.multiply(R[:, 0:6], h, out=self._t6)
+        t6 += self._eye6
+        vel[:, 6:12] += t6
         np.multiply(Minv, h, out=B[0:6, :])
-        B[6:12, :] = Minv * dt + (A_v @ Minv) * h
+        B_vel = np.multiply(Minv, dt, out=B[6:12, :])
+        AM = np.matmul(A_v, Minv, out=self._t6)
+        AM *= h
+        B_vel += AM
         # y <- y + alpha (T x + D u - y): the sensor's filter of the reading (tilt + acceleration leak)
         np.matmul(self._acc_sel_a, R, out=F[Y, :])
         F[Y, :] += self._T_tilt_y
@@ -239,7 +253,7 @@ class VehicleEstimator:
         observed: tuple[int, ...],
     ) -> bool:
         S = H @ self.kf.P @ H.T + R
-        nis = float(y @ np.linalg.solve(S, y))
+        nis = float(y @ solve_small(S, y))
         track.t_last = now
         track.last_nis = nis
         if nis > self.gate[len(y)]:
@@ -286,12 +300,10 @@ class VehicleEstimator:
         """The current estimate and its sigmas (copied out of the filter when first asked for after a
         predict or an update: not every cycle needs them)."""
         if not self._published:
-            x, e = self.kf.x, self._est
-            e.delta = x[0:6].copy()
-            e.delta_dot = x[6:12].copy()
-            e.disturbance = x[12:15].copy()
-            e.ee_force = x[FE].copy()
-            e.sigma = np.sqrt(np.maximum(np.diag(self.kf.P), 0.0))
+            x, e = self.kf.x.copy(), self._est  # one copy; the fields are views of it
+            e.delta, e.delta_dot, e.disturbance, e.ee_force = x[0:6], x[6:12], x[12:15], x[FE]
+            sigma = np.maximum(self.kf.P.diagonal(), 0.0)
+            e.sigma = np.sqrt(sigma, out=sigma)
             self._published = True
         return self._est
 
@@ -309,6 +321,15 @@ class VehicleEstimator:
         return now - self._ok_since >= self.cfg.enable_after
 
     def health(self, now: float) -> Health:
+        """OK, predict-only, degraded or fault from the sensors' ages (asked several times a cycle: the
+        answer is kept until the time or a sensor's last arrival changes)."""
+        key = (now, self.incl.t_last, self.usnd.t_last)
+        if key != self._health_key:
+            self._health = self._health_at(now)
+            self._health_key = key
+        return self._health
+
+    def _health_at(self, now: float) -> Health:
         worst = max(self.incl.age(now) - self.incl.timeout, self.usnd.age(now) - self.usnd.timeout)
         if worst <= 0.0:
             return Health.OK

@@ -20,61 +20,115 @@ from hil.config.controller import ActuatorModelConfig
 Array = NDArray[np.float64]
 
 
+Vec = tuple[float, float, float]
+ZERO: Vec = (0.0, 0.0, 0.0)
+
+
+def _vec(a: Array | Vec) -> Vec:
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
 class JointObserver:
+    """Per-joint state in Python floats: every step but the H_mm^-1 product is elementwise, where numpy's
+    per-call overhead on 3-vectors is many times the arithmetic; the float operations are the same IEEE
+    operations in the same order, so the estimates are bit for bit those of the array form."""
+
     def __init__(self, act: ActuatorModelConfig, dt: float, bandwidth_hz: float) -> None:
-        self.rated = np.asarray(act.rated_torque)
-        self.V = np.asarray(act.viscous_friction)
-        self.lag_alpha = 1.0 - np.exp(-dt / np.asarray(act.lag))
+        self.rated = _vec(np.asarray(act.rated_torque, dtype=float))
+        self.V = _vec(np.asarray(act.viscous_friction, dtype=float))
+        self.lag_alpha = _vec(1.0 - np.exp(-dt / np.asarray(act.lag)))
         w = 2.0 * np.pi * bandwidth_hz
         self.l1 = min(3.0 * w * dt, 1.0)
         self.l2 = 3.0 * w * w * dt
         self.l3 = w**3 * dt
         self.dt = dt
-        self.q = np.zeros(3)
-        self.qd = np.zeros(3)
-        self.qdd = np.zeros(3)
-        self.a_d = np.zeros(3)  # acceleration the model misses, rad/s^2
-        self.tau_hat = np.zeros(3)
+        self._q, self._qd, self._qdd = ZERO, ZERO, ZERO
+        self._a_d = ZERO  # acceleration the model misses, rad/s^2
+        self._tau = ZERO
         self.started = False
 
+    @property
+    def q(self) -> Array:
+        """Joint angles, rad."""
+        return np.array(self._q)
+
+    @property
+    def qd(self) -> Array:
+        """Joint rates, rad/s."""
+        return np.array(self._qd)
+
+    @property
+    def qdd(self) -> Array:
+        """Joint accelerations, rad/s^2."""
+        return np.array(self._qdd)
+
+    @property
+    def a_d(self) -> Array:
+        """The acceleration the model misses, rad/s^2."""
+        return np.array(self._a_d)
+
+    @property
+    def tau_hat(self) -> Array:
+        """The torque the valves are believed to deliver, N m."""
+        return np.array(self._tau)
+
     def start(self, q: Array, tau_hold: Array) -> None:
-        self.q, self.qd, self.qdd = np.array(q, dtype=float), np.zeros(3), np.zeros(3)
-        self.tau_hat = np.array(tau_hold, dtype=float)
+        self._q, self._qd, self._qdd = _vec(q), ZERO, ZERO
+        self._tau = _vec(tau_hold)
         self.started = True
 
     def command(self, cmd_pct: Array, active: bool, tau_hold: Array) -> None:
         """Advance the torque model by one cycle with the command just sent."""
         if active:
-            demand = self.rated * np.asarray(cmd_pct) / 100.0
-            self.tau_hat = self.tau_hat + self.lag_alpha * (demand - self.tau_hat)
+            r, a, t = self.rated, self.lag_alpha, self._tau
+            d0, d1, d2 = (
+                r[0] * float(cmd_pct[0]) / 100.0,
+                r[1] * float(cmd_pct[1]) / 100.0,
+                r[2] * float(cmd_pct[2]) / 100.0,
+            )
+            self._tau = (t[0] + a[0] * (d0 - t[0]), t[1] + a[1] * (d1 - t[1]), t[2] + a[2] * (d2 - t[2]))
         else:
-            self.tau_hat = np.array(tau_hold, dtype=float)  # the trapped oil carries the load
+            self._tau = _vec(tau_hold)  # the trapped oil carries the load
+
+    def _net(self) -> Vec:
+        t, V, qd = self._tau, self.V, self._qd
+        return (t[0] - V[0] * qd[0], t[1] - V[1] * qd[1], t[2] - V[2] * qd[2])
 
     def net_torque(self) -> Array:
         """Actuator torque minus viscous friction: what accelerates the joints besides C + G."""
-        return np.asarray(self.tau_hat - self.V * self.qd)
+        return np.array(self._net())
 
     def update(
-        self, q_meas: Array | None, H_mm: Array, b_m: Array, held: bool, H_mm_inv: Array | None = None
+        self, q_meas: Array | None, H_mm: Array, b_m: Array | None, held: bool, H_mm_inv: Array | None = None
     ) -> None:
         """One cycle: predict with the arm's dynamics, correct with the encoder frame if one arrived.
 
         `b_m` is everything but the actuators acting on the joints: C + G and the coupling H_mv a_v to the
-        vehicle's acceleration. `H_mm_inv`, when the caller has it, saves solving with H_mm again.
+        vehicle's acceleration (unused, and may be None, while `held`). `H_mm_inv`, when the caller has it,
+        saves solving with H_mm again.
         """
         dt = self.dt
+        q, qd = self._q, self._qd
         if held:
-            self.qdd = np.zeros(3)
+            qdd = ZERO
         else:
-            f = self.net_torque() - b_m
-            self.qdd = (np.linalg.solve(H_mm, f) if H_mm_inv is None else H_mm_inv @ f) + self.a_d
-        q_pred = self.q + self.qd * dt + 0.5 * self.qdd * dt * dt
-        qd_pred = self.qd + self.qdd * dt
+            assert b_m is not None
+            n = self._net()
+            f = np.array((n[0] - float(b_m[0]), n[1] - float(b_m[1]), n[2] - float(b_m[2])))
+            m = np.linalg.solve(H_mm, f) if H_mm_inv is None else H_mm_inv @ f
+            ad = self._a_d
+            qdd = (float(m[0]) + ad[0], float(m[1]) + ad[1], float(m[2]) + ad[2])
+        self._qdd = qdd
+        h = 0.5 * qdd[0] * dt * dt, 0.5 * qdd[1] * dt * dt, 0.5 * qdd[2] * dt * dt
+        p0, p1, p2 = q[0] + qd[0] * dt + h[0], q[1] + qd[1] * dt + h[1], q[2] + qd[2] * dt + h[2]
+        v0, v1, v2 = qd[0] + qdd[0] * dt, qd[1] + qdd[1] * dt, qd[2] + qdd[2] * dt
         if q_meas is None:
-            self.q, self.qd = q_pred, qd_pred
+            self._q, self._qd = (p0, p1, p2), (v0, v1, v2)
             return
-        e = np.asarray(q_meas) - q_pred
-        self.q = q_pred + self.l1 * e
-        self.qd = qd_pred + self.l2 * e
+        e0, e1, e2 = float(q_meas[0]) - p0, float(q_meas[1]) - p1, float(q_meas[2]) - p2
+        l1, l2 = self.l1, self.l2
+        self._q = (p0 + l1 * e0, p1 + l1 * e1, p2 + l1 * e2)
+        self._qd = (v0 + l2 * e0, v1 + l2 * e1, v2 + l2 * e2)
         if not held:
-            self.a_d = self.a_d + self.l3 * e
+            ad, l3 = self._a_d, self.l3
+            self._a_d = (ad[0] + l3 * e0, ad[1] + l3 * e1, ad[2] + l3 * e2)

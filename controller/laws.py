@@ -8,11 +8,13 @@ J_fb act (the zero moment rows of eq. 8 contribute nothing).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
+from controller.model_cache import CachedModel
 from hil.config.controller import ActuatorModelConfig, JointPDConfig, JTConfig
 from hil.model.model import MobileManipulator, R_v
 
@@ -29,29 +31,61 @@ class VehicleView:
     w: Array = field(default_factory=lambda: np.zeros(3))  # angular velocity, rad/s
 
 
+def _kin(mm: MobileManipulator, q_m: Array) -> tuple[Array, Array]:
+    """(r_e^V, J_fb): the controller's CachedModel gives both from one Pinocchio pass, without copies."""
+    if isinstance(mm, CachedModel):
+        return mm.kin(q_m)
+    return mm.r_e_V(q_m), mm.J_fb(q_m)
+
+
+def _R(mm: MobileManipulator, rpy: Array) -> Array:
+    return mm.R(rpy) if isinstance(mm, CachedModel) else R_v(rpy)
+
+
 def ee_from_view(mm: MobileManipulator, view: VehicleView, q_m: Array, qd_m: Array) -> tuple[Array, Array]:
     """x_e = r_v + R_v r_e^V(q_m) and x_e_dot = J_v x_v_dot + J_m qd_m (eq. 1-3, linear rows).
 
     Written out: the linear rows of J_v x_v_dot are v - [R_v r_e^V]x w = v + w x (R_v r_e^V), those of
     J_m qd_m are R_v J_fb qd_m; one R_v, one r_e^V and one J_fb instead of the full 6 x 6 and 6 x 3 products.
+    The products stay numpy's; the elementwise sums are done on floats (the same IEEE operations in the same
+    order, without numpy's per-call overhead on 3-vectors).
     """
-    R = R_v(view.rpy)
-    r = R @ mm.r_e_V(q_m)
-    w = view.w
-    w_x_r = np.array([w[1] * r[2] - w[2] * r[1], w[2] * r[0] - w[0] * r[2], w[0] * r[1] - w[1] * r[0]])
-    return view.r_v + r, view.v + w_x_r + R @ (mm.J_fb(q_m)[0:3] @ qd_m)
+    R = _R(mm, view.rpy)
+    r_V, J = _kin(mm, q_m)
+    r0, r1, r2 = (R @ r_V).tolist()
+    w0, w1, w2 = view.w.tolist()
+    v0, v1, v2 = view.v.tolist()
+    p0, p1, p2 = view.r_v.tolist()
+    j0, j1, j2 = (R @ (J[0:3] @ qd_m)).tolist()
+    x_e = np.array((p0 + r0, p1 + r1, p2 + r2))
+    xd_e = np.array(
+        (v0 + (w1 * r2 - w2 * r1) + j0, v1 + (w2 * r0 - w0 * r2) + j1, v2 + (w0 * r1 - w1 * r0) + j2)
+    )
+    return x_e, xd_e
+
+
+def distance(a: Array, b: Array) -> float:
+    """|a - b| of 3-vectors, the tracking error (as np.linalg.norm: the squares summed in order, the root)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    d0, d1, d2 = a0 - b0, a1 - b1, a2 - b2
+    return math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
 
 
 def F_e_des(jt: JTConfig, x_des: Array, xd_des: Array, x_e: Array, xd_e: Array) -> Array:
-    """F_e_des = K_p (x_e_des - x_e) + K_d (x_e_des_dot - x_e_dot), eq. 9."""
-    return np.asarray(jt.kp) * (x_des - x_e) + np.asarray(jt.kd) * (xd_des - xd_e)
+    """F_e_des = K_p (x_e_des - x_e) + K_d (x_e_des_dot - x_e_dot), eq. 9 (elementwise, on floats)."""
+    kp, kd = jt.kp, jt.kd
+    a, b, c, d = x_des.tolist(), x_e.tolist(), xd_des.tolist(), xd_e.tolist()
+    return np.array([kp[i] * (a[i] - b[i]) + kd[i] * (c[i] - d[i]) for i in range(3)])
 
 
 def jt_torque(mm: MobileManipulator, jt: JTConfig, rpy: Array, q_m: Array, F: Array) -> Array:
     """m = J_fb^T diag(R_v^T, R_v^T) F_e_des + G(v, q_m), eq. 8 (translational F_e)."""
-    m = mm.J_fb(q_m)[0:3].T @ (R_v(rpy).T @ F)  # J_fb^T diag(R_v^T, R_v^T) [F; 0]
+    _, J = _kin(mm, q_m)
+    m = J[0:3].T @ (_R(mm, rpy).T @ F)  # J_fb^T diag(R_v^T, R_v^T) [F; 0]
     if jt.gravity_compensation:
-        m = m + mm.G_m(rpy, q_m)
+        G = mm.G_arm(rpy, q_m) if isinstance(mm, CachedModel) else mm.G_m(rpy, q_m)
+        m = m + G
     return np.asarray(m)
 
 
@@ -94,4 +128,6 @@ def pd_torque(g: PDGains, q_des: Array, qd_des: Array, q_m: Array, qd_m: Array) 
 
 def torque_to_valve(act: ActuatorModelConfig, m: Array) -> Array:
     """Valve command in percent through the inverse of the valve's static gain (saturation is the limits')."""
-    return np.asarray(100.0 * m / np.asarray(act.rated_torque))
+    r = act.rated_torque
+    m0, m1, m2 = np.asarray(m, dtype=float).tolist()
+    return np.array((100.0 * m0 / r[0], 100.0 * m1 / r[1], 100.0 * m2 / r[2]))

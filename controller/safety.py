@@ -65,6 +65,23 @@ TIMEOUT_FAULT = {
     "BENCH_VEH_VEL": Fault.BENCH_TIMEOUT,
     "BENCH_VEH_RATE": Fault.BENCH_TIMEOUT,
 }
+_TIMEOUT_BITS = {n: int(f) for n, f in TIMEOUT_FAULT.items()}
+_ENC_TIMEOUT = int(Fault.ENC_TIMEOUT)
+
+NO_FAULT = Fault(0)
+
+
+class Bit:
+    """Fault bits as ints: the cycle ors them as ints (an IntFlag operation costs a microsecond) and makes
+    one Fault of the result for the state machine."""
+
+    AUTH_FAIL, BAD_FRAMES, ESTIMATOR_FAULT = (
+        int(Fault.AUTH_FAIL),
+        int(Fault.BAD_FRAMES),
+        int(Fault.ESTIMATOR_FAULT),
+    )
+    JOINT_LIMIT, PLANT_FAULT, LOCKSTEP = int(Fault.JOINT_LIMIT), int(Fault.PLANT_FAULT), int(Fault.LOCKSTEP)
+    CMD_SATURATED, TRACKING_ERROR = int(Fault.CMD_SATURATED), int(Fault.TRACKING_ERROR)
 
 
 @dataclass
@@ -84,12 +101,24 @@ class InputClock:
     def stale(self, names: tuple[str, ...], now: float) -> list[str]:
         return [n for n in names if not self.fresh(n, now)]
 
+    def stale_faults(self, names: tuple[str, ...], now: float) -> int:
+        """The timeout fault bits of the stale ones among `names` (`fresh`, inlined: it runs every cycle for
+        every required input)."""
+        f = 0
+        t_last, timeouts = self.t_last, self.timeouts
+        for name in names:
+            t = t_last.get(name)
+            if t is None or not now - t <= timeouts[name] + 1e-9:
+                f |= _TIMEOUT_BITS.get(name, _ENC_TIMEOUT)
+        return f
+
 
 class CommandLimiter:
     """Absolute and rate-of-change limits on the valve commands; tracks how long clamping lasts."""
 
     def __init__(self, cfg: LimitsConfig, dt: float) -> None:
         self.cmd_max = np.asarray(cfg.cmd_max)
+        self._cmd_max: list[float] = np.asarray(cfg.cmd_max, dtype=float).tolist()
         self.step_max = cfg.cmd_rate_max * dt
         self.fault_after = cfg.saturation_fault_after
         self.prev = np.zeros(3)
@@ -102,17 +131,26 @@ class CommandLimiter:
         self.clamped_since = None
 
     def apply(self, cmd: Array, now: float) -> tuple[Array, bool]:
-        """The limited command and whether clamping has lasted longer than allowed."""
-        lim = np.minimum(np.maximum(cmd, -self.cmd_max), self.cmd_max)
-        lim = np.minimum(np.maximum(lim, self.prev - self.step_max), self.prev + self.step_max)
-        self.clamped = bool((np.abs(lim - cmd) > 1e-9).any())
+        """The limited command and whether clamping has lasted longer than allowed.
+
+        Per joint on floats (min/max of floats are exact; numpy's per-call overhead on 3-vectors is not)."""
+        step, lim = self.step_max, []
+        clamped = False
+        for c, m, p in zip(
+            np.asarray(cmd, dtype=float).tolist(), self._cmd_max, self.prev.tolist(), strict=True
+        ):
+            v = min(max(c, -m), m)
+            v = min(max(v, p - step), p + step)
+            clamped = clamped or abs(v - c) > 1e-9
+            lim.append(v)
+        self.clamped = clamped
         if self.clamped:
             self.clamped_since = now if self.clamped_since is None else self.clamped_since
         else:
             self.clamped_since = None
-        self.prev = lim
+        self.prev = out = np.array(lim)
         too_long = self.clamped_since is not None and now - self.clamped_since > self.fault_after
-        return lim, too_long
+        return out, too_long
 
 
 @dataclass

@@ -45,12 +45,13 @@ REQUIRED_INPUTS: dict[Sensing, tuple[str, ...]] = {
 
 def view_limited(est: Estimate) -> VehicleView:
     """z, roll, pitch and their rates from the estimate; the unsensed x, y, yaw as zero."""
-    d, dd = est.delta, est.delta_dot
+    _, _, z, roll, pitch, _ = est.delta.tolist()
+    _, _, vz, wx, wy, _ = est.delta_dot.tolist()
     return VehicleView(
-        r_v=np.array([0.0, 0.0, d[2]]),
-        rpy=np.array([d[3], d[4], 0.0]),
-        v=np.array([0.0, 0.0, dd[2]]),
-        w=np.array([dd[3], dd[4], 0.0]),
+        r_v=np.array((0.0, 0.0, z)),
+        rpy=np.array((roll, pitch, 0.0)),
+        v=np.array((0.0, 0.0, vz)),
+        w=np.array((wx, wy, 0.0)),
     )
 
 

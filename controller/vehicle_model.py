@@ -19,12 +19,28 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
+from controller.model_cache import CachedModel
 from hil.config.plant import SuspensionConfig
 from hil.model.model import MobileManipulator, skew
 from hil.model.suspension import Suspension, vehicle_linearisation
 
 Array = NDArray[np.float64]
 DISTURBED = (2, 3, 4)  # z, roll, pitch rows carry the disturbance states
+_inv = np.linalg._umath_linalg.inv
+_solve1 = np.linalg._umath_linalg.solve1
+
+
+def inv_spd(a: Array) -> Array:
+    """The inverse of a small, well-conditioned matrix (an inertia): numpy.linalg.inv's own gufunc, i.e. the
+    same LAPACK solve bit for bit, without inv's per-call checks and errstate context (5 of its 7 us here).
+    Inertias are positive definite; a singular one would give inf/nan with a warning, not LinAlgError."""
+    return np.asarray(_inv(a, signature="d->d"))
+
+
+def solve_small(a: Array, b: Array) -> Array:
+    """x of a x = b for a small, well-conditioned a and a vector b: numpy.linalg.solve's own gufunc, bit for
+    bit its result, without its per-call checks (same caveat as `inv_spd`)."""
+    return np.asarray(_solve1(a, b, signature="dd->d"))
 
 
 class VehicleModel:
@@ -36,6 +52,8 @@ class VehicleModel:
         self._g = np.array(mm.model.gravity.linear)
         self._K_g_lin = -mm.total_mass * skew(self._g)  # the force rows of the gravity stiffness: pose-free
         self._K_key = b""
+        self._K_g_template = np.zeros((6, 6))
+        self._K_g_template[0:3, 3:6] = self._K_g_lin
         self._q = mm.q_full(np.zeros(3), np.zeros(3), self.q_ref)
         self.K_rest = K_ref - self.gravity_stiffness(self.q_ref)  # elastic + preload geometry: pose-free
         self.K = K_ref
@@ -47,11 +65,19 @@ class VehicleModel:
         for i in range(2, body.njoints):
             body.inertias[i] = pin.Inertia.Zero()
         self.G_body = np.array(pin.computeGeneralizedGravity(body, body.createData(), self._q))[0:6]
-        self._lower = np.tril_indices(9, -1)
+        low = np.tril_indices(9, -1)  # crba fills the upper triangle: flat indices to mirror it, precomputed
+        self._lower = np.ravel_multi_index(low, (9, 9))
+        self._upper = np.ravel_multi_index((low[1], low[0]), (9, 9))
+        self._kin = mm.kin if isinstance(mm, CachedModel) else (lambda q: (mm.r_e_V(q), mm.J_fb(q)))
+        self._W_key = b""
+        self._g_key = b""
+        self._g_arm = np.zeros(6)
+        self._X = np.zeros((3, 10))
         self.H_mm_inv = np.eye(3)  # of the last `arm_dynamics`: shared by the joint observer and `reaction`
         self._W = np.zeros((6, 3))
         self._W[0:3, 0:3] = np.eye(3)
         self._rhs = np.zeros((3, 10))
+        self._W_rigid = self._W
 
     def gravity_stiffness(self, q_m: Array) -> Array:
         """-d(gravity wrench)/d(delta) for the whole system with the arm at q_m.
@@ -62,9 +88,8 @@ class VehicleModel:
         matches the numerical linearisation (tests/controller/test_vehicle_model.py).
         """
         self._q[7:10] = q_m
-        c = np.array(pin.centerOfMass(self.model, self.data, self._q))
-        K = np.zeros((6, 6))
-        K[0:3, 3:6] = self._K_g_lin
+        c = pin.centerOfMass(self.model, self.data, self._q)
+        K = self._K_g_template.copy()  # the pose-free force rows already in place
         K[3:6, 3:6] = skew(c) @ self._K_g_lin
         return K
 
@@ -76,16 +101,19 @@ class VehicleModel:
             self._K_key = key
         return self.K
 
-    def arm_dynamics(self, q_m: Array, qd_m: Array) -> tuple[Array, Array]:
+    def arm_dynamics(self, q_m: Array, qd_m: Array, inverse: bool = True) -> tuple[Array, Array]:
         """H (9x9) and the nonlinear effects C + G (9) with the vehicle at the reference and at rest:
         one crba and one nonLinearEffects per cycle serve the joint observer and the estimator; so does
-        H_mm^-1 (`H_mm_inv`), inverted once here instead of solved for twice."""
+        H_mm^-1 (`H_mm_inv`), inverted once here instead of solved for twice (skipped with `inverse`
+        False: an arm held by its valves needs neither the observer's model nor the driven reaction)."""
         self._q[7:10] = q_m
         self._v[6:9] = qd_m
         H = np.array(pin.crba(self.model, self.data, self._q))
-        H[self._lower] = H.T[self._lower]  # crba fills the upper triangle
+        flat = H.reshape(81)
+        flat[self._lower] = flat[self._upper]  # crba fills the upper triangle
         nle = np.array(pin.nonLinearEffects(self.model, self.data, self._q, self._v))
-        self.H_mm_inv = np.linalg.inv(H[6:9, 6:9])
+        if inverse:
+            self.H_mm_inv = inv_spd(H[6:9, 6:9])
         return H, nle
 
     def reaction(self, H: Array, nle: Array, q_m: Array, tau_net: Array | None) -> tuple[Array, Array, Array]:
@@ -98,16 +126,21 @@ class VehicleModel:
           W = [I; [r_e]x] - H_vm H_mm^-1 J^T;   held: M_eff = H_vv, u = G_ref - (C+G)_v, W = [I; [r_e]x].
         """
         H_vv, H_vm = H[0:6, 0:6], H[0:6, 6:9]
-        r = self.mm.r_e_V(q_m)
-        W_rigid = self._W.copy()
-        W_rigid[3:6] = skew(r)
+        r, J = self._kin(q_m)
+        key = r.tobytes()
+        if key != self._W_key:  # [I; [r_e]x] changes only with the pose: built once per encoder change
+            W_rigid = self._W.copy()
+            W_rigid[3:6] = skew(r)
+            W_rigid.flags.writeable = False
+            self._W_rigid, self._W_key = W_rigid, key
+        W_rigid = self._W_rigid
         if tau_net is None:
             return H_vv, self.G_ref - nle[0:6], W_rigid
         rhs = self._rhs  # [H_mv, tau_net - (C+G)_m, J^T], solved with the H_mm^-1 of `arm_dynamics`
         rhs[:, 0:6] = H_vm.T
         rhs[:, 6] = tau_net - nle[6:9]
-        rhs[:, 7:10] = self.mm.J_fb(q_m)[0:3].T
-        X = self.H_mm_inv @ rhs
+        rhs[:, 7:10] = J[0:3].T
+        X = np.matmul(self.H_mm_inv, rhs, out=self._X)
         return H_vv - H_vm @ X[:, 0:6], self.G_ref - nle[0:6] - H_vm @ X[:, 6], W_rigid - H_vm @ X[:, 7:10]
 
     def u_static(self, q_m: Array) -> Array:
@@ -120,9 +153,14 @@ class VehicleModel:
     def arm_weight(self, q_m: Array) -> Array:
         """The arm's (and modelled payload's) weight as a generalized force on the vehicle coordinates at
         q_m: what a relative error eps of the arm's masses scales (u_true = u + eps arm_weight)."""
-        self._q[7:10] = q_m
-        G = np.array(pin.computeGeneralizedGravity(self.model, self.data, self._q))[0:6]
-        return np.asarray(self.G_body - G)
+        key = np.asarray(q_m, dtype=float).tobytes()
+        if key != self._g_key:  # a held arm repeats its encoder counts: so does its weight
+            self._q[7:10] = q_m
+            G = np.array(pin.computeGeneralizedGravity(self.model, self.data, self._q))[0:6]
+            self._g_arm = self.G_body - G
+            self._g_arm.flags.writeable = False
+            self._g_key = key
+        return self._g_arm
 
     def static_deflection(self, q_m: Array) -> Array:
         """delta at rest with the arm held at q_m: K(q_m) delta = u_static(q_m) (the quasi-static pose)."""

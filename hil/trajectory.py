@@ -8,7 +8,7 @@ With s(t) in [0, 1] the path parameter, x(t) = p0 + (p1 - p0) s(t):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -44,11 +44,28 @@ class Line:
     t0: float
     duration: float
     kind: Profile = "one_minus_cos"
+    # p0 and d = p1 - p0 as floats, once per move: `at` runs every control cycle, and three-element numpy
+    # arithmetic costs more in call overhead than the arithmetic itself (the float products are the same
+    # IEEE operations, so the points are bit for bit those of p0 + d * s)
+    _p0: tuple[float, float, float] = field(init=False, repr=False, compare=False)
+    _d: tuple[float, float, float] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        d = np.asarray(self.p1) - np.asarray(self.p0)
+        p0 = np.asarray(self.p0, dtype=float)
+        object.__setattr__(self, "_p0", (float(p0[0]), float(p0[1]), float(p0[2])))
+        object.__setattr__(self, "_d", (float(d[0]), float(d[1]), float(d[2])))
 
     def at(self, t: float) -> tuple[Array, Array, Array]:
+        """(x, x_dot, x_ddot) at time t."""
         s, sd, sdd = profile(self.kind, t - self.t0, self.duration)
-        d = self.p1 - self.p0
-        return self.p0 + d * s, d * sd, d * sdd
+        a0, a1, a2 = self._p0
+        d0, d1, d2 = self._d
+        return (
+            np.array((a0 + d0 * s, a1 + d1 * s, a2 + d2 * s)),
+            np.array((d0 * sd, d1 * sd, d2 * sd)),
+            np.array((d0 * sdd, d1 * sdd, d2 * sdd)),
+        )
 
     def done(self, t: float) -> bool:
         return t - self.t0 >= self.duration

@@ -25,6 +25,8 @@ Array = NDArray[np.float64]
 ARM_JOINTS = ("j1", "j2", "j3")
 EE_FRAME = "ee"
 ROOT_LINK = "vehicle"
+_DAMPING = 1e-9 * np.eye(3)  # of the inverse kinematics' Gauss-Newton step
+_solve1 = np.linalg._umath_linalg.solve1
 
 
 class ModelConfig(ConfigModel):
@@ -44,6 +46,8 @@ def skew(a: Array) -> Array:
 
 def R_v(rpy: Array) -> Array:
     """Rotation from the vehicle frame to the inertial frame (eq. 2-3)."""
+    if isinstance(rpy, np.ndarray) and rpy.dtype == np.float64 and rpy.shape == (3,):
+        return np.asarray(pin.rpy.rpyToMatrix(rpy))  # the vector overload: same matrix, no float() calls
     return np.asarray(pin.rpy.rpyToMatrix(float(rpy[0]), float(rpy[1]), float(rpy[2])))
 
 
@@ -213,5 +217,7 @@ class MobileManipulator:
             if float(err @ err) < tol * tol:
                 return q
             J = self.J_fb(q)[0:3]
-            q = q + np.linalg.solve(J.T @ J + 1e-9 * np.eye(3), J.T @ err)
+            # numpy.linalg.solve's own gufunc (bit for bit its result, without its per-call checks: the
+            # controller's joint PD runs this every cycle); J^T J + 1e-9 I is positive definite
+            q = q + _solve1(J.T @ J + _DAMPING, J.T @ err, signature="dd->d")
         raise ValueError(f"inverse kinematics did not converge for target {np.round(target_V, 4).tolist()}")
