@@ -1,7 +1,9 @@
 """DBC-driven encode/decode through cantools, with the E2E counter and CRC (and SecOC MAC) on every frame.
 
 `Codec.encode` fills COUNTER, CRC and MAC; `Codec.decode` checks, in order: frame type, known id, consumed
-by this node, DLC, CRC, MAC (secured messages), counter, value ranges. A frame failing a check comes back as
+by this node, DLC, CRC, MAC and the authentication latch (secured messages) or the counter, value ranges.
+A frame that fails a check changes no receive state except the SecOC failure count (hil.secoc), so an
+injected stale, repeated or out-of-range frame cannot make the next genuine frame look out of sequence. A frame failing a check comes back as
 a `Rejection` with its reason and is counted in `Codec.stats`; nothing here raises into a control loop.
 """
 
@@ -18,9 +20,10 @@ from cantools.autosar.secoc import compute_authenticator
 from cantools.database.can import Message, Signal
 
 from hil.contract import Contract, default_contract
-from hil.secoc import FreshnessRx, FreshnessTx, TripStore, authenticator, truncate_mac
+from hil.secoc import FreshnessRx, FreshnessTx, TripStore, authenticator, roll_frames, truncate_mac
 
 COUNTER_MODULO = 16
+RESYNC_RUN = 3  # out-of-sequence frames in sequence with each other before the receiver follows them
 PROTOCOL_SIGNALS = frozenset({"CRC", "COUNTER", "MAC"})
 
 
@@ -31,6 +34,8 @@ class Reason(StrEnum):
     WRONG_DLC = "wrong_dlc"
     BAD_CRC = "bad_crc"
     BAD_MAC = "bad_mac"
+    UNSYNCED = "unsynced"  # a secured frame while the receiver is out of step (its start, a long gap)
+    AUTH_LOCKED = "auth_locked"  # authentic, but the receiver is locked after repeated MAC failures
     NO_KEY = "no_key"
     COUNTER_REPEATED = "counter_repeated"
     COUNTER_JUMP = "counter_jump"
@@ -93,6 +98,12 @@ class _Range:
         return self.raw_lo <= round((v - self.offset) / self.scale) <= self.raw_hi
 
 
+def _numeric(raw: object) -> dict[str, float]:
+    """cantools' decoded signals (decode_choices=False: all numbers) as floats."""
+    assert isinstance(raw, dict)
+    return {str(k): float(v) for k, v in raw.items()}
+
+
 class EncodeError(ValueError):
     """A sender asked for a value the contract does not allow (a bug in the caller, not bus input)."""
 
@@ -128,8 +139,11 @@ class Codec:
         store = trip_store or TripStore(None)
         self._auth = {name: authenticator(k) for name, k in self.keys.items()}
         sends = {m for n in nodes for m in self.contract.sends(n)}
+        self._roll = {n: roll_frames(i.cycle_time_s) for n, i in self.contract.info.items()}
         self._fv_tx = {
-            n: FreshnessTx(n, store) for n in sends if self.contract.info[n].secured and n in self._auth
+            n: FreshnessTx(n, store, self._roll[n])
+            for n in sends
+            if self.contract.info[n].secured and n in self._auth
         }
         self._fv_rx = {
             n: FreshnessRx(n, store)
@@ -138,6 +152,7 @@ class Codec:
         }
         self._tx_counter: dict[str, int] = {}
         self._rx_counter: dict[int, int] = {}
+        self._rx_pending: dict[int, tuple[int, int]] = {}  # out-of-sequence counter and run length
         self._ranges: dict[str, list[_Range]] = {
             m.name: [_Range.of(s) for s in m.signals if s.name not in PROTOCOL_SIGNALS and _has_range(s)]
             for m in self.contract.db.messages
@@ -184,12 +199,11 @@ class Codec:
         sig = dict(values)
         for s in msg.signals:
             sig.setdefault(s.name, 0)
-        raw = msg.decode(msg.encode(sig, strict=True), decode_choices=False, scaling=True)
-        return {k: float(v) for k, v in raw.items()}  # type: ignore[arg-type]
+        return _numeric(msg.decode(msg.encode(sig, strict=True), decode_choices=False, scaling=True))
 
     def _mac(self, msg: Message, data: bytes, fv: int) -> int:
         assert msg.autosar is not None and msg.autosar.secoc is not None
-        bits = msg.autosar.secoc.auth_tx_bit_length
+        bits = int(msg.autosar.secoc.auth_tx_bit_length or 0)
         digest = compute_authenticator(data, msg, self._auth[msg.name], fv)
         return truncate_mac(digest, bits)
 
@@ -216,53 +230,88 @@ class Codec:
         if not check_profile2_crc(data, msg):
             return self._reject(Reason.BAD_CRC, fid, name, "E2E profile 2 CRC mismatch", ts)
         try:
-            values = msg.decode(data, decode_choices=False, scaling=True)
+            values = _numeric(msg.decode(data, decode_choices=False, scaling=True))
         except Exception as exc:  # a payload cantools cannot decode
             return self._reject(Reason.DECODE_ERROR, fid, name, str(exc), ts)
-        counter = int(values["COUNTER"])  # type: ignore[arg-type]
-        fv_ok: int | None = None
+        counter = int(values["COUNTER"])
         if "MAC" in values:
             rx = self._fv_rx.get(name)
-            if rx is None:
-                if self.require_auth:
-                    return self._reject(Reason.NO_KEY, fid, name, f"no key for {name}", ts)
-            else:
-                mac = int(values["MAC"])  # type: ignore[arg-type]
-                for fv in rx.candidates(counter):
-                    if self._mac(msg, data, fv) == mac:
-                        fv_ok = fv
-                        break
-                if fv_ok is None:
-                    return self._reject(Reason.BAD_MAC, fid, name, "authenticator mismatch", ts)
+            if rx is not None:
+                return self._decode_secured(msg, data, values, counter, rx, ts)
+            if self.require_auth:
+                return self._reject(Reason.NO_KEY, fid, name, f"no key for {name}", ts)
         last = self._rx_counter.get(fid)
         lost = 0
-        if fv_ok is not None:
-            # the authenticated freshness value orders the frame; it was chosen among values greater than
-            # the last accepted one (or of a newer trip: the sender restarted, its counter began again)
-            rx = self._fv_rx[name]
-            if fv_ok >> 32 == rx.trip and rx.count >= 0:
-                lost = (fv_ok & 0xFFFFFFFF) - rx.count - 1
-        elif last is not None:
+        if last is not None:
             delta = (counter - last) % COUNTER_MODULO
-            if delta == 0:
-                return self._reject(Reason.COUNTER_REPEATED, fid, name, f"counter {counter} repeated", ts)
-            if delta > self.max_delta:
-                self._rx_counter[fid] = counter  # resynchronise: the next in-sequence frame is accepted
-                return self._reject(Reason.COUNTER_JUMP, fid, name, f"counter {last} -> {counter}", ts)
-            lost = delta - 1
+            if delta == 0 or delta > self.max_delta:
+                # Out of sequence. A stale or repeated frame (injected, delayed) must not disturb the stream,
+                # so the last accepted counter stays; the sender is taken to have moved on (restarted) only
+                # when RESYNC_RUN frames in a row follow each other with no gap at all.
+                pend, run = self._rx_pending.get(fid, (-1, 0))
+                run = run + 1 if pend >= 0 and (counter - pend) % COUNTER_MODULO == 1 else 1
+                if run < RESYNC_RUN:
+                    self._rx_pending[fid] = (counter, run)
+                    if delta == 0:
+                        return self._reject(
+                            Reason.COUNTER_REPEATED, fid, name, f"counter {counter} repeated", ts
+                        )
+                    return self._reject(Reason.COUNTER_JUMP, fid, name, f"counter {last} -> {counter}", ts)
+            else:
+                lost = delta - 1
+        bad = self._out_of_range(name, values)
+        if bad is not None:  # checked before the counter moves on: a bad frame leaves no trace
+            return self._reject(Reason.OUT_OF_RANGE, fid, name, bad, ts)
         self._rx_counter[fid] = counter
-        if fv_ok is not None:
-            self._fv_rx[name].accept(fv_ok)
+        self._rx_pending.pop(fid, None)
+        return self._accept(name, values, ts, lost)
+
+    def _decode_secured(
+        self, msg: Message, data: bytes, values: dict[str, float], counter: int, rx: FreshnessRx, ts: float
+    ) -> Frame | Rejection:
+        """MAC against the few freshness values the sender may have used; the latch decides acceptance."""
+        name, fid = msg.name, msg.frame_id
+        mac = int(values["MAC"])
+        fv_ok = next((fv for fv in rx.candidates(counter) if self._mac(msg, data, fv) == mac), None)
+        if fv_ok is None:
+            synced = rx.synced
+            rx.failed()
+            if not synced:
+                return self._reject(Reason.UNSYNCED, fid, name, "no later trip authenticates", ts)
+            return self._reject(Reason.BAD_MAC, fid, name, "authenticator mismatch", ts)
+        lost = 0
+        if rx.synced:
+            trip, count = fv_ok >> 32, fv_ok & 0xFFFFFFFF
+            # across a trip change (a roll or a restart: the receiver cannot tell) only the new trip's
+            # frames before this one are known to be lost
+            lost = count - rx.count - 1 if trip == rx.trip else count
+        if not rx.verified(fv_ok):
+            return self._reject(Reason.AUTH_LOCKED, fid, name, "receiver locked after MAC failures", ts)
+        bad = self._out_of_range(name, values)
+        if bad is not None:
+            return self._reject(Reason.OUT_OF_RANGE, fid, name, bad, ts)
+        self._rx_counter[fid] = counter
+        return self._accept(name, values, ts, lost)
+
+    def _out_of_range(self, name: str, values: Mapping[str, float]) -> str | None:
         for r in self._ranges[name]:
-            v = float(values[r.name])  # type: ignore[arg-type]
+            v = values[r.name]
             if not r.contains(v):
-                return self._reject(
-                    Reason.OUT_OF_RANGE, fid, name, f"{r.name}={v:g} outside [{r.lo:g}, {r.hi:g}]", ts
-                )
+                return f"{r.name}={v:g} outside [{r.lo:g}, {r.hi:g}]"
+        return None
+
+    def _accept(self, name: str, values: dict[str, float], ts: float, lost: int) -> Frame:
         if lost:
             self.lost[name] += lost
         self.accepted[name] += 1
-        return Frame(name, values, ts, lost)  # type: ignore[arg-type]
+        return Frame(name, values, ts, lost)
+
+    def auth_state(self) -> dict[str, dict[str, int | bool]]:
+        """Per secured message this node receives: in step, locked, times locked (for status and reports)."""
+        return {
+            n: {"synced": rx.synced, "locked": rx.locked, "locks": rx.locks, "trip": rx.trip}
+            for n, rx in self._fv_rx.items()
+        }
 
     @property
     def rejected_total(self) -> int:

@@ -4,8 +4,13 @@
   freshness value), truncated to the message's `SecOCAuthTxBitLength` and carried in its MAC signal.
 * Freshness value: (trip << 32) | count. `count` advances by one per frame and its low four bits are the E2E
   COUNTER, so no extra freshness bits travel on the bus; `trip` advances by one each time a sender starts
-  and is kept in a small state file next to the keys, so frames of an earlier run (or recorded by an
-  attacker) can never be fresh again. A receiver keeps the last accepted trip in its own state file.
+  and about every second of frames (the roll), and is kept in a small state file next to the keys, so
+  frames of an earlier trip (or recorded by an attacker) can never be fresh again. A receiver keeps the
+  last accepted trip in its own state file.
+* Resynchronisation: the roll. A receiver that lost step (31+ frames lost, its own restart) recognises the
+  first frames of the sender's next trip and is back within a roll period; it never accepts the trip it
+  lost track of again. Forged MACs: a narrow window (at most 4 candidates in step) and count-and-latch
+  (`FreshnessRx`). docs/reliability.md has the numbers.
 * Keys: one 128-bit (or longer) key per secured message in a TOML file that must not be readable or
   writable by others (`load_keys` refuses it otherwise). Provisioning: `hil keys generate FILE`.
 """
@@ -19,14 +24,22 @@ import os
 import secrets
 import stat
 import tomllib
+from collections import deque
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from cantools.database.can import Message
 
 COUNTER_MODULO = 16
-LOSS_WINDOW = 4  # accept up to 4 * 16 - 1 lost frames within a trip
-TRIP_WINDOW = 4  # accept a sender that restarted up to 4 times unseen
+LOSS_WINDOW = 2  # in step: accept up to 2 * 16 - 1 lost frames within a trip
+TRIP_WINDOW = 2  # the first 16 frames of the next two trips (a roll or a restart of the sender)
+ACQUIRE_TRIPS = 64  # out of step: trips up to 64 ahead, at their first frame (64 roll periods away)
+ROLL_S = 1.0  # a sender starts a new trip about every second of frames (the resynchronisation point)
+ROLL_FRAMES = 1008  # the roll period in frames when the message's cycle time is not known (16 x 63)
+FAIL_LIMIT = 3  # failures among the last FAIL_WINDOW checks of a message lock its receiver
+FAIL_WINDOW = 64
+UNLOCK_AFTER = 4  # frames authenticated in a row unlock it
+UNSYNC_AFTER = 16  # failures in a row: the receiver is out of step and searches later trips
 
 
 class KeyFileError(Exception):
@@ -115,40 +128,137 @@ class TripStore:
             os.replace(tmp, self.path)
 
 
-class FreshnessTx:
-    """A sender's freshness value: a new trip at start, then one count per frame."""
+def roll_frames(cycle_time_s: float) -> int:
+    """The roll period of a message sent every `cycle_time_s`: about ROLL_S, a whole number of COUNTER
+    periods, so the E2E COUNTER runs on without a jump across the roll (receivers without the key see no
+    gap)."""
+    if cycle_time_s <= 0:
+        return ROLL_FRAMES
+    return COUNTER_MODULO * max(1, round(ROLL_S / cycle_time_s / COUNTER_MODULO))
 
-    def __init__(self, name: str, store: TripStore) -> None:
+
+class FreshnessTx:
+    """A sender's freshness value: a new trip at start and every `roll` frames, one count per frame.
+
+    The periodic roll is the resynchronisation point: a receiver that lost track (a long gap, its own
+    restart) recognises the first frames of a new trip from the 4-bit COUNTER alone, so it is back in step
+    within one roll period without any extra frame on the bus.
+    """
+
+    def __init__(self, name: str, store: TripStore, roll: int = ROLL_FRAMES) -> None:
+        if roll < COUNTER_MODULO or roll % COUNTER_MODULO:
+            raise ValueError(f"{name}: roll period {roll} is not a multiple of {COUNTER_MODULO} frames")
+        self.name = name
+        self.store = store
+        self.roll = roll
         self.trip = store.get(name) + 1
         store.set(name, self.trip)
         self.count = -1
 
     def next(self) -> int:
         self.count += 1
+        if self.count >= self.roll:
+            self.trip += 1
+            self.store.set(self.name, self.trip)
+            self.count = 0
         return (self.trip << 32) | self.count
 
 
 class FreshnessRx:
-    """A receiver's view of one sender's freshness: reconstructs the full value from the 4-bit COUNTER."""
+    """A receiver's view of one sender's freshness: reconstructs the full value from the 4-bit COUNTER,
+    and the count-and-latch defence against forged MACs.
+
+    Acceptance window (each candidate is one chance in 2**bits for a forger, so it is kept small):
+    * in step (`synced`): the next two counts of the trip with the frame's low bits (up to 31 frames lost),
+      then the first 16 frames of the next `TRIP_WINDOW` trips (a roll, or a restart of the sender);
+    * out of step (after its own start, or `UNSYNC_AFTER` failures in a row): only later trips than the
+      last accepted one, never the current trip again (frames of it may have been recorded): the next
+      `TRIP_WINDOW` trips at any of their first 16 frames, and trips up to `ACQUIRE_TRIPS` ahead at their
+      very first frame (COUNTER 0; a cheap search, only one frame in 16 pays for it). A frame found that
+      far ahead is a lead only: nothing is accepted or persisted until the frames after it authenticate
+      in sequence (a chance match of a genuine frame must not ratchet the trip ahead of the sender).
+    Latch: `FAIL_LIMIT` failures among the last `FAIL_WINDOW` checks lock the receiver: nothing is accepted
+    until `UNLOCK_AFTER` frames in a row authenticate (a forger interleaving frames keeps it locked: the
+    safe side); after that one more failure within the window locks it again (probation).
+    """
 
     def __init__(self, name: str, store: TripStore) -> None:
         self.name = name
         self.store = store
         self.trip = store.get(name)
-        self.count = -1  # nothing accepted in this trip yet
+        self.count = -1  # -1: out of step (nothing accepted since start, or sync lost)
+        self.locked = False
+        self.run = 0  # frames authenticated in a row (while locked)
+        self.checks = 0
+        self.fail_at: deque[int] = deque()  # check numbers of recent failures
+        self.fails_in_row = 0
+        self.locks = 0  # times the latch closed
+        self.lead: int | None = None  # a freshness value found by the wide search, not yet confirmed
+        self.lead_run = 0
+
+    @property
+    def synced(self) -> bool:
+        return self.count >= 0
 
     def candidates(self, counter: int) -> Iterator[int]:
         """Freshness values the sender may have used for a frame carrying `counter`, most likely first."""
-        base = self.count + 1 + ((counter - (self.count + 1)) % COUNTER_MODULO)
-        for k in range(LOSS_WINDOW):
-            yield (self.trip << 32) | (base + k * COUNTER_MODULO)
-        for t in range(1, TRIP_WINDOW + 1):  # the sender restarted: its count began again at 0
+        if self.lead is not None:  # a far trip found earlier: its next count first
+            base = (self.lead & 0xFFFFFFFF) + 1
+            yield (self.lead & ~0xFFFFFFFF) | (base + ((counter - base) % COUNTER_MODULO))
+        if self.synced:
+            base = self.count + 1 + ((counter - (self.count + 1)) % COUNTER_MODULO)
             for k in range(LOSS_WINDOW):
-                yield ((self.trip + t) << 32) | (counter + k * COUNTER_MODULO)
+                yield (self.trip << 32) | (base + k * COUNTER_MODULO)
+        for t in range(1, TRIP_WINDOW + 1):  # a new trip (roll or restart): its count began again at 0
+            yield ((self.trip + t) << 32) | counter
+        if not self.synced and counter == 0 and self.lead is None:
+            for t in range(TRIP_WINDOW + 1, ACQUIRE_TRIPS + 1):
+                yield (self.trip + t) << 32
 
-    def accept(self, fv: int) -> None:
+    def verified(self, fv: int) -> bool:
+        """Record an authenticated frame; returns whether it may be accepted (False while locked)."""
+        self.checks += 1
+        self.fails_in_row = 0
         trip, count = fv >> 32, fv & 0xFFFFFFFF
+        if trip > self.trip + TRIP_WINDOW:
+            # found by the wide search of an out-of-step receiver (ACQUIRE_TRIPS candidates: a chance match
+            # is 64 times likelier than in step): only a lead, committed (trip persisted) when the frames
+            # after it authenticate in sequence too, so a chance match can never ratchet the trip ahead
+            if self.lead is None or trip != self.lead >> 32:
+                self.lead, self.lead_run = fv, 0
+                return False
+            self.lead, self.lead_run = fv, self.lead_run + 1
+            if self.lead_run < UNLOCK_AFTER - 1:
+                return False
+            self.locked, self.run = True, UNLOCK_AFTER - 1  # the run of the lead's frames counts
+        self.lead = None
         if trip != self.trip:
             self.trip = trip
             self.store.set(self.name, trip)
         self.count = count
+        if not self.locked:
+            return True
+        self.run += 1
+        if self.run >= UNLOCK_AFTER:
+            self.locked = False
+            self.fail_at = deque([self.checks] * (FAIL_LIMIT - 1))  # probation: one more failure relocks
+        return False
+
+    def failed(self) -> None:
+        """Record a frame that did not authenticate."""
+        self.checks += 1
+        self.run = 0
+        self.lead = None
+        self.fails_in_row += 1
+        self.fail_at.append(self.checks)
+        while self.fail_at and self.fail_at[0] <= self.checks - FAIL_WINDOW:
+            self.fail_at.popleft()
+        if not self.locked and len(self.fail_at) >= FAIL_LIMIT:
+            self.locked = True
+            self.locks += 1
+        if self.fails_in_row >= UNSYNC_AFTER:
+            self.count = -1
+
+    def accept(self, fv: int) -> None:
+        """Take `fv` as the last accepted value (tests and tools; the codec uses `verified`)."""
+        self.verified(fv)

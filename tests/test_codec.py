@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 
 from hil.codec import Codec, EncodeError, Frame, Reason, Rejection
 from hil.contract import Contract, default_contract
-from hil.secoc import TripStore
+from hil.secoc import UNLOCK_AFTER, TripStore, roll_frames
 
 CONTRACT = default_contract()
 NAMES = sorted(CONTRACT.info, key=lambda n: CONTRACT.info[n].frame_id)
@@ -252,8 +252,38 @@ def test_counter_jump_rejected_then_resynchronised(name: str) -> None:
         tx.encode(name, mid_values(name))  # counters 1..5 lost
     r = rejected(rx.decode(tx.encode(name, mid_values(name))), Reason.COUNTER_JUMP)  # counter 6
     assert "0 -> 6" in r.detail
-    f = accepted(rx.decode(tx.encode(name, mid_values(name))))  # counter 7: in sequence again
-    assert f.lost == 0 and f.values["COUNTER"] == 7
+    rejected(rx.decode(tx.encode(name, mid_values(name))), Reason.COUNTER_JUMP)  # 7: a run of two
+    f = accepted(rx.decode(tx.encode(name, mid_values(name))))  # 8: three in sequence: it moved on
+    assert f.lost == 0 and f.values["COUNTER"] == 8
+
+
+@pytest.mark.parametrize("name", UNSECURED)
+def test_stale_and_out_of_range_frames_leave_the_stream_undisturbed(name: str) -> None:
+    """A stale copy, a repeated frame or an out-of-range one between two genuine frames changes nothing."""
+    tx, rx = sender(name), receiver()
+    frames = [tx.encode(name, mid_values(name)) for _ in range(12)]
+    for m in frames[:10]:
+        accepted(rx.decode(m))
+    rejected(rx.decode(frames[2]), Reason.COUNTER_JUMP)  # stale: 7 behind
+    rejected(rx.decode(frames[3]), Reason.COUNTER_JUMP)  # and one following it
+    rejected(rx.decode(frames[9]), Reason.COUNTER_REPEATED)
+    f = accepted(rx.decode(frames[10]))
+    assert f.lost == 0
+    bad = [s for s in app_signals(name) if _room(s)]
+    if bad:
+        s0 = bad[0]
+        crafted = craft(name, mid_values(name) | {s0.name: _room(s0)}, counter=11)  # next counter, bad value
+        rejected(rx.decode(crafted), Reason.OUT_OF_RANGE)
+        assert accepted(rx.decode(frames[11])).lost == 0  # the genuine 11 is still the next one
+
+
+def _room(s: Signal) -> float | None:
+    """A physical value just above the signal's maximum that its bits still carry, if any."""
+    assert s.maximum is not None
+    v = float(s.maximum) + float(s.scale)
+    raw = round((v - float(s.offset)) / float(s.scale))
+    top = (1 << (s.length - 1)) - 1 if s.is_signed else (1 << s.length) - 1
+    return v if raw <= top and not s.is_float else None
 
 
 @pytest.mark.parametrize("lost", [1, 2, 3])
@@ -389,8 +419,9 @@ def test_stats_counted_per_reason(keys: dict[str, bytes]) -> None:
     ext = can.Message(arbitration_id=0x30, data=bytes(good[2].data), is_extended_id=True)
     rejected(rx.decode(ext), Reason.BAD_FRAME_TYPE)
     rejected(rx.decode(sender("VALVE_CMD").encode("VALVE_CMD", mid_values("VALVE_CMD"))), Reason.NOT_CONSUMED)
+    accepted(rx.decode(sender("OPERATOR_CMD", keys).encode("OPERATOR_CMD", mid_values("OPERATOR_CMD"))))
     unkeyed = sender("OPERATOR_CMD").encode("OPERATOR_CMD", mid_values("OPERATOR_CMD"))  # MAC 0
-    rejected(rx.decode(unkeyed), Reason.BAD_MAC)
+    rejected(rx.decode(unkeyed), Reason.BAD_MAC)  # (in step: an authentic frame came first)
     accepted(rx.decode(good[2]))
     assert rx.rejected_by_reason() == {
         "wrong_dlc": 2,
@@ -406,7 +437,7 @@ def test_stats_counted_per_reason(keys: dict[str, bytes]) -> None:
     assert rx.stats[("0x030", "bad_frame_type")] == 1
     assert rx.stats[("OPERATOR_CMD", "bad_mac")] == 1
     assert rx.rejected_total == 9  # not_consumed is not an error
-    assert rx.accepted == {"JOINT_ENCODERS": 3}
+    assert rx.accepted == {"JOINT_ENCODERS": 3, "OPERATOR_CMD": 1}
 
 
 # -- never raises ------------------------------------------------------------------------------------------
@@ -465,9 +496,14 @@ def test_decode_never_raises(frames: list[can.Message]) -> None:
 @pytest.mark.parametrize("name", SECURED)
 def test_wrong_key_is_bad_mac(name: str, keys: dict[str, bytes], other_keys: dict[str, bytes]) -> None:
     tx, rx = sender(name, keys), receiver(other_keys)
-    for _ in range(3):
-        rejected(rx.decode(tx.encode(name, mid_values(name))), Reason.BAD_MAC)
-    assert rx.stats[(name, "bad_mac")] == 3 and not rx.accepted
+    for _ in range(3):  # a receiver that never authenticated a frame cannot tell a wrong key from a gap
+        rejected(rx.decode(tx.encode(name, mid_values(name))), Reason.UNSYNCED)
+    tx, rx = sender(name, keys), receiver(keys)
+    accepted(rx.decode(tx.encode(name, mid_values(name))))
+    rogue = sender(name, other_keys)
+    for _ in range(3):  # in step, it can
+        rejected(rx.decode(rogue.encode(name, mid_values(name))), Reason.BAD_MAC)
+    assert rx.stats[(name, "bad_mac")] == 3 and rx.accepted[name] == 1
 
 
 @pytest.mark.parametrize("name", SECURED)
@@ -479,25 +515,33 @@ def test_no_key_with_require_auth_is_no_key(name: str, keys: dict[str, bytes]) -
 
 @pytest.mark.parametrize("name", SECURED)
 def test_unauthenticated_sender_is_rejected(name: str, keys: dict[str, bytes]) -> None:
+    tx, rx = sender(name, keys), receiver(keys)
+    accepted(rx.decode(tx.encode(name, mid_values(name))))
     m = sender(name, None).encode(name, mid_values(name))  # no key: MAC 0
-    rejected(receiver(keys).decode(m), Reason.BAD_MAC)
+    rejected(rx.decode(m), Reason.BAD_MAC)
 
 
 @pytest.mark.parametrize("name", SECURED)
-def test_replay_rejected(name: str, keys: dict[str, bytes]) -> None:
+def test_replay_rejected_and_latches(name: str, keys: dict[str, bytes]) -> None:
+    """Replays never authenticate; three failures lock the receiver until 4 genuine frames in a row."""
     tx, rx = sender(name, keys), receiver(keys)
-    frames = [tx.encode(name, mid_values(name)) for _ in range(20)]
+    frames = [tx.encode(name, mid_values(name)) for _ in range(30)]
     for m in frames[:18]:
         accepted(rx.decode(m))
     for old in (frames[17], frames[16], frames[1], frames[0]):  # incl. ones whose COUNTER comes round again
-        rejected(rx.decode(old))
-    accepted(rx.decode(frames[18]))  # the replays did not disturb the receiver
-    accepted(rx.decode(frames[19]))
+        rejected(rx.decode(old), Reason.BAD_MAC)
+    for m in frames[18:22]:  # authentic, but the latch is closed
+        rejected(rx.decode(m), Reason.AUTH_LOCKED)
+    for m in frames[22:25]:
+        accepted(rx.decode(m))
+    rejected(rx.decode(frames[0]), Reason.BAD_MAC)  # probation: one more failure locks it again
+    rejected(rx.decode(frames[25]), Reason.AUTH_LOCKED)
+    assert rx.auth_state()[name]["locks"] == 2
 
 
-@pytest.mark.parametrize("lost", [1, 15, 16, 40, 63])
+@pytest.mark.parametrize("lost", [1, 15, 16, 31])
 def test_secured_loss_within_window_is_accepted_and_counted(lost: int, keys: dict[str, bytes]) -> None:
-    """The MAC identifies the freshness value, so up to 63 lost frames are accepted and counted exactly."""
+    """The MAC identifies the freshness value, so up to 31 lost frames are accepted and counted exactly."""
     name = "VALVE_CMD"
     tx, rx = sender(name, keys), receiver(keys)
     accepted(rx.decode(tx.encode(name, mid_values(name))))
@@ -505,6 +549,22 @@ def test_secured_loss_within_window_is_accepted_and_counted(lost: int, keys: dic
         tx.encode(name, mid_values(name))
     f = accepted(rx.decode(tx.encode(name, mid_values(name))))
     assert f.lost == lost and rx.lost[name] == lost
+
+
+@pytest.mark.parametrize("name", SECURED)
+def test_long_loss_resynchronises_at_the_roll(name: str, keys: dict[str, bytes]) -> None:
+    """32+ lost frames: out of the window, refused; the sender's next trip (the roll) brings it back."""
+    tx, rx = sender(name, keys), receiver(keys)
+    accepted(rx.decode(tx.encode(name, mid_values(name))))
+    for _ in range(40):
+        tx.encode(name, mid_values(name))
+    roll = roll_frames(CONTRACT.info[name].cycle_time_s)
+    results = [rx.decode(tx.encode(name, mid_values(name))) for _ in range(roll + 8)]
+    new_trip = roll - 41  # index of the sender's first frame of its next trip
+    assert all(isinstance(r, Rejection) for r in results[:new_trip])  # nothing of the lost trip
+    first_ok = next(i for i, r in enumerate(results) if isinstance(r, Frame))
+    assert first_ok <= new_trip + UNLOCK_AFTER  # the new trip, once the latch opened
+    assert all(isinstance(r, Frame) for r in results[first_ok:])
 
 
 @pytest.mark.parametrize("name", SECURED)
@@ -525,10 +585,13 @@ def test_sender_restart_accepted(name: str, sent_before: int, keys: dict[str, by
         f = accepted(rx.decode(restarted.encode(name, mid_values(name))))
         assert f.lost == 0
     rejected(rx.decode(old[-1]))  # the previous trip is over
-    # the receiver persisted the new trip: after its own restart the old trip is still refused
+    # the receiver persisted the new trip: after its own restart neither the old trip nor the current one
+    # (which may have been recorded) is accepted; the sender's next trip is
     rx2 = receiver(keys, trip_store=TripStore(rx_file))
-    rejected(rx2.decode(old[0]))
-    accepted(rx2.decode(restarted.encode(name, mid_values(name))))
+    rejected(rx2.decode(old[0]), Reason.UNSYNCED)
+    rejected(rx2.decode(restarted.encode(name, mid_values(name))), Reason.UNSYNCED)
+    again = sender(name, keys, TripStore(tx_file))
+    accepted(rx2.decode(again.encode(name, mid_values(name))))
 
 
 def test_contract_argument_is_used(contract: Contract) -> None:

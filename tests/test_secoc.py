@@ -12,12 +12,17 @@ from pathlib import Path
 import pytest
 
 from hil.secoc import (
+    ACQUIRE_TRIPS,
+    FAIL_LIMIT,
+    ROLL_FRAMES,
+    UNLOCK_AFTER,
     FreshnessRx,
     FreshnessTx,
     KeyFileError,
     TripStore,
     generate_keys,
     load_keys,
+    roll_frames,
     truncate_mac,
 )
 
@@ -172,18 +177,65 @@ def test_in_memory_trip_store_writes_nothing(tmp_path: Path) -> None:
     assert list(tmp_path.iterdir()) == []
 
 
-def test_freshness_tx_counts_from_zero() -> None:
-    tx = FreshnessTx("VALVE_CMD", TripStore(None))
-    assert [tx.next() for _ in range(3)] == [(1 << 32) | 0, (1 << 32) | 1, (1 << 32) | 2]
+def test_freshness_tx_counts_from_zero_and_rolls() -> None:
+    tx = FreshnessTx("VALVE_CMD", TripStore(None), roll=32)
+    fvs = [tx.next() for _ in range(34)]
+    assert fvs[:3] == [(1 << 32) | 0, (1 << 32) | 1, (1 << 32) | 2]
+    assert fvs[31:] == [(1 << 32) | 31, (2 << 32) | 0, (2 << 32) | 1]  # a new trip every `roll` frames
+    with pytest.raises(ValueError):
+        FreshnessTx("VALVE_CMD", TripStore(None), roll=40)  # the COUNTER must run on across a roll
+
+
+@pytest.mark.parametrize(("cycle_s", "frames"), [(0.001, 992), (0.020, 48), (0.0, ROLL_FRAMES)])
+def test_roll_period_is_about_a_second_of_whole_counter_periods(cycle_s: float, frames: int) -> None:
+    assert roll_frames(cycle_s) == frames
 
 
 def test_freshness_rx_candidates() -> None:
-    """The receiver's guesses for COUNTER c: next values of its trip with low bits c, then restarts."""
+    """In step, COUNTER c: the next two values of the trip with low bits c, then the next trips' starts."""
     rx = FreshnessRx("VALVE_CMD", TripStore(None))
     rx.accept((1 << 32) | 37)  # trip 1, count 37 (low nibble 5)
     cands = list(rx.candidates(7))
-    same_trip = [(1 << 32) | c for c in (39, 55, 71, 87)]  # 39 is the next count with low bits 7
-    assert cands[:4] == same_trip
-    assert cands[4:8] == [(2 << 32) | c for c in (7, 23, 39, 55)]
+    assert cands == [(1 << 32) | 39, (1 << 32) | 55, (2 << 32) | 7, (3 << 32) | 7]
     assert all(c & 0xF == 7 for c in cands)
     assert all(c > (1 << 32) | 37 for c in cands)  # never an old value: replays cannot match
+
+
+def test_freshness_rx_out_of_step_searches_later_trips_only() -> None:
+    store = TripStore(None)
+    store.set("VALVE_CMD", 5)
+    rx = FreshnessRx("VALVE_CMD", store)
+    assert not rx.synced
+    assert list(rx.candidates(3)) == [(6 << 32) | 3, (7 << 32) | 3]  # never trip 5 again
+    far = list(rx.candidates(0))  # a trip's first frame: searched up to ACQUIRE_TRIPS ahead
+    assert far == [(t << 32) for t in range(6, 6 + ACQUIRE_TRIPS)]
+
+
+def test_freshness_rx_latch() -> None:
+    rx = FreshnessRx("VALVE_CMD", TripStore(None))
+    assert rx.verified((1 << 32) | 0)
+    for _ in range(FAIL_LIMIT):
+        rx.failed()
+    assert rx.locked
+    assert [rx.verified((1 << 32) | c) for c in range(1, UNLOCK_AFTER + 2)] == [False] * UNLOCK_AFTER + [True]
+    rx.failed()
+    assert rx.locked  # probation
+
+
+def test_freshness_rx_far_lead_is_confirmed_before_anything_moves() -> None:
+    """A frame found by the wide search (64 trips ahead) is a lead: nothing is accepted or persisted
+    until the frames after it authenticate in sequence, so a chance MAC match cannot ratchet the trip."""
+    store = TripStore(None)
+    store.set("VALVE_CMD", 10)
+    rx = FreshnessRx("VALVE_CMD", store)
+    far = (40 << 32) | 0
+    assert far in list(rx.candidates(0))
+    assert not rx.verified(far)
+    assert rx.trip == 10 and store.get("VALVE_CMD") == 10 and not rx.synced  # a lead only
+    rx.failed()  # the next frame does not follow it: the lead is dropped
+    assert (40 << 32) | 1 not in set(rx.candidates(1))
+    assert not rx.verified(far)
+    results = [rx.verified((40 << 32) | c) for c in range(1, UNLOCK_AFTER + 1)]
+    assert results == [False] * (UNLOCK_AFTER - 1) + [True]  # the lead and 2 more refused, then in step
+    assert rx.trip == 40 and store.get("VALVE_CMD") == 40  # confirmed: committed
+    assert rx.verified((40 << 32) | (UNLOCK_AFTER + 1))

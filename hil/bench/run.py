@@ -22,6 +22,7 @@ from typing import Any
 import can
 import numpy as np
 
+from hil.bench.events import EventRunner, judge_outcome
 from hil.bench.metrics import Metrics, Reference, compute
 from hil.bench.tomlio import write_config
 from hil.bus import open_bus
@@ -154,20 +155,24 @@ def run_scenario(
     listener = Progress(scn.clock)
     logbus = open_bus(bus_spec)
     writer = can.Logger(str(out / "can.blf"))
-    notifier = can.Notifier(logbus, [writer, listener], timeout=0.1)
     py = sys.executable
     logs = {n: (out / f"{n}.log").open("w") for n in ("controller", "plant")}
-    ctrl = subprocess.Popen([py, "-m", "controller.daemon", "--config", str(out / "controller.toml")],
-                            stdout=logs["controller"], stderr=subprocess.STDOUT)  # fmt: skip
+    events = EventRunner(scn, plant_cfg.dt, lambda: subprocess.Popen(
+        [py, "-m", "controller.daemon", "--config", str(out / "controller.toml")],
+        stdout=logs["controller"], stderr=subprocess.STDOUT))  # fmt: skip
+    notifier = can.Notifier(logbus, [writer, listener, events.tap], timeout=0.1)
+    ctrl = events.start_controller()
     plant = subprocess.Popen([py, "-m", "plant_emulator.process", "run", "--config", str(out / "plant.toml")],
                              stdout=logs["plant"], stderr=subprocess.STDOUT)  # fmt: skip
+    events.plant = plant
     steps = round(scn.duration / plant_cfg.dt)
     bar = _progress_bar(scn.name, steps) if progress else None
     deadline = time.monotonic() + plant_cfg.clock.start_timeout + 60.0 + scn.duration * 200.0
     infra: list[str] = []
     try:
         while plant.poll() is None:
-            if ctrl.poll() is not None and not infra:
+            ctrl = events.poll(listener.step)
+            if ctrl.poll() is not None and not infra and not events.controller_down:
                 infra.append(
                     f"controller exited early with {ctrl.returncode}:\n{_tail(out / 'controller.log')}"
                 )
@@ -179,7 +184,9 @@ def run_scenario(
                 bar.update(min(listener.step, steps) - bar.n)
             time.sleep(0.05)  # polling the progress counter, not synchronising anything
         plant.wait(30)
-        if plant.returncode != 0:
+        if events.plant_killed:
+            events.after_plant_death()
+        elif plant.returncode != 0:
             infra.append(f"plant exited with {plant.returncode}:\n{_tail(out / 'plant.log')}")
     finally:
         if ctrl.poll() is None:
@@ -199,7 +206,7 @@ def run_scenario(
         if bar is not None:
             bar.update(min(listener.step, steps) - bar.n)
             bar.close()
-    return _evaluate(scn, out, plant_cfg, listener, infra, time.monotonic() - t_wall, plots)
+    return _evaluate(scn, out, plant_cfg, listener, infra, time.monotonic() - t_wall, plots, events)
 
 
 def _progress_bar(name: str, total: int) -> Any:
@@ -209,10 +216,12 @@ def _progress_bar(name: str, total: int) -> Any:
 
 
 def _evaluate(scn: ScenarioConfig, out: Path, plant_cfg: PlantConfig, listener: Progress, infra: list[str],
-              wall: float, plots: bool) -> RunResult:  # fmt: skip
+              wall: float, plots: bool, events: EventRunner | None = None) -> RunResult:  # fmt: skip
     from plant_emulator.truth import load_truth
 
     res = RunResult(scn.name, out, EXIT_INFRA, False, list(infra))
+    if events is not None and events.plant_killed:  # no ground truth: judged from the controller alone
+        return _evaluate_plant_killed(scn, out, res, events, listener, wall)
     if not (out / "truth.npz").exists():
         res.failures.append("no ground truth was written")
         _write(res, scn, wall)
@@ -228,6 +237,9 @@ def _evaluate(scn: ScenarioConfig, out: Path, plant_cfg: PlantConfig, listener: 
     final = STATES[int(rec["state"][-1])] if "state" in rec and len(rec["state"]) else listener.ctrl_state
     res.metrics = metrics
     res.failures += judge(scn, metrics, final, rejected)
+    res.failures += judge_outcome(
+        scn, cols, rec.get("state"), rec.get("faults"), events.tap if events else None, events
+    )
     res.passed = not res.failures
     res.rc = EXIT_INFRA if infra else (EXIT_PASS if res.passed else EXIT_FAIL)
     cu = rec.get("compute_us")
@@ -248,10 +260,30 @@ def _evaluate(scn: ScenarioConfig, out: Path, plant_cfg: PlantConfig, listener: 
         "wall_s": wall,
         "realtime_factor": (scn.duration / wall) if wall > 0 else 0.0,
     }
+    if events is not None and events.fired:
+        res.info |= events.info()
     if plots and ref is not None:
         from hil.bench.figures import run_figure
 
         run_figure(cols, ref, scn.name, out / "run.png", rec)
+    _write(res, scn, wall)
+    return res
+
+
+def _evaluate_plant_killed(scn: ScenarioConfig, out: Path, res: RunResult, events: EventRunner,
+                           listener: Progress, wall: float) -> RunResult:  # fmt: skip
+    rec: dict[str, np.ndarray] = {}
+    if (out / "controller.npz").exists():
+        with np.load(out / "controller.npz") as z:
+            rec = {k: z[k] for k in z.files}
+    final = STATES[int(rec["state"][-1])] if "state" in rec and len(rec["state"]) else listener.ctrl_state
+    e = scn.expect
+    if e.final_state is not None and final != e.final_state:
+        res.failures.append(f"controller ended {final}, expected {e.final_state}")
+    res.failures += judge_outcome(scn, None, rec.get("state"), rec.get("faults"), events.tap, events)
+    res.passed = not res.failures
+    res.rc = EXIT_INFRA if res.failures and not rec else (EXIT_PASS if res.passed else EXIT_FAIL)
+    res.info = {"final_state": final, "wall_s": wall} | events.info() | events.neutral_after_plant_death()
     _write(res, scn, wall)
     return res
 

@@ -9,6 +9,7 @@
     [plant]    ...                      # any hil-plant setting (hil.config.plant.PlantConfig)
     [controller] ...                    # any hil-controller setting (hil.config.controller.ControllerConfig)
     [[faults]] kind = "dropout", target = "inclinometer", start = 2.0, duration = 0.5
+    [[events]] kind = "kill_controller", t = 2.0   # or restart_controller, kill_plant (hil.bench.events)
     [expect]   max_error_mm = 20, steady_state_mm = 10, settling_s = 0.4
 
 The plant and controller sections are validated with their programs' own schemas, so a wrong key in either is
@@ -19,7 +20,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from hil.config.base import ConfigModel
 from hil.config.common import DEFAULT_BUS
@@ -54,6 +55,30 @@ class ExpectConfig(ConfigModel):
     final_state: Literal["READY", "ENABLED", "FAULT", "ESTOP"] | None = "ENABLED"
     max_rejected: Annotated[int, Field(ge=0)] | None = 0  # frames the controller rejected
     band_mm: Pos = 0.5  # settling band around the steady state
+    # fault scenarios (judged by hil.bench.events.judge_outcome): time of the fault (default: the earliest
+    # [[faults]] start or [[events]] t), how soon the plant's valves must be neutral after it and whether
+    # they must stay so, controller fault flags (controller.safety.Fault names) that must have latched, and
+    # states a restarted controller must never report
+    fault_at: NonNeg | None = None
+    valves_neutral_within_ms: Pos | None = None
+    valves_stay_neutral: bool = True
+    faults_latched: tuple[str, ...] = ()
+    restarted_never: tuple[Literal["READY", "ENABLED", "FAULT", "ESTOP"], ...] = ()
+
+    @field_validator("final_state", mode="before")
+    @classmethod
+    def _no_final_state(cls, v: object) -> object:
+        """`final_state = false` leaves it unjudged (a killed controller has no final state)."""
+        return None if v is False else v
+
+
+class EventConfig(ConfigModel):
+    """A process event of the bench at plant time `t`: SIGKILL the controller, SIGKILL it and start a new
+    one (after `down` s of wall time), or SIGKILL the emulator."""
+
+    kind: Literal["kill_controller", "restart_controller", "kill_plant"]
+    t: NonNeg
+    down: NonNeg = 0.0
 
 
 class ScenarioConfig(ConfigModel):
@@ -67,6 +92,7 @@ class ScenarioConfig(ConfigModel):
     plant: PlantConfig = PlantConfig()
     controller: ControllerConfig = ControllerConfig()
     faults: tuple[FaultConfig, ...] = ()
+    events: tuple[EventConfig, ...] = ()
     expect: ExpectConfig = ExpectConfig()
     security: bool = True  # SecOC with a fresh key file for this run
     telemetry: bool = False  # the controller publishes on Zenoh during the run
