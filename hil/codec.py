@@ -15,11 +15,11 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 import can
-from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
 from cantools.autosar.secoc import compute_authenticator
 from cantools.database.can import Message, Signal
 
 from hil.contract import Contract, default_contract
+from hil.e2e import Profile2
 from hil.secoc import FreshnessRx, FreshnessTx, TripStore, authenticator, roll_frames, truncate_mac
 
 COUNTER_MODULO = 16
@@ -157,6 +157,8 @@ class Codec:
             m.name: [_Range.of(s) for s in m.signals if s.name not in PROTOCOL_SIGNALS and _has_range(s)]
             for m in self.contract.db.messages
         }
+        # E2E profile 2 of every message, with the compiled CRC (hil.e2e: equal to cantools', 70x faster)
+        self._e2e = {m.name: Profile2(m) for m in self.contract.db.messages}
         self.stats: Counter[tuple[str, str]] = Counter()  # (message or hex id, reason) -> count
         self.accepted: Counter[str] = Counter()
         self.lost: Counter[str] = Counter()
@@ -182,8 +184,7 @@ class Codec:
             data = msg.encode(sig, strict=True)
         except Exception as exc:  # cantools raises several types for range and missing-signal errors
             raise EncodeError(f"{name}: {exc}") from None
-        protected = apply_profile2_crc(data, msg)
-        assert protected is not None
+        protected = self._e2e[name].apply(data)
         if fv is not None:
             sig["CRC"] = protected[0]
             sig["MAC"] = self._mac(msg, bytes(protected), fv)
@@ -227,7 +228,7 @@ class Codec:
         data = bytes(m.data)
         if len(data) != msg.length:
             return self._reject(Reason.WRONG_DLC, fid, name, f"{len(data)} bytes, expected {msg.length}", ts)
-        if not check_profile2_crc(data, msg):
+        if not self._e2e[name].check(data):
             return self._reject(Reason.BAD_CRC, fid, name, "E2E profile 2 CRC mismatch", ts)
         try:
             values = _numeric(msg.decode(data, decode_choices=False, scaling=True))
