@@ -36,6 +36,9 @@ CONSUMES = ("VALVE_CMD", "ESTOP", "CTRL_STATUS")
 EXIT_NO_CONTROLLER = 3
 
 
+MAX_CATCHUP_S = 0.050  # s of lag the real-time runner makes up by stepping back to back
+
+
 def make_codec(cfg: PlantConfig) -> Codec:
     sec = cfg.security
     keys = {}
@@ -140,13 +143,21 @@ class Runner:
                 msg = self.bus.recv(timeout=remaining)
                 if msg is not None:
                     self._handle(msg)
+            # a late step still takes what has arrived, so commands are never left queued behind
+            while (msg := self.bus.recv(timeout=0.0)) is not None:
+                self._handle(msg)
             self.core.advance()
             if self.truth_pub is not None:
                 self.truth_pub.offer(self.core.truth, self.core.t)
             t_next = deadline
-            if time.monotonic() - t_next > dt:  # a whole period late: count it and re-anchor the clock
+            lag = time.monotonic() - t_next
+            if lag > dt:
+                # a whole period late: count it, then catch up (the next steps run back to back) so plant
+                # time keeps to the wall clock and the valve watchdog's 20 ms stay 20 ms of real time;
+                # only a stall longer than MAX_CATCHUP_S re-anchors the clock (time is lost, and counted)
                 self.core.overruns += 1
-                t_next = time.monotonic()
+                if lag > MAX_CATCHUP_S:
+                    t_next = time.monotonic()
         return 0
 
 
