@@ -49,26 +49,34 @@ def read_log(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return np.array(ts), np.array(ids)
 
 
-def loop_latency(ts: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, int, int]:
-    """Per encoder frame: the delay to the first VALVE_CMD after it, if it came before the next encoder
-    frame; else a missed cycle. Returns (latencies s, cycles, missed)."""
-    enc = np.flatnonzero(ids == ID["JOINT_ENCODERS"])
-    valve = np.flatnonzero(ids == ID["VALVE_CMD"])
-    lat, missed = [], 0
-    j = 0
-    for k, i in enumerate(enc):
-        nxt = enc[k + 1] if k + 1 < len(enc) else len(ids)
-        while j < len(valve) and valve[j] < i:
-            j += 1
-        if j < len(valve) and valve[j] < nxt:
-            lat.append(ts[valve[j]] - ts[i])
-        else:
-            missed += 1
-    return np.array(lat), len(enc), missed
+def loop_latency(ts: np.ndarray, ids: np.ndarray, period: float = 1e-3) -> tuple[np.ndarray, int, int]:
+    """The controller answers every JOINT_ENCODERS frame with one VALVE_CMD, in order: pair them first in,
+    first out. Latency = command time - encoder frame time; a missed cycle is a frame answered later than
+    one period (1 ms), or never. Returns (latencies s, cycles, missed)."""
+    pending: list[float] = []
+    lat: list[float] = []
+    enc, valve = ID["JOINT_ENCODERS"], ID["VALVE_CMD"]
+    head = 0
+    for t, i in zip(ts.tolist(), ids.tolist(), strict=True):
+        if i == enc:
+            pending.append(t)
+        elif i == valve and head < len(pending):
+            lat.append(t - pending[head])
+            head += 1
+    cycles = len(pending)
+    a = np.array(lat)
+    missed = int(np.sum(a > period)) + (cycles - len(lat))
+    return a, cycles, missed
 
 
-def scenario(name: str, clock: str, duration: float, telemetry: bool) -> ScenarioConfig:
-    base = load_scenario("3-jt-ideal.toml").as_dict()
+def scenario(
+    name: str, clock: str, duration: float, telemetry: bool, deployable: bool = False
+) -> ScenarioConfig:
+    """The paper's move; `deployable`: limited sensing through the Kalman filter on the deployable frames only
+    (no bench-only frames: the schedule of a vehicle), as the real-time figures are meant for the vehicle."""
+    base = load_scenario("6-jt-limited-kalman.toml" if deployable else "3-jt-ideal.toml").as_dict()
+    if deployable:
+        base["plant"]["sensors"]["bench_frames"] = False
     base.update(name=name, clock=clock, duration=duration, telemetry=telemetry)
     base["expect"].update(final_state=None, max_rejected=None, max_error_mm=False, steady_state_mm=False,
                           settling_s=False)  # fmt: skip
@@ -84,7 +92,7 @@ def controller_compute(out: Path) -> np.ndarray:
 
 def realtime_run(bus: str, seconds: float, telemetry: bool, work: Path) -> dict[str, Any]:
     out = work / f"rt-{'tel' if telemetry else 'notel'}"
-    r = run_scenario(scenario(f"bench-rt-{int(telemetry)}", "realtime", seconds, telemetry), out, bus=bus,
+    r = run_scenario(scenario(f"bench-rt-{int(telemetry)}", "realtime", seconds, telemetry, True), out, bus=bus,
                      progress=False, plots=False)  # fmt: skip
     ts, ids = read_log(out / "can.blf")
     lat, cycles, missed = loop_latency(ts, ids)

@@ -46,6 +46,10 @@ from hil.telemetry.session import open_session, release
 log = logging.getLogger("hil-controller.telemetry")
 PRIORITY = zenoh.Priority.DATA_LOW
 _T = struct.Struct("<d")  # t at offset 8 of the binary record: decimation without a full decode
+# The publisher thread wakes once per WAKE_BATCH samples or FLUSH_PERIOD, not once per cycle: every wake
+# costs the loop a GIL hand-off, and 1000 of them a second doubled the loop's p99 (benchmarks/hil_loop.py).
+WAKE_BATCH = 16
+FLUSH_PERIOD = 0.010  # s: the most a sample waits in the hand-off
 CYCLING_WITHIN = 0.5  # s (wall): a loop that offered nothing for this long is not cycling
 
 
@@ -96,7 +100,7 @@ class Telemetry:
             self.dropped += 1
             return
         self._dq.append((seq, pack_raw(seq, record), record.refused))
-        if not self._wake.is_set():
+        if len(self._dq) >= WAKE_BATCH and not self._wake.is_set():
             self._wake.set()
 
     @property
@@ -110,7 +114,7 @@ class Telemetry:
     # -- the publisher thread --------------------------------------------------------------------------
     def _run(self) -> None:
         while True:
-            self._wake.wait(0.5)
+            self._wake.wait(FLUSH_PERIOD)
             self._wake.clear()
             while self._dq:
                 self._publish(*self._dq.popleft())
