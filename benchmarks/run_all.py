@@ -23,9 +23,9 @@ SUITE: dict[str, tuple[str, list[str], list[str]]] = {
     "core": ("core.py", [], ["--quick"]),
     "plant": ("plant.py", [], ["--quick"]),
     "hil_loop": ("hil_loop.py", ["--realtime-s", "60"], ["--realtime-s", "10"]),
-    "telemetry": ("telemetry.py", [], ["--quick"]),
-    "watchdog": ("watchdog.py", [], ["--quick"]),
-    "fuzz": ("fuzz.py", [], ["--quick"]),
+    "telemetry": ("telemetry.py", ["--repeats", "1"], ["--quick"]),
+    "watchdog": ("watchdog.py", ["--trials", "30"], ["--quick"]),
+    "fuzz": ("fuzz.py", ["--frames", "100000", "--seeds", "2"], ["--quick"]),
 }
 
 

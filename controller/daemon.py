@@ -33,7 +33,6 @@ from hil.config.base import ConfigError, exit_on_config_error, load_toml
 from hil.config.controller import ControllerConfig
 from hil.secoc import KeyFileError, TripStore, load_keys
 
-GIL_SWITCH_INTERVAL_S = 2e-4
 log = logging.getLogger("hil-controller")
 NEUTRAL = {"ACTIVE": 0.0, "VALVE_J1": 0.0, "VALVE_J2": 0.0, "VALVE_J3": 0.0}
 
@@ -213,10 +212,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         goals = GoalInbox()
         telemetry = start_publisher(cfg, cfg.telemetry, goals=goals)
-        # With other Python threads about, a frame that wakes the loop must wait for the GIL until the thread
-        # holding it is asked to drop it: 5 ms by default, five cycles. 0.2 ms bounds that wait to a fifth
-        # of a cycle at the cost of more (cheap) switches in the publisher thread.
-        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     realtime.apply(cfg.daemon.realtime)
     try:
         bus = open_bus(cfg.daemon.bus, receive=codec.consumed)

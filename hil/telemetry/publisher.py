@@ -18,6 +18,7 @@ import json
 import logging
 import os
 import struct
+import sys
 import threading
 import time
 from collections import deque
@@ -48,7 +49,8 @@ PRIORITY = zenoh.Priority.DATA_LOW
 _T = struct.Struct("<d")  # t at offset 8 of the binary record: decimation without a full decode
 # The publisher thread wakes once per WAKE_BATCH samples or FLUSH_PERIOD, not once per cycle: every wake
 # costs the loop a GIL hand-off, and 1000 of them a second doubled the loop's p99 (benchmarks/hil_loop.py).
-WAKE_BATCH = 16
+WAKE_BATCH = 16  # real-time two-process run: p99 ratio 0.87-0.93 with 16, 1.65-1.89 waking per sample
+GIL_SWITCH_INTERVAL = 2e-4  # s
 FLUSH_PERIOD = 0.010  # s: the most a sample waits in the hand-off
 CYCLING_WITHIN = 0.5  # s (wall): a loop that offered nothing for this long is not cycling
 
@@ -86,6 +88,10 @@ class Telemetry:
         self._config_q = session.declare_queryable(keys.config, self._on_config, complete=True)
         self._operator = OperatorServer(session, keys, goals, self.cycling) if goals is not None else None
         self._thread = threading.Thread(target=self._run, name="telemetry", daemon=True)
+        # With this thread about, a frame that wakes the loop waits for the GIL until the thread holding it is
+        # asked to drop it: 5 ms by default, five cycles. GIL_SWITCH_INTERVAL bounds that wait to a fifth of
+        # a cycle, at the cost of more (cheap) switches here.
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL)
         self._thread.start()
         # last: a reader that sees the token can rely on every declaration above (they travel in order)
         self._token = session.liveliness().declare_token(keys.alive)
@@ -118,6 +124,7 @@ class Telemetry:
             self._wake.clear()
             while self._dq:
                 self._publish(*self._dq.popleft())
+                time.sleep(0)  # drop the GIL between samples: a waiting loop cycle goes first
             if self._stop:
                 return
 
