@@ -4,6 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.setup-done
+SUDO := $(if $(filter 0,$(shell id -u)),,sudo)
 
 # The throw-away QEMU guest with a real kernel and vcan0 (../shared/tools/vcan-guest next to the checkout).
 VCAN_GUEST ?= $(firstword $(wildcard ../shared/tools/vcan-guest /work/shared/tools/vcan-guest))
@@ -19,6 +20,8 @@ setup: $(STAMP)
 
 # idempotent: re-runs only when pyproject.toml changes (or the venv is gone)
 $(STAMP): pyproject.toml
+	@$(PYTHON) -c 'import ensurepip, venv' 2>/dev/null || { echo "installing python3-venv (Debian ships venv apart)"; \
+		$(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq python3-venv; }
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q -e '.[dev]'
 	@touch $@
