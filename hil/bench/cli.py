@@ -7,6 +7,7 @@ import sys
 import time
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 from hil.config.base import ConfigError, load_toml
 from hil.config.scenario import ScenarioConfig
@@ -40,14 +41,18 @@ def cmd_run(args: argparse.Namespace) -> int:
         return _run_inprocess(scn, args)
     out = _results_dir(args.out, scn.name)
     r = run_scenario(scn, out, bus=args.bus, progress=not args.quiet, plots=not args.no_plots)
-    m = r.metrics
-    print(f"{scn.name}: {'PASS' if r.passed else 'FAIL'}  (results in {out})")
+    _report(f"{scn.name}: {'PASS' if r.passed else 'FAIL'}  (results in {out})", r.metrics, r.failures)
+    return r.rc if r.rc != EXIT_PASS or r.passed else 1
+
+
+def _report(head: str, m: Any, failures: list[str]) -> None:
+    """The verdict line, the metrics (a hil.bench.metrics.Metrics or None) and each failed expectation."""
+    print(head)
     if m is not None:
         print(f"  max error {m.max_error_mm:.2f} mm | steady state {m.steady_state_mm:.2f} mm | settling "
               f"{m.settling_s:.3f} s | peak heave {m.peak_heave_mm:.2f} mm, pitch {m.peak_pitch_mrad:.2f} mrad")  # fmt: skip
-    for f in r.failures:
+    for f in failures:
         print(f"  - {f}")
-    return r.rc if r.rc != EXIT_PASS or r.passed else 1
 
 
 def _run_inprocess(scn: ScenarioConfig, args: argparse.Namespace) -> int:
@@ -59,13 +64,7 @@ def _run_inprocess(scn: ScenarioConfig, args: argparse.Namespace) -> int:
 
     with tempfile.TemporaryDirectory() as tmp:
         r = run_scenario_inprocess(scn, Path(tmp))
-    m = r.metrics
-    print(f"{scn.name} (in-process): {'PASS' if r.passed else 'FAIL'}")
-    if m is not None:
-        print(f"  max error {m.max_error_mm:.2f} mm | steady state {m.steady_state_mm:.2f} mm | settling "
-              f"{m.settling_s:.3f} s | peak heave {m.peak_heave_mm:.2f} mm, pitch {m.peak_pitch_mrad:.2f} mrad")  # fmt: skip
-    for f in r.failures:
-        print(f"  - {f}")
+    _report(f"{scn.name} (in-process): {'PASS' if r.passed else 'FAIL'}", r.metrics, r.failures)
     return 0 if r.passed else 1
 
 
@@ -99,7 +98,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     r.add_argument("--out", help="results folder (default: results/<time>-<name>)")
     r.add_argument("--no-plots", action="store_true")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
-    r.add_argument("--inprocess", action="store_true", help="both cores in this process, no bus (fast tuning)")
+    r.add_argument(
+        "--inprocess", action="store_true", help="both cores in this process, no bus (fast tuning)"
+    )
     r.set_defaults(fn=cmd_run)
     p = bs.add_parser("paper", help="the paper's suite: table and figures side by side with the paper")
     p.add_argument("--out", default="results/paper")

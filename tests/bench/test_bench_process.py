@@ -40,7 +40,9 @@ def _bench_run(out: Path, bus: str) -> tuple[int, dict[str, Any]]:
 def two_runs(tmp_path_factory: pytest.TempPathFactory) -> list[tuple[Path, int, dict[str, Any]]]:
     import zlib
 
-    port = 43100 + zlib.crc32(str(tmp_path_factory.getbasetemp()).encode()) % 100  # apart from conftest's range
+    port = (
+        43100 + zlib.crc32(str(tmp_path_factory.getbasetemp()).encode()) % 100
+    )  # apart from conftest's range
     out = []
     for i in range(2):
         d = tmp_path_factory.mktemp(f"run{i}")
@@ -64,7 +66,15 @@ def test_the_results_folder_holds_log_truth_configs_and_plot(
     two_runs: list[tuple[Path, int, dict[str, Any]]],
 ) -> None:
     d = two_runs[0][0]
-    for f in ("metrics.json", "can.blf", "truth.npz", "controller.npz", "plant.toml", "controller.toml", "run.png"):
+    for f in (
+        "metrics.json",
+        "can.blf",
+        "truth.npz",
+        "controller.npz",
+        "plant.toml",
+        "controller.toml",
+        "run.png",
+    ):
         assert (d / f).stat().st_size > 0, f
     assert (d / "run.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

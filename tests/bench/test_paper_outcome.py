@@ -37,7 +37,9 @@ def test_each_case_meets_its_own_expectations(suite: dict[str, InprocessRun]) ->
     assert not failed
 
 
-def test_joint_pd_with_the_vehicle_free_fails_by_an_order_of_magnitude(suite: dict[str, InprocessRun]) -> None:
+def test_joint_pd_with_the_vehicle_free_fails_by_an_order_of_magnitude(
+    suite: dict[str, InprocessRun],
+) -> None:
     locked, free = suite["pd-locked"].metrics, suite["pd-free"].metrics
     assert locked is not None and free is not None
     assert free.max_error_mm > 3 * SPEC_MAX_MM  # the paper: 73 mm against the 20 mm spec
