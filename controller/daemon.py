@@ -18,7 +18,6 @@ import signal
 import sys
 import time
 from collections.abc import Sequence
-from pathlib import Path
 from typing import ClassVar, Protocol
 
 import can
@@ -28,10 +27,9 @@ from controller.core import ControllerCore, CycleOutput, CycleRecord
 from controller.goals import GoalInbox
 from controller.record import CycleLog
 from hil.bus import BusSpecError, open_bus
-from hil.codec import Codec, Frame, Rejection
-from hil.config.base import ConfigError, exit_on_config_error, load_toml
+from hil.codec import Codec, Frame, Rejection, codec_from_security
+from hil.config.base import exit_on_config_error, load_toml
 from hil.config.controller import ControllerConfig
-from hil.secoc import KeyFileError, TripStore, load_keys
 
 log = logging.getLogger("hil-controller")
 NEUTRAL = {"ACTIVE": 0.0, "VALVE_J1": 0.0, "VALVE_J2": 0.0, "VALVE_J3": 0.0}
@@ -62,20 +60,11 @@ def setup_logging(level: str) -> None:
 
 
 def make_codec(cfg: ControllerConfig) -> Codec:
-    sec = cfg.security
-    keys: dict[str, bytes] = {}
-    if sec.mode == "secoc":
-        assert sec.key_file is not None
-        try:
-            keys = load_keys(sec.key_file)
-        except KeyFileError as exc:
-            raise ConfigError(str(exc)) from None
-    else:
+    if cfg.security.mode != "secoc":
         log.warning(
             "SECURITY OFF: valve and operator commands are not authenticated ([security] mode = 'off')"
         )
-    store = TripStore(Path(sec.state_dir) / "controller_freshness.json" if sec.state_dir else None)
-    return Codec("CTRL", keys=keys, trip_store=store, require_auth=sec.mode == "secoc")
+    return codec_from_security(cfg.security, "CTRL", "controller_freshness.json")
 
 
 class TelemetrySink(Protocol):

@@ -18,6 +18,7 @@ import can
 from cantools.autosar.secoc import compute_authenticator
 from cantools.database.can import Message, Signal
 
+from hil.config.common import SecurityConfig
 from hil.contract import Contract, default_contract
 from hil.e2e import Profile2
 from hil.secoc import FreshnessRx, FreshnessTx, TripStore, authenticator, roll_frames, truncate_mac
@@ -323,3 +324,25 @@ class Codec:
         for (_, reason), n in self.stats.items():
             out[reason] += n
         return dict(out)
+
+
+def codec_from_security(
+    sec: SecurityConfig, node: str | Sequence[str], state_file: str, consume: Iterable[str] | None = None
+) -> Codec:
+    """The codec a program builds from its `[security]` section: keys loaded (a key file others may read is
+    a ConfigError, exit 2), trip counters persisted as `state_dir/state_file`, authentication required
+    exactly when SecOC is on. One place, so the controller and the emulator cannot drift apart."""
+    from pathlib import Path
+
+    from hil.config.base import ConfigError
+    from hil.secoc import KeyFileError, load_keys
+
+    keys: dict[str, bytes] = {}
+    if sec.mode == "secoc":
+        assert sec.key_file is not None
+        try:
+            keys = load_keys(sec.key_file)
+        except KeyFileError as exc:
+            raise ConfigError(str(exc)) from None
+    store = TripStore(Path(sec.state_dir) / state_file if sec.state_dir else None)
+    return Codec(node, keys=keys, trip_store=store, require_auth=sec.mode == "secoc", consume=consume)

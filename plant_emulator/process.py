@@ -24,10 +24,9 @@ import can
 import numpy as np
 
 from hil.bus import BusSpecError, open_bus
-from hil.codec import Codec, Frame
-from hil.config.base import ConfigError, exit_on_config_error, load_toml
+from hil.codec import Codec, Frame, codec_from_security
+from hil.config.base import exit_on_config_error, load_toml
 from hil.config.plant import PlantConfig
-from hil.secoc import KeyFileError, TripStore, load_keys
 from plant_emulator.core import PlantCore
 
 log = logging.getLogger("hil-plant")
@@ -40,16 +39,7 @@ MAX_CATCHUP_S = 0.050  # s of lag the real-time runner makes up by stepping back
 
 
 def make_codec(cfg: PlantConfig) -> Codec:
-    sec = cfg.security
-    keys = {}
-    if sec.mode == "secoc":
-        assert sec.key_file is not None
-        try:
-            keys = load_keys(sec.key_file)
-        except KeyFileError as exc:
-            raise ConfigError(str(exc)) from None
-    store = TripStore(Path(sec.state_dir) / "plant_freshness.json" if sec.state_dir else None)
-    return Codec(PLANT_NODES, keys=keys, trip_store=store, require_auth=sec.mode == "secoc", consume=CONSUMES)
+    return codec_from_security(cfg.security, PLANT_NODES, "plant_freshness.json", consume=CONSUMES)
 
 
 class Runner:
