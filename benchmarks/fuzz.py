@@ -19,7 +19,6 @@ Writes JSON (--out) and a markdown table beside it, and prints the table.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from collections import Counter
@@ -27,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from _report import write  # benchmarks/, on sys.path as the script's folder
 
 from hil.bench.fuzz import REPLAY_MIX, FuzzReport, run_fuzz
 from hil.bench.metrics import compute
@@ -115,12 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         "attack": attack.as_dict(),
         "wall_s": time.monotonic() - t0,
     }
-    out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(doc, indent=2))
-    md = markdown(doc)
-    out.with_suffix(".md").write_text(md)
-    print(md)
+    write(a.out, doc, markdown(doc))
     ok = (total.crashes + replay.crashes + attack.crashes == 0 and total.corrupt_acted_on == 0
           and total.replay_acted_on_secured == 0 and replay.corrupt_acted_on == 0
           and attack.corrupt_acted_on + attack.replay_acted_on_secured == 0)  # fmt: skip

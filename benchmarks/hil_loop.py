@@ -14,17 +14,15 @@ Writes JSON (--out) and a markdown table beside it, and prints the table.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
-import platform
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
 import can
 import numpy as np
+from _report import machine, write  # benchmarks/, on sys.path as the script's folder
 
 from hil.bench.cli import load_scenario
 from hil.bench.run import run_scenario
@@ -131,17 +129,6 @@ def lockstep_factor(bus: str, work: Path) -> dict[str, Any]:
     }
 
 
-def machine() -> dict[str, str]:
-    cpu = ""
-    with contextlib.suppress(OSError, StopIteration):
-        cpu = next(ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines()
-                   if ln.startswith("model name"))  # fmt: skip
-    import os
-
-    return {"cpu": cpu, "cores": str(os.cpu_count()), "python": platform.python_version(),
-            "kernel": platform.release(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}  # fmt: skip
-
-
 def table(doc: dict[str, Any]) -> str:
     rows = [f"Measured {doc['machine']['date']} on {doc['machine']['cpu']} ({doc['machine']['cores']} cores), "
             f"Python {doc['machine']['python']}, bus {doc['bus']} ({doc['label']}).", "",
@@ -188,7 +175,6 @@ def main(argv: list[str] | None = None) -> int:
     )
     a = ap.parse_args(argv)
     out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     doc: dict[str, Any] = {"machine": machine(), "bus": a.bus, "label": a.label}
     from hil.busload import schedule, totals
 
@@ -205,10 +191,7 @@ def main(argv: list[str] | None = None) -> int:
         if a.only in ("lockstep", "all"):
             print("lockstep run (3-jt-ideal, 6 s) ...", file=sys.stderr)
             doc["lockstep"] = lockstep_factor(a.bus, work)
-    out.write_text(json.dumps(doc, indent=2))
-    md = table(doc)
-    out.with_suffix(".md").write_text(md + "\n")
-    print(md)
+    write(out, doc, table(doc))
     return 0
 
 

@@ -10,11 +10,12 @@ the machine into results/bench/summary.md. Run it on a quiet machine: these are 
 from __future__ import annotations
 
 import argparse
-import platform
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from _report import machine
 
 HERE = Path(__file__).resolve().parent
 
@@ -30,20 +31,8 @@ SUITE: dict[str, tuple[str, list[str], list[str]]] = {
 
 
 def machine_line() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for ln in Path("/proc/cpuinfo").read_text().splitlines():
-            if ln.startswith("model name"):
-                cpu = ln.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import os
-
-    return (
-        f"{time.strftime('%Y-%m-%d', time.gmtime())}, {cpu}, {os.cpu_count()} cores, "
-        f"Linux {platform.release()}, Python {platform.python_version()}"
-    )
+    m = machine()
+    return f"{m['date'][:10]}, {m['cpu']}, {m['cores']} cores, Linux {m['kernel']}, Python {m['python']}"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -18,7 +18,6 @@ emulator got. Writes JSON (--out) and a markdown table beside it, and prints the
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import subprocess
 import sys
@@ -30,6 +29,7 @@ from typing import Any
 
 import can
 import numpy as np
+from _report import write  # benchmarks/, on sys.path as the script's folder
 
 from hil.bench.events import Tap
 from hil.bench.tomlio import write_config
@@ -225,12 +225,7 @@ def main(argv: list[str] | None = None) -> int:
         work = Path(a.keep) if a.keep else Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
         d = measure(trials, a.bus, work)
-    out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(d, indent=2))
-    md = markdown(d)
-    out.with_suffix(".md").write_text(md)
-    print(md)
+    write(a.out, d, markdown(d))
     return 0 if d["measured"] > 0 else 1
 
 

@@ -94,7 +94,6 @@ class Daemon:
         self.rejections: list[Rejection] = []
         self.log = CycleLog() if cfg.daemon.record is not None else None
         self.cycles = 0
-        self.compute_s: list[float] = []
 
     def stop(self, *_: object) -> None:
         self.running = False

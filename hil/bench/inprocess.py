@@ -7,15 +7,18 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from controller.core import ControllerCore, CycleRecord
+from hil.bench.metrics import Metrics, compute
 from hil.codec import Codec, Frame, Rejection
 from hil.config.controller import ControllerConfig
 from hil.config.plant import PlantConfig
+from hil.config.scenario import ScenarioConfig
 from plant_emulator.core import PlantCore
 from plant_emulator.process import CONSUMES, PLANT_NODES
 
@@ -77,17 +80,16 @@ class InprocessRun:
     name: str
     passed: bool
     failures: list[str]
-    metrics: Any  # hil.bench.metrics.Metrics | None
+    metrics: Metrics | None
     final_state: str
     truth: dict[str, Array]
     records: list[dict[str, Any]]
 
 
-def run_scenario_inprocess(scn: Any, out: Any, record: bool = False) -> InprocessRun:
-    """`scn` a ScenarioConfig, `out` a scratch folder (key files). For tests and tuning: fast, deterministic,
+def run_scenario_inprocess(scn: ScenarioConfig, out: Path, record: bool = False) -> InprocessRun:
+    """`out` is a scratch folder (key files). For tests and tuning: fast, deterministic,
     the same cores and codecs as the two-process bench, so the metrics agree with it to the bit in lockstep."""
     from controller.safety import State
-    from hil.bench.metrics import compute
     from hil.bench.run import effective_configs, judge, reference
 
     plant_cfg, ctrl_cfg = effective_configs(scn, out, scn.bus)
