@@ -176,6 +176,8 @@ def interleaved(duration: float, block: int) -> dict[str, Any]:
             (frames if isinstance(item, Frame) else rejections).append(item)  # type: ignore[arg-type]
         sink = sinks.get(variant)
         t0 = time.perf_counter()
+        if sink is not None:
+            sink.begin_cycle()
         cyc = ctrl.step(frames, k * plant_cfg.dt, rejections)
         msg = ccod.encode("VALVE_CMD", cyc.valve)
         if sink is not None:

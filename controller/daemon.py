@@ -70,6 +70,7 @@ def make_codec(cfg: ControllerConfig) -> Codec:
 class TelemetrySink(Protocol):
     """What the loop needs of telemetry (hil.telemetry.publisher.Telemetry): a hand-off that never blocks."""
 
+    def begin_cycle(self) -> None: ...
     def offer(self, record: CycleRecord) -> None: ...
     def close(self) -> None: ...
 
@@ -108,6 +109,8 @@ class Daemon:
 
     def cycle(self, now: float) -> CycleOutput:
         t0 = time.perf_counter()
+        if self.telemetry is not None:
+            self.telemetry.begin_cycle()  # the publisher waits until offer: no GIL contention meanwhile
         if self.goals is not None:
             self.goals.apply(self.core, now)
         out = self.core.step(self.frames, now, self.rejections)

@@ -7,7 +7,10 @@ Why it never blocks control:
 * everything Zenoh does happens on the publisher thread or in Zenoh's own threads; publications use
   congestion control DROP at their own priority (DATA_LOW, below anything else on the link), so a
   subscriber that stalls or vanishes costs dropped samples, never a blocked put;
-* JSON is made on the publisher thread and decimated to `json_rate_hz` of controller time.
+* JSON is made on the publisher thread and decimated to `json_rate_hz` of controller time;
+* the publisher works only between cycles: the loop holds a gate from `begin_cycle` to `offer`, and the
+  publisher passes the gate before each sample, so while a cycle computes the thread is parked on a lock
+  (GIL released) instead of competing for the GIL and forcing the loop to drop it every switch interval.
 One priority for every telemetry sample also keeps them in order on a link: the final health sample
 (`final: true`, sent at close) arrives after every sample before it, so a recorder knows it has them all.
 """
@@ -47,9 +50,12 @@ from hil.telemetry.session import open_session, release
 log = logging.getLogger("hil-controller.telemetry")
 PRIORITY = zenoh.Priority.DATA_LOW
 _T = struct.Struct("<d")  # t at offset 8 of the binary record: decimation without a full decode
-# The publisher thread wakes once per WAKE_BATCH samples or FLUSH_PERIOD, not once per cycle: every wake
-# costs the loop a GIL hand-off, and 1000 of them a second doubled the loop's p99 (benchmarks/hil_loop.py).
-WAKE_BATCH = 16  # real-time two-process run: p99 ratio 0.87-0.93 with 16, 1.65-1.89 waking per sample
+# The publisher thread wakes once per WAKE_BATCH samples (or FLUSH_PERIOD). Before the gate it had to batch
+# (16): a thread woken per sample competed with the loop's next cycle for the GIL and doubled its p99. With
+# the gate, waking per sample is best: each sample goes out in the idle time right after its own cycle,
+# where a batch of 16 ran into the following cycles (benchmarks/telemetry.py, interleaved: live subscriber
+# +30 % p99 ungated, +8 % gated in batches of 16, +2.5 % gated per sample).
+WAKE_BATCH = 1
 GIL_SWITCH_INTERVAL = 2e-4  # s
 FLUSH_PERIOD = 0.010  # s: the most a sample waits in the hand-off
 CYCLING_WITHIN = 0.5  # s (wall): a loop that offered nothing for this long is not cycling
@@ -65,6 +71,8 @@ class Telemetry:
         self._dq: deque[tuple[int, bytes, str]] = deque()
         self._maxlen = tcfg.queue
         self._wake = threading.Event()
+        self._gate = threading.Lock()  # held by the loop while a cycle computes (begin_cycle .. offer)
+        self._held = False  # the loop holds the gate (the loop thread's own flag: the lock has no owner)
         self._stop = False
         self.offered = 0  # written by the loop thread only
         self.dropped = 0  # idem: samples the full hand-off refused
@@ -97,8 +105,19 @@ class Telemetry:
         self._token = session.liveliness().declare_token(keys.alive)
 
     # -- the loop's side -------------------------------------------------------------------------------
+    def begin_cycle(self) -> None:
+        """The loop starts computing: the publisher parks before its next sample until `offer`. Waits at
+        most for the few bytecodes in which the publisher itself holds the gate."""
+        if not self._held:
+            self._gate.acquire()
+            self._held = True
+
     def offer(self, record: CycleRecord) -> None:
-        """Hand one cycle over; never blocks, drops (and counts) when the publisher is behind."""
+        """Hand one cycle over and end the cycle (the publisher may run again); never blocks, drops (and
+        counts) when the publisher is behind."""
+        if self._held:
+            self._gate.release()
+            self._held = False
         seq = self.offered
         self.offered = seq + 1
         self.last_offer = time.monotonic()
@@ -123,8 +142,10 @@ class Telemetry:
             self._wake.wait(FLUSH_PERIOD)
             self._wake.clear()
             while self._dq:
+                with self._gate:  # parked here while a cycle computes
+                    pass
                 self._publish(*self._dq.popleft())
-                time.sleep(0)  # drop the GIL between samples: a waiting loop cycle goes first
+                time.sleep(0)  # drop the GIL between samples: a waking loop cycle goes first
             if self._stop:
                 return
 
@@ -180,6 +201,9 @@ class Telemetry:
     def close(self) -> None:
         """Flush what the loop handed over, send the final health sample, leave the network."""
         self._stop = True
+        if self._held:  # a cycle that never reached offer (the loop raised): let the thread finish
+            self._gate.release()
+            self._held = False
         self._wake.set()
         self._thread.join(timeout=5.0)
         final = health_json(self._latest, self._latest_refused, self.counters(), final=True)

@@ -4,7 +4,11 @@ the publisher's promise that a stalled subscriber never holds the loop."""
 from __future__ import annotations
 
 import json
+import linecache
+import sys
 import threading
+import time
+from types import FrameType
 
 import numpy as np
 import pytest
@@ -18,6 +22,7 @@ from hil.telemetry.operator import parse_request
 from hil.telemetry.publisher import Telemetry
 from hil.telemetry.schema import RAW_SIZE, SCHEMAS, estimate_json, pack_raw, state_json, unpack_raw
 from hil.telemetry.session import open_session, release
+from tests.telemetry.conftest import Collector
 
 
 def record(seed: int) -> CycleRecord:
@@ -128,3 +133,41 @@ def test_echo_lines_are_readable_and_the_commands_are_registered() -> None:
     assert args.move == "paper" and args.vehicle == "v7" and args.fn.__name__ == "cmd_goal"
     args = build_parser().parse_args(["telemetry", "goal", "--disable"])
     assert args.enable is False
+
+
+def test_the_publisher_parks_while_a_cycle_computes(endpoint: str, vehicle: str) -> None:
+    """Between begin_cycle and offer the publisher thread waits at the gate with a sample queued (it holds
+    no GIL the loop needs); the offer that ends the cycle lets that sample and the cycle's own go out."""
+    keys = Keys("mobman", vehicle)
+    sub_session = open_session(ZenohConfig(listen=(endpoint,)), "tool")
+    got = Collector()
+    sub = sub_session.declare_subscriber(keys.raw, lambda s: got.add(unpack_raw(s.payload.to_bytes())["seq"]))
+    tcfg = TelemetryConfig(vehicle=vehicle, zenoh=ZenohConfig(connect=(endpoint,)))
+    tel = Telemetry(open_session(tcfg.zenoh), keys, tcfg, "{}", None)
+    rec = record(5)
+    try:
+        tel.offer(rec)  # seq 0: the link is up once it arrives
+        got.wait_for(lambda s: s == 0, 10)
+        tel.begin_cycle()
+        tel._dq.append((1, pack_raw(1, rec), ""))  # a sample still queued when the cycle began
+        tel._wake.set()
+        thread = tel._thread
+        deadline = time.monotonic() + 10
+        while True:  # the thread's own frame says where it is: parked in the gate's `with`
+            frame = sys._current_frames().get(thread.ident or -1)
+            if frame is not None and frame.f_code.co_name == "_run" and "_gate" in _line(frame):
+                break
+            assert time.monotonic() < deadline, "the publisher never reached the gate"
+            time.sleep(1e-3)
+        assert tel.published_raw == 1 and tel.backlog == 1  # parked with the sample, nothing published
+        tel.offered = 2
+        tel.offer(rec)  # seq 2 ends the cycle
+        got.wait_for(lambda s: s == 2, 10)
+        assert got.items == [0, 1, 2]
+    finally:
+        tel.close()
+        release(sub, sub_session)
+
+
+def _line(frame: FrameType) -> str:
+    return linecache.getline(frame.f_code.co_filename, frame.f_lineno)
