@@ -51,11 +51,12 @@ log = logging.getLogger("hil-controller.telemetry")
 PRIORITY = zenoh.Priority.DATA_LOW
 _T = struct.Struct("<d")  # t at offset 8 of the binary record: decimation without a full decode
 # The publisher thread wakes once per WAKE_BATCH samples (or FLUSH_PERIOD). Before the gate it had to batch
-# (16): a thread woken per sample competed with the loop's next cycle for the GIL and doubled its p99. With
-# the gate, waking per sample is best: each sample goes out in the idle time right after its own cycle,
-# where a batch of 16 ran into the following cycles (benchmarks/telemetry.py, interleaved: live subscriber
-# +30 % p99 ungated, +8 % gated in batches of 16, +2.5 % gated per sample).
-WAKE_BATCH = 1
+# 16: a thread woken per sample fought the loop's next cycle for the GIL and doubled its p99. With the gate
+# small batches go out in the idle time between cycles (benchmarks/telemetry.py, interleaved, live
+# subscriber, loop p99 against telemetry off: ungated 16 +30 %; gated 16 +8 %, 4 +2 %, 1 +2.5 %; in the
+# two-process lockstep bench, where the cycle's own sends wake two other processes on the same two cores,
+# 4 costs less cycle p50 than 1: +60 us against +80 us).
+WAKE_BATCH = 4
 GIL_SWITCH_INTERVAL = 2e-4  # s
 FLUSH_PERIOD = 0.010  # s: the most a sample waits in the hand-off
 CYCLING_WITHIN = 0.5  # s (wall): a loop that offered nothing for this long is not cycling
@@ -168,8 +169,16 @@ class Telemetry:
         self._next_json = t + self._period
         c = unpack_raw(raw)
         self._latest, self._latest_refused = c, refused
-        for name, doc in (("state", state_json(c)), ("estimate", estimate_json(c)),
-                          ("health", health_json(c, refused, self.counters(), final=False))):  # fmt: skip
+        for name in ("state", "estimate", "health"):  # ~25 us each: through the gate one at a time
+            time.sleep(0)
+            with self._gate:
+                pass
+            if name == "state":
+                doc = state_json(c)
+            elif name == "estimate":
+                doc = estimate_json(c)
+            else:
+                doc = health_json(c, refused, self.counters(), final=False)
             if self._put(self._json[name], json.dumps(doc)):
                 self.published_json += 1
 

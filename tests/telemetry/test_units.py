@@ -153,9 +153,9 @@ def test_the_publisher_parks_while_a_cycle_computes(endpoint: str, vehicle: str)
         tel._wake.set()
         thread = tel._thread
         deadline = time.monotonic() + 10
-        while True:  # the thread's own frame says where it is: parked in the gate's `with`
+        while True:  # the thread's own frame says where it is: parked at a gate
             frame = sys._current_frames().get(thread.ident or -1)
-            if frame is not None and frame.f_code.co_name == "_run" and "_gate" in _line(frame):
+            if frame is not None and "with self._gate" in _line(frame):
                 break
             assert time.monotonic() < deadline, "the publisher never reached the gate"
             time.sleep(1e-3)
