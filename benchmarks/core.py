@@ -20,6 +20,7 @@ import json
 import platform
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +51,71 @@ def _stats(us: np.ndarray) -> dict[str, float]:
     }
 
 
+def _time(f: Callable[[], object], n: int = 3000) -> dict[str, float]:
+    ts = np.empty(n)
+    clock = time.perf_counter_ns
+    for i in range(n):
+        t0 = clock()
+        f()
+        ts[i] = clock() - t0
+    us = ts / 1e3
+    return {"p50_us": float(np.percentile(us, 50)), "p99_us": float(np.percentile(us, 99))}
+
+
+def library_floor(ctrl: ControllerCore, updates: np.ndarray) -> dict[str, Any]:
+    """What the libraries the cycle must call cost alone, on the controller's own model and filter after
+    the run: filterpy's predict (every cycle) and update (one per measurement), and the Pinocchio calls
+    of one cycle (crba, nonLinearEffects, two computeGeneralizedGravity, computeFrameJacobian with the
+    frame placement, centerOfMass). Summed per cycle over the run's own mix of measurement updates, at
+    each call's p50: a lower bound of any cycle in this stack, before the controller's own work."""
+    import pinocchio as pin
+    from filterpy.kalman import predict as kf_predict
+
+    est, vm, mm = ctrl.est, ctrl.vm, ctrl.mm
+    assert est is not None and vm is not None
+    kf = est.kf
+    x0, P0 = kf.x.copy(), kf.P.copy()
+
+    def update(z: np.ndarray, R: np.ndarray, H: np.ndarray) -> None:
+        kf.x, kf.P = x0.copy(), P0.copy()
+        kf.dim_z = len(z)
+        kf.update(z, R=R, H=H)
+
+    H_arm = np.zeros((3, est.F.shape[0]))
+    H_arm[:, 17:20] = np.eye(3)
+    u = np.zeros(6)
+    calls = {
+        "filterpy predict (21 states)": _time(lambda: kf_predict(x0, P0, est.F, est.Q, u, est.B)),
+        "filterpy update, inclinometer (2)": _time(lambda: update(np.zeros(2), est.R_incl, est.H_incl)),
+        "filterpy update, ultrasonic (1)": _time(lambda: update(np.zeros(1), est.R_usnd, est.H_usnd)),
+        "filterpy update, arm force (3)": _time(lambda: update(np.zeros(3), est.R_force, H_arm)),
+    }
+    kf.x, kf.P = x0, P0
+    q = vm._q.copy()
+    v = np.zeros(mm.model.nv)
+    model, data, ee = mm.model, mm.data, mm.ee_id
+    pin_calls = {
+        "pin.crba": lambda: pin.crba(model, data, q),
+        "pin.nonLinearEffects": lambda: pin.nonLinearEffects(model, data, q, v),
+        "pin.computeGeneralizedGravity": lambda: pin.computeGeneralizedGravity(model, data, q),
+        "pin.computeFrameJacobian + updateFramePlacement": lambda: (
+            pin.computeFrameJacobian(model, data, q, ee, pin.LOCAL_WORLD_ALIGNED),
+            pin.updateFramePlacement(model, data, ee),
+        ),
+        "pin.centerOfMass": lambda: pin.centerOfMass(model, data, q),
+    }
+    calls |= {name: _time(f) for name, f in pin_calls.items()}
+    p50 = {name: c["p50_us"] for name, c in calls.items()}
+    pin_cycle = sum(p50[n] for n in pin_calls) + p50["pin.computeGeneralizedGravity"]  # G and arm weight
+    mean_update = float(np.mean([v for n, v in p50.items() if "update" in n]))
+    per_cycle = p50["filterpy predict (21 states)"] + pin_cycle + updates * mean_update
+    return {
+        "calls": calls,
+        "per_cycle_p50_us": float(np.percentile(per_cycle, 50)) if len(per_cycle) else None,
+        "per_cycle_p99_us": float(np.percentile(per_cycle, 99)) if len(per_cycle) else None,
+    }
+
+
 def run(scenario: str, duration: float | None, profile: str | None) -> dict[str, Any]:
     scn = load_scenario(scenario).model_copy(update={"security": False})
     plant_cfg, ctrl_cfg = effective_configs(scn, Path("/nonexistent"), "virtual:bench-core")
@@ -62,6 +128,8 @@ def run(scenario: str, duration: float | None, profile: str | None) -> dict[str,
     ns = np.zeros(steps)
     cpu = np.zeros(steps)
     active = np.zeros(steps, dtype=bool)
+    updates = np.zeros(steps, dtype=int)  # Kalman measurement updates (taken or gated) in each cycle
+    seen = 0
     clock, cpu_clock = time.perf_counter_ns, time.thread_time_ns
     profiler = None
     if profile:
@@ -82,6 +150,9 @@ def run(scenario: str, duration: float | None, profile: str | None) -> dict[str,
         if profiler is not None:
             profiler.stop()
         active[k] = cyc.record.active
+        if ctrl.est is not None:
+            n = sum(t.accepted + t.gated for t in (ctrl.est.incl, ctrl.est.usnd, ctrl.est.arm))
+            updates[k], seen = n - seen, n
         plant.receive(pcod.decode(ccod.encode("VALVE_CMD", cyc.valve)))
         if cyc.status is not None:
             plant.receive(pcod.decode(ccod.encode("CTRL_STATUS", cyc.status)))
@@ -101,6 +172,8 @@ def run(scenario: str, duration: float | None, profile: str | None) -> dict[str,
         "load_avg_1min": float(Path("/proc/loadavg").read_text().split()[0])
         if Path("/proc/loadavg").exists()
         else None,
+        "updates_per_cycle": {str(i): int((updates[active] == i).sum()) for i in range(4)},
+        "library_floor": library_floor(ctrl, updates[active]),
         "final_state": ctrl.safety.state.name,
         "target_p99_us": TARGET_P99_US,
         "machine": f"{platform.machine()} {platform.processor()}, Python {platform.python_version()}",
@@ -128,6 +201,15 @@ def main(argv: list[str] | None = None) -> int:
         f"| p50 {s['p50_us']:.0f} us | p99 {s['p99_us']:.0f} us | max {s['max_us']:.0f} us "
         f"| CPU p50 {c['p50_us']:.0f} us, p99 {c['p99_us']:.0f} us | load {res['load_avg_1min']} "
         f"| target p99 <= {TARGET_P99_US:.0f} us: {verdict} |"
+    )
+    fl = res["library_floor"]
+    print(f"\nMeasurement updates per enabled cycle (count of cycles): {res['updates_per_cycle']}")
+    print("| library call alone | p50 (us) | p99 (us) |\n|---|---:|---:|")
+    for name, c in fl["calls"].items():
+        print(f"| {name} | {c['p50_us']:.1f} | {c['p99_us']:.1f} |")
+    print(
+        f"\nLibraries alone, per cycle of this run (at each call's p50): p50 {fl['per_cycle_p50_us']:.0f} us, "
+        f"p99 {fl['per_cycle_p99_us']:.0f} us, of the {TARGET_P99_US:.0f} us budget"
     )
     return 0
 

@@ -181,6 +181,53 @@ def bench_process(steps: int, port: int, profile: Path | None = None) -> dict[st
     }
 
 
+def library_floor(n: int, port: int) -> dict[str, object]:
+    """What the libraries the lockstep emulator must call cost alone, per step: cantools' encode of every
+    frame it sends (strict, as the codec calls it) and python-can's send of it on a udp_multicast group
+    with nobody else on it, cantools' decode of the one VALVE_CMD it receives, and Pinocchio's four ABA
+    and five integrate calls of an RK4 step. Frames per step: counted from PlantCore's lockstep schedule.
+    At each call's p50: a lower bound of any emulator step in this stack, before its own work."""
+    import can
+    import pinocchio as pin
+
+    contract = default_contract()
+    core = PlantCore(PlantConfig())
+    sent = 0
+    for _ in range(1000):
+        sent += len(core.sample(lockstep=True))
+        core.advance()
+    frames = sent / 1000
+    enc = contract.by_name["JOINT_ENCODERS"]
+    values = {s.name: 0 for s in enc.signals}
+    vc = contract.by_name["VALVE_CMD"]
+    vc_data = vc.encode({s.name: 0 for s in vc.signals}, strict=True)
+    msg = can.Message(arbitration_id=enc.frame_id, data=enc.encode(values, strict=True), is_extended_id=False)
+    dyn = PlantDynamics(PlantConfig())
+    st = dyn.equilibrium(core.q_m0)
+    model, data = dyn.model, dyn.data
+    q, v, tau = st.q.copy(), np.zeros(model.nv), np.zeros(model.nv)
+    fext = [pin.Force.Zero() for _ in range(model.njoints)]
+    with can.Bus(interface="udp_multicast", channel="239.74.163.251", port=port + 1) as bus:
+        calls = {
+            "cantools encode (strict), per frame": _timed(lambda k: enc.encode(values, strict=True), n)[0],
+            "python-can send (udp_multicast), per frame": _timed(lambda k: bus.send(msg), n)[0],
+            "cantools decode VALVE_CMD": _timed(lambda k: vc.decode(vc_data, decode_choices=False), n)[0],
+            "pin.aba": _timed(lambda k: pin.aba(model, data, q, v, tau, fext), n)[0],
+            "pin.integrate": _timed(lambda k: pin.integrate(model, q, v), n)[0],
+        }
+    p50 = {name: _stats(ns) for name, ns in calls.items()}
+    per_frame = p50["cantools encode (strict), per frame"]["p50_us"] + p50[
+        "python-can send (udp_multicast), per frame"]["p50_us"]  # fmt: skip
+    per_step = (frames * per_frame + p50["cantools decode VALVE_CMD"]["p50_us"]
+                + 4 * p50["pin.aba"]["p50_us"] + 5 * p50["pin.integrate"]["p50_us"])  # fmt: skip
+    return {
+        "frames_per_step": frames,
+        "calls": p50,
+        "per_step_us": per_step,
+        "rtf_ceiling": DT * 1e6 / per_step,
+    }
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=REPO / "results" / "bench" / "plant.json")
@@ -201,6 +248,7 @@ def main() -> int:
     step, step_rtf = bench_step(args.steps)
     core, core_rtf = bench_core(args.steps)
     proc = bench_process(args.process_steps, args.port, args.profile) if args.process_steps > 1 else None
+    floor = library_floor(min(args.steps, 3000), args.port)
     import plant_emulator
 
     doc = {
@@ -216,6 +264,7 @@ def main() -> int:
         "dynamics_step": step | {"rtf_p50": DT * 1e6 / step["p50_us"], "loop_rtf": step_rtf},
         "core_cycle": core | {"rtf_p50": DT * 1e6 / core["p50_us"], "loop_rtf": core_rtf},
         "lockstep_process": proc,
+        "library_floor": floor,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=2) + "\n")
@@ -239,6 +288,14 @@ def main() -> int:
         )
     print()
     print(f"target >= {TARGET_RTF:.0f}x real time; JSON: {args.out}")
+    print()
+    print("| library call alone | p50 [us] | p99 [us] |\n|---|---:|---:|")
+    for name, c in floor["calls"].items():  # type: ignore[attr-defined]
+        print(f"| {name} | {c['p50_us']:.1f} | {c['p99_us']:.1f} |")
+    print(
+        f"\nLibraries alone per lockstep step ({floor['frames_per_step']:.2f} frames sent, 1 received, RK4): "
+        f"{floor['per_step_us']:.0f} us at p50, a ceiling of {floor['rtf_ceiling']:.1f}x real time"
+    )
     return 0
 
 
