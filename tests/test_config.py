@@ -39,6 +39,8 @@ MISTAKES: dict[str, tuple[str | bytes, str, str]] = {
         "[faults[0]]",
         "silence applies to target 'bus'",
     ),
+    "boolean for a number": ("dt = true\n", "key 'dt'", "expected a number, not a boolean"),
+    "boolean in a table": ("[clock]\nduration = false\n", "[clock] key 'duration'", "not a boolean"),
     "invalid TOML": ("dt = \n", "not valid TOML", "line 1"),
     "not UTF-8": (b"dt = 0.001\n# \xff\xfe\n", "not valid TOML", "not UTF-8"),
 }
@@ -171,3 +173,16 @@ def test_config_model_forbids_extra_keys_everywhere() -> None:
 
     with pytest.raises(ConfigError, match="key 'b': unknown key"):
         parse_config(Small, {"b": 2}, "s.toml")
+
+
+def test_false_leaves_a_limit_unjudged_and_true_is_refused() -> None:
+    """`false` is the documented "not judged" of the scenario limits, max_rejected included (lax pydantic
+    read it as 0: no rejection allowed, the opposite); `true` is a mistake in any of them."""
+    from hil.config.scenario import ExpectConfig
+
+    e = parse_config(ExpectConfig, {"max_rejected": False, "settling_s": False}, "s.toml")
+    assert e.max_rejected is False and e.settling_s is False
+    assert parse_config(ExpectConfig, {"max_rejected": 0}, "s.toml").max_rejected == 0
+    for key in ("max_rejected", "settling_s"):
+        with pytest.raises(ConfigError, match=f"key '{key}': expected a number, not a boolean"):
+            parse_config(ExpectConfig, {key: True}, "s.toml")

@@ -109,7 +109,7 @@ def judge(scn: ScenarioConfig, m: Metrics | None, final_state: str | None, rejec
             )
     if e.final_state is not None and final_state != e.final_state:
         fails.append(f"controller ended {final_state}, expected {e.final_state}")
-    if e.max_rejected is not None and rejected > e.max_rejected:
+    if e.max_rejected is not False and rejected > e.max_rejected:
         fails.append(f"controller rejected {rejected} frames (allowed {e.max_rejected})")
     return fails
 

@@ -10,20 +10,56 @@ from __future__ import annotations
 import functools
 import sys
 import tomllib
+import types
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Annotated, Any, Literal, TypeVar, Union, get_args, get_origin
 
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError, ValidationInfo, field_validator
 
 M = TypeVar("M", bound=BaseModel)
 EXIT_CONFIG = 2
+
+
+def _leaves(annotation: Any) -> set[Any]:
+    """The scalar types (and Literal values) a field annotation accepts, through Annotated and unions."""
+    origin = get_origin(annotation)
+    if origin is Annotated:
+        return _leaves(get_args(annotation)[0])
+    if origin in (Union, types.UnionType):
+        return set().union(*(_leaves(a) for a in get_args(annotation)))
+    if origin is Literal:
+        return set(get_args(annotation))
+    return {annotation}
+
+
+@functools.cache
+def _bools_taken(model: type[BaseModel], name: str) -> tuple[bool, ...] | None:
+    """The booleans a numeric field takes (its Literal values, e.g. `false` for "not judged"), or None when
+    the field is not numeric or takes any boolean."""
+    leaves = _leaves(model.model_fields[name].annotation)
+    if bool in leaves or not leaves & {int, float}:
+        return None
+    return tuple(v for v in leaves if v is True or v is False)
 
 
 class ConfigModel(BaseModel):
     """Base of every configuration section: strict keys, immutable once validated."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_for_a_number(cls, v: object, info: ValidationInfo) -> object:
+        """`true`/`false` where a number belongs is a mistake, not 1/0 (pydantic's lax mode would take it:
+        `max_rejected = false` meant "do not judge" and became "no rejection allowed")."""
+        if isinstance(v, bool) and info.field_name is not None:
+            taken = _bools_taken(cls, info.field_name)
+            if taken is not None and v not in taken:
+                raise ValueError(
+                    "expected a number, not a boolean" + (" (false: not judged)" if taken else "")
+                )
+        return v
 
 
 class ConfigError(Exception):

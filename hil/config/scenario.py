@@ -53,7 +53,7 @@ class ExpectConfig(ConfigModel):
     settling_s: Limit = 0.4
     max_error_mm_min: Limit = False
     final_state: Literal["READY", "ENABLED", "FAULT", "ESTOP"] | None = "ENABLED"
-    max_rejected: Annotated[int, Field(ge=0)] | None = 0  # frames the controller rejected
+    max_rejected: Annotated[int, Field(ge=0)] | Literal[False] = 0  # frames the controller rejected
     band_mm: Pos = 0.5  # settling band around the steady state
     # fault scenarios (judged by hil.bench.events.judge_outcome): time of the fault (default: the earliest
     # [[faults]] start or [[events]] t), how soon the plant's valves must be neutral after it and whether
