@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.estimator import Health, VehicleEstimator
-from controller.goals import Goal, Verdict, apply_enable, apply_goal
+from controller.goals import Goal, Verdict, apply_enable, apply_goal, check_target
 from controller.joint_observer import JointObserver
 from controller.laws import (
     F_e_des,
@@ -373,18 +373,14 @@ class ControllerCore:
         self.limiter.reset(torque_to_valve(self.cfg.actuators, hold_torque))
 
     def _start_move(self, now: float) -> None:
+        """A move requested on the bus (OPERATOR_CMD): the same workspace rules as a Zenoh goal."""
         move = next((m for m in self.cfg.moves if m.id == self.req.move_id), None)
         if move is None or self.line is None:
             self.safety.refused = f"move {self.req.move_id} is not configured"
             return
         target_V = self.shoulder_V + np.array(move.target)
-        try:
-            q_goal = self.mm.ik(target_V, self.q_des)
-        except ValueError:
-            self.safety.refused = f"move {move.id} ({move.name}): target out of reach"
-            return
-        if np.any(q_goal < self.mm.lower) or np.any(q_goal > self.mm.upper):
-            self.safety.refused = f"move {move.id} ({move.name}): target outside the joint limits"
+        if (why := check_target(self, target_V)) is not None:
+            self.safety.refused = f"move {move.id} ({move.name}): {why}"
             return
         start, _, _ = self.line.at(now)
         self.line = Line(start, target_V, now, move.duration, move.profile)

@@ -388,3 +388,16 @@ def test_payload_override_same_for_params_and_urdf(payload: float, urdf_path: Pa
 def test_gravity_from_config() -> None:
     m = MobileManipulator(ModelConfig(gravity=1.62))
     assert m.G_m(np.zeros(3), np.zeros(3))[1] == pytest.approx(1.62 / G0 * 1280.205, rel=1e-12)
+
+
+@pytest.mark.parametrize("yaw", [np.pi / 2, -np.pi / 2, 2.5, -2.5])
+def test_ik_from_a_far_seed_lands_inside_the_joint_limits(mm: MobileManipulator, yaw: float) -> None:
+    """A target a quarter turn (or more) of the base away from the seed: the solution reaches it with the
+    angles inside the joint limits, not an equivalent angle turns away (plain Gauss-Newton gave q1 = -36.1
+    rad for the quarter turn, which the goal check then refused)."""
+    q_true = np.array([yaw, 0.3, -1.2])
+    target = mm.r_e_V(q_true)
+    q = mm.ik(target, np.array([0.0, 0.3, -1.2]))
+    np.testing.assert_allclose(mm.r_e_V(q), target, atol=1e-9)
+    assert np.all(q >= mm.lower) and np.all(q <= mm.upper), q
+    np.testing.assert_allclose(q, q_true, atol=1e-6)  # the base turned by the yaw; the elbow branch kept

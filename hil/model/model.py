@@ -25,6 +25,7 @@ Array = NDArray[np.float64]
 ARM_JOINTS = ("j1", "j2", "j3")
 EE_FRAME = "ee"
 ROOT_LINK = "vehicle"
+IK_MAX_STEP = 0.5  # rad: the largest Gauss-Newton step of `ik` (a trust region)
 _DAMPING = 1e-9 * np.eye(3)  # of the inverse kinematics' Gauss-Newton step
 _solve1 = np.linalg._umath_linalg.solve1
 
@@ -210,6 +211,10 @@ class MobileManipulator:
         """Joint angles putting the end-effector at `target_V` (vehicle frame), by damped Gauss-Newton.
 
         The seed chooses the branch (elbow up or down); raises ValueError if the target is unreachable.
+        Steps are limited to IK_MAX_STEP rad and angles kept in (-pi, pi] (the joints are revolute, their
+        limits inside that range): from a seed far from the target (a quarter turn of the base) the plain
+        Gauss-Newton step overshoots by turns and lands on an equivalent angle such as -36.1 rad, which a
+        joint-limit check then refuses.
         """
         q = np.array(q_seed, dtype=float)
         for _ in range(max_iter):
@@ -219,5 +224,11 @@ class MobileManipulator:
             J = self.J_fb(q)[0:3]
             # numpy.linalg.solve's own gufunc (bit for bit its result, without its per-call checks: the
             # controller's joint PD runs this every cycle); J^T J + 1e-9 I is positive definite
-            q = q + _solve1(J.T @ J + _DAMPING, J.T @ err, signature="dd->d")
+            step = _solve1(J.T @ J + _DAMPING, J.T @ err, signature="dd->d")
+            n = float(np.sqrt(step @ step))
+            if n > IK_MAX_STEP:  # (the tracking IK's steps are tiny: untouched, bit for bit)
+                step = step * (IK_MAX_STEP / n)
+            q = q + step
+            if np.any(np.abs(q) > np.pi):
+                q = np.mod(q + np.pi, 2.0 * np.pi) - np.pi
         raise ValueError(f"inverse kinematics did not converge for target {np.round(target_V, 4).tolist()}")

@@ -226,3 +226,28 @@ def test_rate_limit_bounds_each_step_then_faults_when_it_lasts() -> None:
     assert out.record.state == State.FAULT and neutral(out)
     assert Fault.CMD_SATURATED in latched(rig)
     assert rig.now - t0 >= cfg.limits.saturation_fault_after - 0.002
+
+
+# -- moves requested on the bus ----------------------------------------------------------------------------
+def test_a_bus_move_obeys_the_workspace_rules_of_a_zenoh_goal() -> None:
+    """OPERATOR_CMD's MOVE_ID starts a configured move only if its target passes the same check as an
+    operator goal over Zenoh (controller.goals.check_target): beyond the reach it is refused with the
+    reason, and the arm keeps holding; a reachable one starts."""
+    from hil.config.controller import MoveConfig
+
+    base = ControllerConfig()
+    moves = (
+        MoveConfig(id=1, name="far", target=(0.0, 5.0, 0.0)),
+        MoveConfig(id=2, name="near", target=(0.0, 1.2, 0.4)),
+    )
+    rig = enabled_rig(cfg=base.model_copy(update={"moves": moves}))
+    hold = rig.last.record.x_des.copy()  # type: ignore[union-attr]
+    rig.operator(MOVE_ID=1)
+    out = rig.step()
+    assert "move 1 (far)" in out.record.refused and "beyond the arm's reach" in out.record.refused
+    out = rig.run(0.05)
+    assert out.record.move_id == 0 and not out.record.move_active
+    np.testing.assert_allclose(out.record.x_des, hold, atol=1e-12)
+    rig.operator(MOVE_ID=2)
+    out = rig.run(0.05)
+    assert out.record.move_id == 2 and out.record.move_active
