@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -27,6 +28,7 @@ from hil.bench.metrics import Metrics, Reference, compute
 from hil.bench.tomlio import write_config
 from hil.bus import open_bus
 from hil.codec import Codec, Frame
+from hil.config.common import ZenohConfig
 from hil.config.controller import ControllerConfig
 from hil.config.plant import OperatorEvent, PlantConfig
 from hil.config.scenario import ScenarioConfig
@@ -135,6 +137,34 @@ class Progress(can.Listener):
                 self.ctrl_state = STATES[int(f.values["STATE"])]
 
 
+def _unset(z: ZenohConfig) -> bool:
+    return not (z.listen or z.connect or z.config_file or z.multicast_scouting)
+
+
+def _telemetry_endpoint(plant: PlantConfig, ctrl: ControllerConfig) -> tuple[PlantConfig, ControllerConfig]:
+    """A run with telemetry and no Zenoh endpoints of its own: the daemon's default endpoint if it is
+    free, else a free loopback port (a daemon or another bench already has it: two runs no longer clash),
+    and the plant's truth publisher connects there (run_scenario prints it for `hil telemetry echo`)."""
+    from hil.telemetry.session import DAEMON_ENDPOINT  # (zenoh itself only for runs with telemetry)
+
+    tz = ctrl.telemetry.zenoh
+    if not ctrl.telemetry.enabled or not _unset(tz):
+        return plant, ctrl
+    host, port = DAEMON_ENDPOINT.removeprefix("tcp/").rsplit(":", 1)
+    with socket.socket() as sk:
+        try:
+            sk.bind((host, int(port)))
+        except OSError:
+            sk.bind((host, 0))
+        endpoint = f"tcp/{host}:{sk.getsockname()[1]}"
+    ctrl = ctrl.model_copy(update={"telemetry": ctrl.telemetry.model_copy(
+        update={"zenoh": tz.model_copy(update={"listen": (endpoint,)})})})  # fmt: skip
+    if plant.truth.zenoh and _unset(plant.telemetry.zenoh):
+        pz = plant.telemetry.zenoh.model_copy(update={"connect": (endpoint,)})
+        plant = plant.model_copy(update={"telemetry": plant.telemetry.model_copy(update={"zenoh": pz})})
+    return plant, ctrl
+
+
 def _tail(path: Path, n: int = 15) -> str:
     try:
         return "\n".join(path.read_text(errors="replace").splitlines()[-n:])
@@ -148,6 +178,10 @@ def run_scenario(
     out.mkdir(parents=True, exist_ok=True)
     bus_spec = bus or scn.bus
     plant_cfg, ctrl_cfg = effective_configs(scn, out, bus_spec)
+    plant_cfg, ctrl_cfg = _telemetry_endpoint(plant_cfg, ctrl_cfg)
+    if progress and ctrl_cfg.telemetry.enabled and ctrl_cfg.telemetry.zenoh.listen:
+        ep, vehicle = ctrl_cfg.telemetry.zenoh.listen[0], ctrl_cfg.telemetry.vehicle
+        print(f"telemetry: hil telemetry echo --connect {ep} --vehicle {vehicle}", file=sys.stderr)
     write_config(plant_cfg, out / "plant.toml")
     write_config(ctrl_cfg, out / "controller.toml")
     (out / "scenario.json").write_text(json.dumps(scn.as_dict(), indent=2))
