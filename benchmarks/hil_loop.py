@@ -76,7 +76,7 @@ def scenario(
     if deployable:
         base["plant"]["sensors"]["bench_frames"] = False
     base.update(name=name, clock=clock, duration=duration, telemetry=telemetry)
-    base["expect"].update(final_state=None, max_rejected=None, max_error_mm=False, steady_state_mm=False,
+    base["expect"].update(final_state=None, max_rejected=False, max_error_mm=False, steady_state_mm=False,
                           settling_s=False)  # fmt: skip
     if duration < base["move"]["at"] + 3.0:
         base["move"] = None

@@ -245,6 +245,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="results/bench/telemetry.json")
     ap.add_argument("--repeats", type=int, default=2, help="bench runs per variant (two processes on a bus)")
     ap.add_argument("--inproc-s", type=float, default=12.0, help="s of plant time of the interleaved run")
+    ap.add_argument("--inproc-repeats", type=int, default=3, help="interleaved runs (the figures: medians)")
     ap.add_argument("--block", type=int, default=200, help="cycles per variant block in the interleaved run")
     ap.add_argument("--duration", type=float, default=3.0, help="s of plant time per run")
     ap.add_argument(
@@ -258,11 +259,14 @@ def main(argv: list[str] | None = None) -> int:
     if a.subscriber:
         return subscriber(a.subscriber[0], a.subscriber[1], float(a.subscriber[2]))
     repeats, duration = (1, 1.6) if a.quick else (a.repeats, a.duration)
-    inproc = interleaved(4.0 if a.quick else a.inproc_s, a.block)
-    print(
-        "  interleaved: " + ", ".join(f"{v} p99 {inproc[v]['p99_us']:.0f} us" for v in VARIANTS),
-        file=sys.stderr,
-    )
+    inprocs = []
+    for r in range(1 if a.quick else a.inproc_repeats):
+        inprocs.append(interleaved(4.0 if a.quick else a.inproc_s, a.block))
+        print(
+            f"  interleaved {r + 1}: " + ", ".join(f"{v} p99 {inprocs[-1][v]['p99_us']:.0f} us" for v in VARIANTS),
+            file=sys.stderr, flush=True,
+        )  # fmt: skip
+    inproc = inprocs[0]
     runs: list[dict[str, Any]] = []
     failed: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="telemetry-bench-") as tmp:
@@ -284,12 +288,13 @@ def main(argv: list[str] | None = None) -> int:
     b99 = {v: median(x["p99_us"] for x in rs) if rs else float("nan") for v, rs in bench.items()}
     b50 = {v: median(x["p50_us"] for x in rs) if rs else float("nan") for v, rs in bench.items()}
     offer = offer_cost(2000 if a.quick else 20000)
-    i99 = {v: inproc[v]["p99_us"] for v in VARIANTS}
-    i50 = {v: inproc[v]["p50_us"] for v in VARIANTS}
-    stalled_rise = i99["stalled"] / i99["off"] - 1.0
-    publish_cost = i99["live"] / i99["off"] - 1.0
+    i99 = {v: median(r[v]["p99_us"] for r in inprocs) for v in VARIANTS}
+    i50 = {v: median(r[v]["p50_us"] for r in inprocs) for v in VARIANTS}
+    # each run's own ratio (the variants of one run share its load), then the median over the runs
+    stalled_rise = median(r["stalled"]["p99_us"] / r["off"]["p99_us"] - 1.0 for r in inprocs)
+    publish_cost = median(r["live"]["p99_us"] / r["off"]["p99_us"] - 1.0 for r in inprocs)
     doc = {
-        "interleaved": inproc, "stalled_vs_off_p99": stalled_rise, "live_vs_off_p99": publish_cost,
+        "interleaved": inprocs, "stalled_vs_off_p99": stalled_rise, "live_vs_off_p99": publish_cost,
         "offer": offer, "offer_p99_over_loop_p99": offer["p99_us"] / i99["off"],
         "bench": {"duration_s": duration, "repeats": repeats, "p99_us": b99, "p50_us": b50, "runs": runs,
                   "failed_runs": failed},
@@ -302,21 +307,20 @@ def main(argv: list[str] | None = None) -> int:
     def ok(x: float) -> str:
         return "ok" if x <= 0.10 else "OVER"
 
-    def pct(x: float, ref: float) -> str:
-        return f"{100 * (x / ref - 1):+.1f} %"
-
     print("| telemetry | loop p50 (us) | loop p99 (us) | p99 vs off | budget | bench p50 / p99 (us) |")
     print("|---|---:|---:|---:|---|---:|")
     rows = (("off", "off", ""), ("live", "full rate, live subscriber", ok(publish_cost)),
             ("stalled", f"full rate, subscriber blocking {BLOCK_S:g} s per callback", ok(stalled_rise)))  # fmt: skip
     for v, label, verdict in rows:
-        print(f"| {label} | {i50[v]:.0f} | {i99[v]:.0f} | {pct(i99[v], i99['off']) if v != 'off' else 'reference'} | "
+        rise = {"live": publish_cost, "stalled": stalled_rise}.get(v)
+        print(f"| {label} | {i50[v]:.0f} | {i99[v]:.0f} | {f'{100 * rise:+.1f} %' if rise is not None else 'reference'} | "
               f"{'<= 10 %: ' + verdict if verdict else ''} | {b50[v]:.0f} / {b99[v]:.0f} |")  # fmt: skip
     print(f"| `Telemetry.offer` alone | {offer['p50_us']:.1f} | {offer['p99_us']:.1f} | "
           f"{100 * doc['offer_p99_over_loop_p99']:.2f} % of loop p99 | | |")  # fmt: skip
     print(
-        f"\nLoop p50/p99: one in-process lockstep run of {inproc['duration_s']:g} s plant time (JT holding after "
-        f"the first {WARMUP_S:g} s), the variant switched every {a.block} cycles (the same run for all three). Bench: median over {repeats} "
+        f"\nLoop p50/p99: medians over {len(inprocs)} in-process lockstep runs of {inproc['duration_s']:g} s plant "
+        f"time (JT holding after the first {WARMUP_S:g} s), the variant switched every {a.block} cycles (the same run "
+        f"for all three; 'p99 vs off' is the median of each run's own ratio). Bench: median over {repeats} "
         f"two-process runs of {duration:g} s each (machine load shows there). JSON: {out}"
     )
     return 0
