@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hil.config.controller import LimitsConfig
+from hil.contract import ESTOP_RELEASE_S
 
 Array = NDArray[np.float64]
 
@@ -163,6 +164,7 @@ class Requests:
     reset: bool = False
     reset_edge: bool = False
     estop: bool = False
+    t_estop_active: float = -float("inf")  # time of the last ESTOP_ACTIVE=1 frame
     law: int = 1
     sensing: int = 0
     move_id: int = 0
@@ -184,6 +186,13 @@ class Requests:
         if move != self.move_id and move != 0:
             self.move_edge = True
         self.move_id = move
+
+    def estop_frame(self, active: bool, now: float) -> None:
+        """An ESTOP frame: active at once; released only ESTOP_RELEASE_S after the last active frame."""
+        if active:
+            self.estop, self.t_estop_active = True, now
+        elif now - self.t_estop_active >= ESTOP_RELEASE_S - 1e-9:
+            self.estop = False
 
     def end_cycle(self) -> None:
         self.enable_edge = self.reset_edge = self.move_edge = False

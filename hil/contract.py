@@ -21,6 +21,11 @@ from cantools.database.can.formats.arxml.secoc_properties import AutosarSecOCPro
 
 DBC_NAME = "mobile_manipulator.dbc"
 FRESHNESS_BITS = 64
+# An ESTOP_ACTIVE=0 frame releases an e-stop only when no ESTOP_ACTIVE=1 frame has arrived for this long (two
+# periods of the console's 20 ms frame): a lone stale or replayed release frame among the console's active
+# frames, which E2E profile 2 cannot always tell from a fresh one, releases nothing. The same rule in the
+# controller (controller.safety.Requests) and in the valve unit (plant_emulator.valve_unit).
+ESTOP_RELEASE_S = 0.040
 
 
 def default_dbc_path() -> Path:

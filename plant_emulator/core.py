@@ -129,7 +129,7 @@ class PlantCore:
             for name, values in self.operator.frames(k, t):
                 if name == "ESTOP":
                     self.valves.on_estop(
-                        bool(values["ESTOP_ACTIVE"])
+                        bool(values["ESTOP_ACTIVE"]), t
                     )  # the console's frame reaches the valves
                 add(name, values, "bus")
         if self.incl.due(k):
@@ -169,7 +169,7 @@ class PlantCore:
         if item.name == "VALVE_CMD":
             self.valves.on_command(item.values, self.t)
         elif item.name == "ESTOP":
-            self.valves.on_estop(bool(item.values["ESTOP_ACTIVE"]))
+            self.valves.on_estop(bool(item.values["ESTOP_ACTIVE"]), self.t)
         elif item.name == "CTRL_STATUS":
             self.ctrl_state = float(item.values["STATE"])
 

@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from hil.codec import Reason
 from hil.config.plant import WatchdogConfig
+from hil.contract import ESTOP_RELEASE_S
 
 Array = NDArray[np.float64]
 
@@ -29,6 +30,7 @@ class ValveUnit:
         self.t_last: float | None = None  # time of the last valid command (None: never armed)
         self.tripped = False
         self.estop = False
+        self._t_estop_active = -float("inf")
         self.auth_fault = False
         self._auth_failures: deque[float] = deque()
         self.rejected = 0
@@ -52,8 +54,13 @@ class ValveUnit:
             if len(self._auth_failures) >= self.cfg.auth_fail_limit:
                 self.auth_fault = True
 
-    def on_estop(self, active: bool) -> None:
-        self.estop = active
+    def on_estop(self, active: bool, t: float) -> None:
+        """Closed at once by an active frame; released only ESTOP_RELEASE_S after the last one (the
+        contract's rule: a lone stale release frame among the console's active frames releases nothing)."""
+        if active:
+            self.estop, self._t_estop_active = True, t
+        elif t - self._t_estop_active >= ESTOP_RELEASE_S - 1e-9:
+            self.estop = False
 
     def update(self, t: float) -> bool:
         """Whether the valves follow the command during the step starting at t.

@@ -10,7 +10,7 @@ import pytest
 from rig import Rig, neutral
 
 from controller.safety import Fault, State
-from hil.codec import Codec, Rejection
+from hil.codec import Codec, Frame, Rejection
 from hil.config.controller import ControllerConfig
 from plant_emulator.process import CONSUMES, PLANT_NODES
 
@@ -188,8 +188,27 @@ def test_estop_gives_neutral_valves_in_the_same_cycle_and_releases_to_ready() ->
     assert out.record.state == State.ESTOP and neutral(out)
     rig.estop = False
     rig.operator(ENABLE=0)
-    out = rig.run(0.03)
+    out = rig.step()  # the console's release frame, sent at once: too soon after its last active frame
+    assert out.record.state == State.ESTOP and neutral(out)
+    out = rig.run(0.06)  # the next release frames, >= 40 ms after the last active one (ESTOP_RELEASE_S)
     assert out.record.state == State.READY and neutral(out)
+
+
+def test_a_lone_release_frame_among_active_ones_does_not_release_the_estop() -> None:
+    """A stale or replayed ESTOP_ACTIVE=0 frame (E2E profile 2 cannot always tell it from a fresh one)
+    arriving between the console's active frames leaves the controller in ESTOP with neutral valves."""
+    from hil.contract import ESTOP_RELEASE_S
+
+    rig = enabled_rig()
+    rig.estop = True
+    rig.operator()
+    rig.run(0.1)
+    t_active = rig.now - (rig.k % 20) * rig.dt  # the console's last active frame (every 20 ms)
+    rig.core.step([Frame("ESTOP", {"ESTOP_ACTIVE": 0.0, "COUNTER": 0.0, "CRC": 0.0}, rig.now)], rig.now)
+    assert rig.now - t_active < ESTOP_RELEASE_S
+    assert rig.core.safety.state == State.ESTOP and rig.core.req.estop
+    out = rig.run(0.1)  # the console keeps it pressed
+    assert out.record.state == State.ESTOP and neutral(out)
 
 
 # -- command limits -------------------------------------------------------------------------------------

@@ -136,3 +136,27 @@ def test_a_command_every_19_ms_keeps_the_valves_open(keys: Mapping[str, bytes]) 
     for k in range(200):
         b.step(b.cmd if k % (TIMEOUT_STEPS - 1) == 0 else None)
     assert not b.core.valves.tripped and set(b.active) == {1.0}
+
+
+def test_the_valve_unit_releases_an_estop_only_40_ms_after_the_last_active_frame() -> None:
+    """The contract's e-stop rule on the valve side: closed by an active frame at once; a release frame
+    that comes sooner than ESTOP_RELEASE_S after the last active one (a stale copy between the console's
+    20 ms frames) leaves it closed; a later one opens it."""
+    from plant_emulator.valve_unit import ValveUnit
+
+    v = ValveUnit(PlantConfig().watchdog)
+
+    def open_at(t: float) -> bool:  # a valid command just now, so the watchdog never decides
+        v.on_command({"ACTIVE": 1.0, "VALVE_J1": 0.0, "VALVE_J2": 0.0, "VALVE_J3": 0.0}, t)
+        return v.update(t)
+
+    assert open_at(0.001)
+    v.on_estop(True, 0.002)
+    assert not open_at(0.002)
+    v.on_estop(False, 0.012)  # 10 ms after the active frame
+    assert not open_at(0.012)
+    v.on_estop(True, 0.022)
+    v.on_estop(False, 0.030)
+    assert v.estop and not open_at(0.031)
+    v.on_estop(False, 0.062)  # 40 ms after the last active frame
+    assert not v.estop and open_at(0.062)
