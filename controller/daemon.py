@@ -26,6 +26,7 @@ from controller import realtime
 from controller.core import ControllerCore, CycleOutput, CycleRecord
 from controller.goals import GoalInbox
 from controller.record import CycleLog
+from controller.safety import Fault, State
 from hil.bus import BusSpecError, open_bus
 from hil.codec import Codec, Frame, Rejection, codec_from_security
 from hil.config.base import exit_on_config_error, load_toml
@@ -95,6 +96,8 @@ class Daemon:
         self.rejections: list[Rejection] = []
         self.log = CycleLog() if cfg.daemon.record is not None else None
         self.cycles = 0
+        self._state = -1  # the last state and refusal logged: the journal shows every transition and why
+        self._refused = ""
 
     def stop(self, *_: object) -> None:
         self.running = False
@@ -128,7 +131,23 @@ class Daemon:
         if self.log is not None:
             self.log.append(out.record, dt * 1e6)
         self.cycles += 1
+        rec = out.record
+        if rec.state != self._state or rec.refused != self._refused:
+            self._journal(rec, now)
         return out
+
+    def _journal(self, rec: CycleRecord, now: float) -> None:
+        """One line per state change and per new refusal reason (rare: never in a steady cycle)."""
+        if rec.state != self._state:
+            faults = f", faults {Fault(rec.faults)!r}" if rec.faults else ""
+            ps = self.core.latest.get("PLANT_STATUS")
+            if rec.faults & Fault.PLANT_FAULT and ps is not None:  # which of the valve unit's flags
+                flags = [k for k in ("WATCHDOG_TRIPPED", "ESTOP_LATCHED", "AUTH_FAULT") if ps.get(k)]
+                faults += f" (valve unit: {', '.join(flags) or 'no flag now'})"
+            log.info("state %s at t=%.3f s%s", State(rec.state).name, now, faults)
+        if rec.refused and rec.refused != self._refused:
+            log.warning("enable refused: %s", rec.refused)
+        self._state, self._refused = rec.state, rec.refused
 
     def run_realtime(self) -> None:
         fallback = 2.0 * self.cfg.cycle.dt

@@ -198,6 +198,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         runner.core.step_index,
         runner.core.lockstep_timeouts,
     )
+    if runner.codec.stats:  # what the valve unit and the sensors' codec refused, by message and reason
+        log.info("frames rejected: %s", dict(sorted(runner.codec.stats.items())))
+    if runner.codec.auth_state():
+        log.info("SecOC receivers: %s", runner.codec.auth_state())
     return rc
 
 
