@@ -78,6 +78,7 @@ def configs(work: Path, bus: str, span_s: float) -> tuple[Path, Path]:
     plant = PlantConfig.model_validate({
         "bus": bus, "operator": OperatorScript(events=tuple(ev)).model_dump(), "security": sec,
         "clock": {"mode": "realtime", "duration": None, "start_timeout": 120.0},
+        "sensors": {"bench_frames": False},  # fixed-base sensing: 2 frames a step instead of 8 on the bus
         "truth": {"path": str(work / "truth.npz")}})  # fmt: skip
     ctrl = ControllerConfig.model_validate({
         "daemon": {"bus": bus}, "cycle": {"clock": "realtime", "timeout_factor": 100.0}, "security": sec,
@@ -111,7 +112,9 @@ def measure(trials: int, bus: str, work: Path) -> dict[str, Any]:
             if not _wait(lambda: _driving(tap, started), 60.0):  # noqa: B023
                 skipped += 1  # reported with what the controller said, then a fresh one
                 last = [(s.state, s.faults) for s in tap.statuses if s.wall > started][-1:]
-                stuck.append({"trial": k, "last_status": last})
+                log.flush()
+                tail = (work / "procs.log").read_text(errors="replace").splitlines()[-12:]
+                stuck.append({"trial": k, "last_status": last, "log_tail": tail})
                 ctrl.send_signal(signal.SIGKILL)
                 ctrl.wait(10)
                 with tap.lock:
