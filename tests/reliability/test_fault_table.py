@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from controller.safety import State
 from hil.bench.cli import load_scenario
 from hil.bench.events import judge_outcome
 from hil.bench.inprocess import run_scenario_inprocess
@@ -61,6 +62,7 @@ INPROCESS: dict[str, tuple[str, str, str | None, float | None]] = {
     "inclinometer bias step": ("inclinometer-bias", "ENABLED", None, None),
     "inclinometer noise burst": ("inclinometer-noise-burst", "ENABLED", None, None),
     "bus silence": ("bus-silence", "FAULT", "ENC_TIMEOUT", timeout_of("JOINT_ENCODERS") + 2 * STEP),
+    "e-stop": ("estop", "ENABLED", None, STEP),  # the same cycle on both sides
 }
 
 
@@ -87,13 +89,22 @@ def test_fault_row_inprocess(row: str, tmp_path: Path) -> None:
     else:
         assert seen & Fault[flag], f"{row}: {flag} never latched"
     t, active = r.truth["t"], r.truth["valves_active"] > 0.5
-    t0 = min(f.start for f in scn.faults)
+    t0 = scn.expect.fault_at if scn.expect.fault_at is not None else min(f.start for f in scn.faults)
     if neutral_within is None:
         if flag is None:  # tolerated: the valves keep following the controller through the fault
             assert active[(t >= t0) & (t < t0 + 0.3)].all()
     else:
         closed = np.flatnonzero((t >= t0) & ~active)
         assert len(closed) and t[closed[0]] - t0 <= neutral_within + 1e-9
+    if row == "e-stop":  # ESTOP in the cycle of the press; READY only 40 ms after the last active frame
+        rt = np.array([x["t"] for x in r.records])
+        period = default_contract().info["ESTOP"].cycle_time_s
+        t_release = next(e.t for e in scn.plant.operator.events if e.estop is False)  # type: ignore[union-attr]
+        last_active = np.floor(t_release / period - 1e-9) * period  # the console's last cyclic active frame
+        assert states[np.searchsorted(rt, t0)] == State.ESTOP  # at t0 itself
+        first_ready = rt[np.flatnonzero((rt > t0) & (states == State.READY))[0]]
+        release = 2 * period  # the contract's rule (DBC comment of ESTOP): 40 ms without an active frame
+        assert last_active + release - 1e-9 <= first_ready <= last_active + release + period
     if row == "inclinometer bias step":  # undetectable: the error grows by about reach x bias, no more
         reach = 2.6  # m, shoulder to end-effector at the move's target, upper bound
         assert (
