@@ -1,9 +1,17 @@
-"""PNG figures of bench runs (matplotlib, headless): a single run, and the paper's Fig. 3, 4, 6 and 7."""
+"""PNG figures of bench runs (matplotlib, headless): a single run, and the paper's Fig. 3, 4, 6 and 7.
+
+matplotlib is not thread-safe (its text layout and mathtext parser share state), and `hil bench paper`
+runs scenarios two at a time in threads: every figure is drawn under one lock. Two runs that finished
+together drew at once and one died in a mathtext ParseException (`make demo` on a fresh clone).
+"""
 
 from __future__ import annotations
 
+import functools
+import threading
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import matplotlib
 
@@ -17,10 +25,24 @@ from hil.bench.metrics import Reference, error_series
 Array = NDArray[np.float64]
 
 
+F = TypeVar("F", bound=Callable[..., Path])
+_DRAWING = threading.Lock()
+
+
+def _one_at_a_time(fn: F) -> F:
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Path:
+        with _DRAWING:
+            return fn(*args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]
+
+
 def _shade(ax: Any, ref: Reference) -> None:
     ax.axvspan(ref.t_move, ref.t_end, color="0.92", zorder=0, label="commanded motion")
 
 
+@_one_at_a_time
 def run_figure(cols: dict[str, Array], ref: Reference, title: str, path: Path, rec: dict[str, Array]) -> Path:
     """End-effector error, vehicle heave and pitch, valve commands of one run."""
     t, err = error_series(cols, ref)
@@ -50,6 +72,7 @@ def run_figure(cols: dict[str, Array], ref: Reference, title: str, path: Path, r
     return path
 
 
+@_one_at_a_time
 def compare_figure(
     runs: list[tuple[str, dict[str, Array], Reference]], title: str, path: Path, what: str = "error"
 ) -> Path:

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -350,9 +351,12 @@ def run_many(
                 if not todo:
                     return
                 i, (scn, out, bus) = todo.pop(0)
-            results[i] = run_scenario(scn, out, bus, progress=False, plots=plots)
-            r = results[i]
-            assert r is not None
+            try:
+                r = run_scenario(scn, out, bus, progress=False, plots=plots)
+            except Exception as exc:  # a bench bug: this run is an ERROR with the reason, the others go on
+                traceback.print_exc()
+                r = RunResult(scn.name, out, EXIT_INFRA, False, [f"bench error: {type(exc).__name__}: {exc}"])
+            results[i] = r
             status = "PASS" if r.passed else ("FAIL" if r.rc == EXIT_FAIL else "ERROR")
             m = r.metrics
             figs = (
