@@ -32,10 +32,9 @@ if str(REPO) not in sys.path:
 
 from controller.core import ControllerCore  # noqa: E402
 from hil.bench.cli import load_scenario  # noqa: E402
+from hil.bench.inprocess import Wire  # noqa: E402
 from hil.bench.run import effective_configs  # noqa: E402
-from hil.codec import Codec, Frame, Rejection  # noqa: E402
 from plant_emulator.core import PlantCore  # noqa: E402
-from plant_emulator.process import CONSUMES, PLANT_NODES  # noqa: E402
 
 TARGET_P99_US = 100.0
 DEFAULT_SCENARIO = "7-jt-limited-kalman-model-errors.toml"
@@ -122,8 +121,7 @@ def run(scenario: str, duration: float | None, profile: str | None) -> dict[str,
     plant_cfg = plant_cfg.model_copy(update={"truth": plant_cfg.truth.model_copy(update={"path": None})})
     plant = PlantCore(plant_cfg)
     ctrl = ControllerCore(ctrl_cfg)
-    pcod = Codec(PLANT_NODES, consume=CONSUMES, require_auth=False)
-    ccod = Codec("CTRL", require_auth=False)
+    wire = Wire(plant)
     steps = round((duration or scn.duration) / plant_cfg.dt)
     ns = np.zeros(steps)
     cpu = np.zeros(steps)
@@ -137,11 +135,7 @@ def run(scenario: str, duration: float | None, profile: str | None) -> dict[str,
 
         profiler = Profiler(interval=0.0001)
     for k in range(steps):
-        frames: list[Frame] = []
-        rejections: list[Rejection] = []
-        for o in plant.sample(lockstep=True):
-            item = ccod.decode(pcod.encode(o.name, o.values))
-            (frames if isinstance(item, Frame) else rejections).append(item)  # type: ignore[arg-type]
+        frames, rejections = wire.to_controller()
         if profiler is not None:
             profiler.start()
         c0, t0 = cpu_clock(), clock()
@@ -153,9 +147,7 @@ def run(scenario: str, duration: float | None, profile: str | None) -> dict[str,
         if ctrl.est is not None:
             n = sum(t.accepted + t.gated for t in (ctrl.est.incl, ctrl.est.usnd, ctrl.est.arm))
             updates[k], seen = n - seen, n
-        plant.receive(pcod.decode(ccod.encode("VALVE_CMD", cyc.valve)))
-        if cyc.status is not None:
-            plant.receive(pcod.decode(ccod.encode("CTRL_STATUS", cyc.status)))
+        wire.to_plant(cyc)
         plant.advance()
     if profiler is not None and profile:
         Path(profile).write_text(profiler.output_html())

@@ -139,15 +139,14 @@ def interleaved(duration: float, block: int) -> dict[str, Any]:
     GIL), and after each block until that block's samples are published, so no block pays for another."""
     from controller.core import ControllerCore
     from hil.bench.cli import load_scenario
+    from hil.bench.inprocess import Wire
     from hil.bench.run import effective_configs
-    from hil.codec import Codec, Frame, Rejection
     from hil.config.common import TelemetryConfig, ZenohConfig
     from hil.config.scenario import ScenarioConfig
     from hil.telemetry.keys import Keys
     from hil.telemetry.publisher import Telemetry
     from hil.telemetry.session import open_session
     from plant_emulator.core import PlantCore
-    from plant_emulator.process import CONSUMES, PLANT_NODES
 
     d = load_scenario("ci-vcan-short.toml").model_dump(mode="json") | {
         "security": False,
@@ -163,17 +162,14 @@ def interleaved(duration: float, block: int) -> dict[str, Any]:
         tcfg = TelemetryConfig(vehicle=vehicle, zenoh=ZenohConfig(connect=(ep,)))
         sinks[variant] = Telemetry(open_session(tcfg.zenoh), Keys("mobman", vehicle), tcfg, "{}", None)
     plant, ctrl = PlantCore(plant_cfg), ControllerCore(ctrl_cfg)
-    pcod, ccod = Codec(PLANT_NODES, consume=CONSUMES, require_auth=False), Codec("CTRL", require_auth=False)
+    wire = Wire(plant)
+    pcod, ccod = wire.pcod, wire.ccod
     steps = round(duration / plant_cfg.dt)
     warmup = round(WARMUP_S / plant_cfg.dt)  # start, enable at 0.2 s, the move of 0.3-0.9 s: not steady
     times: dict[str, list[float]] = {v: [] for v in VARIANTS}
     for k in range(steps):
         variant = VARIANTS[((k - warmup) // block) % len(VARIANTS)] if k >= warmup else "warmup"
-        frames: list[Frame] = []
-        rejections: list[Rejection] = []
-        for o in plant.sample(lockstep=True):
-            item = ccod.decode(pcod.encode(o.name, o.values))
-            (frames if isinstance(item, Frame) else rejections).append(item)  # type: ignore[arg-type]
+        frames, rejections = wire.to_controller()
         sink = sinks.get(variant)
         t0 = time.perf_counter()
         if sink is not None:

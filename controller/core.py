@@ -167,7 +167,7 @@ class ControllerCore:
             elif f.name == "OPERATOR_CMD":
                 self.req.operator_frame(f.values)
             elif f.name == "ESTOP":
-                self.req.estop_frame(bool(f.values["ESTOP_ACTIVE"]), now)
+                self.req.estop_latch.frame(bool(f.values["ESTOP_ACTIVE"]), now)
         est, vm = self.est, self.vm
         if est is not None:
             assert vm is not None

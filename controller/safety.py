@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hil.config.controller import LimitsConfig
-from hil.contract import ESTOP_RELEASE_S
+from hil.contract import EstopLatch
 
 Array = NDArray[np.float64]
 
@@ -163,8 +163,7 @@ class Requests:
     enable_edge: bool = False  # this cycle: ENABLE went 0 -> 1
     reset: bool = False
     reset_edge: bool = False
-    estop: bool = False
-    t_estop_active: float = -float("inf")  # time of the last ESTOP_ACTIVE=1 frame
+    estop_latch: EstopLatch = field(default_factory=EstopLatch)
     law: int = 1
     sensing: int = 0
     move_id: int = 0
@@ -187,12 +186,10 @@ class Requests:
             self.move_edge = True
         self.move_id = move
 
-    def estop_frame(self, active: bool, now: float) -> None:
-        """An ESTOP frame: active at once; released only ESTOP_RELEASE_S after the last active frame."""
-        if active:
-            self.estop, self.t_estop_active = True, now
-        elif now - self.t_estop_active >= ESTOP_RELEASE_S - 1e-9:
-            self.estop = False
+    @property
+    def estop(self) -> bool:
+        """E-stop in force (hil.contract.EstopLatch: released only 40 ms after the last active frame)."""
+        return self.estop_latch.active
 
     def end_cycle(self) -> None:
         self.enable_edge = self.reset_edge = self.move_edge = False

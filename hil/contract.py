@@ -28,6 +28,21 @@ FRESHNESS_BITS = 64
 ESTOP_RELEASE_S = 0.040
 
 
+class EstopLatch:
+    """A receiver's e-stop by the rule above: set at once by an active frame, cleared by a release frame
+    only ESTOP_RELEASE_S after the last active one."""
+
+    def __init__(self) -> None:
+        self.active = False
+        self._t_active = -float("inf")
+
+    def frame(self, active: bool, t: float) -> None:
+        if active:
+            self.active, self._t_active = True, t
+        elif t - self._t_active >= ESTOP_RELEASE_S - 1e-9:
+            self.active = False
+
+
 def default_dbc_path() -> Path:
     """The shipped DBC: `dbc/` of a source checkout, or the copy inside an installed wheel."""
     repo = Path(__file__).resolve().parents[1] / "dbc" / DBC_NAME

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from hil.codec import Reason
 from hil.config.plant import WatchdogConfig
-from hil.contract import ESTOP_RELEASE_S
+from hil.contract import EstopLatch
 
 Array = NDArray[np.float64]
 
@@ -29,8 +29,7 @@ class ValveUnit:
         self.cmd_active = False
         self.t_last: float | None = None  # time of the last valid command (None: never armed)
         self.tripped = False
-        self.estop = False
-        self._t_estop_active = -float("inf")
+        self._estop = EstopLatch()
         self.auth_fault = False
         self._auth_failures: deque[float] = deque()
         self.rejected = 0
@@ -55,12 +54,12 @@ class ValveUnit:
                 self.auth_fault = True
 
     def on_estop(self, active: bool, t: float) -> None:
-        """Closed at once by an active frame; released only ESTOP_RELEASE_S after the last one (the
-        contract's rule: a lone stale release frame among the console's active frames releases nothing)."""
-        if active:
-            self.estop, self._t_estop_active = True, t
-        elif t - self._t_estop_active >= ESTOP_RELEASE_S - 1e-9:
-            self.estop = False
+        """Closed at once by an active frame; released by the contract's rule (hil.contract.EstopLatch)."""
+        self._estop.frame(active, t)
+
+    @property
+    def estop(self) -> bool:
+        return self._estop.active
 
     def update(self, t: float) -> bool:
         """Whether the valves follow the command during the step starting at t.

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.core import ControllerCore, CycleRecord
+from controller.core import ControllerCore, CycleOutput, CycleRecord
 from hil.bench.metrics import Metrics, compute
 from hil.codec import Codec, Frame, Rejection
 from hil.config.controller import ControllerConfig
@@ -40,6 +40,34 @@ def _snapshot(r: CycleRecord) -> dict[str, Any]:
     }
 
 
+class Wire:
+    """The bus of the in-process harness: every frame encoded by its sender's codec and checked by its
+    receiver's, as between the two processes (also used by the benchmarks that time one side of it)."""
+
+    def __init__(self, plant: PlantCore) -> None:
+        self.plant = plant
+        self.pcod = Codec(PLANT_NODES, consume=CONSUMES, require_auth=False)
+        self.ccod = Codec("CTRL", require_auth=False)
+
+    def to_controller(self) -> tuple[list[Frame], list[Rejection]]:
+        """The frames the plant sends this step, as the controller receives them."""
+        frames: list[Frame] = []
+        rejections: list[Rejection] = []
+        for o in self.plant.sample(lockstep=True):
+            item = self.ccod.decode(self.pcod.encode(o.name, o.values))
+            if isinstance(item, Frame):
+                frames.append(item)
+            else:
+                rejections.append(item)
+        return frames, rejections
+
+    def to_plant(self, cyc: CycleOutput) -> None:
+        """The cycle's valve command, and its status frame when due, as the plant receives them."""
+        self.plant.receive(self.pcod.decode(self.ccod.encode("VALVE_CMD", cyc.valve)))
+        if cyc.status is not None:
+            self.plant.receive(self.pcod.decode(self.ccod.encode("CTRL_STATUS", cyc.status)))
+
+
 def run_inprocess(
     plant_cfg: PlantConfig,
     ctrl_cfg: ControllerConfig,
@@ -50,22 +78,15 @@ def run_inprocess(
     """Run `duration` seconds of plant time; `tamper(step, frames)` may alter what the controller gets."""
     plant = PlantCore(plant_cfg)
     ctrl = ControllerCore(ctrl_cfg)
-    pcod = Codec(PLANT_NODES, consume=CONSUMES, require_auth=False)
-    ccod = Codec("CTRL", require_auth=False)
+    wire = Wire(plant)
     out = InprocessResult(truth={}, plant=plant, controller=ctrl)
     steps = round(duration / plant_cfg.dt)
     for k in range(steps):
-        frames: list[Frame] = []
-        rejections: list[Rejection] = []
-        for o in plant.sample(lockstep=True):
-            item = ccod.decode(pcod.encode(o.name, o.values))
-            (frames if isinstance(item, Frame) else rejections).append(item)  # type: ignore[arg-type]
+        frames, rejections = wire.to_controller()
         if tamper is not None:
             frames = tamper(k, frames)
         cyc = ctrl.step(frames, k * plant_cfg.dt, rejections)
-        plant.receive(pcod.decode(ccod.encode("VALVE_CMD", cyc.valve)))
-        if cyc.status is not None:
-            plant.receive(pcod.decode(ccod.encode("CTRL_STATUS", cyc.status)))
+        wire.to_plant(cyc)
         if record:
             out.records.append(_snapshot(cyc.record))
         plant.advance()

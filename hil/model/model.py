@@ -225,10 +225,10 @@ class MobileManipulator:
             # numpy.linalg.solve's own gufunc (bit for bit its result, without its per-call checks: the
             # controller's joint PD runs this every cycle); J^T J + 1e-9 I is positive definite
             step = _solve1(J.T @ J + _DAMPING, J.T @ err, signature="dd->d")
-            n = float(np.sqrt(step @ step))
-            if n > IK_MAX_STEP:  # (the tracking IK's steps are tiny: untouched, bit for bit)
-                step = step * (IK_MAX_STEP / n)
+            n2 = float(step @ step)
+            if n2 > IK_MAX_STEP * IK_MAX_STEP:  # (the tracking IK's steps are tiny: untouched, bit for bit)
+                step = step * (IK_MAX_STEP / np.sqrt(n2))
             q = q + step
-            if np.any(np.abs(q) > np.pi):
+            if max(map(abs, q.tolist())) > np.pi:  # scalars: this runs every cycle of the joint PD law
                 q = np.mod(q + np.pi, 2.0 * np.pi) - np.pi
         raise ValueError(f"inverse kinematics did not converge for target {np.round(target_V, 4).tolist()}")

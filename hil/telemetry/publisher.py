@@ -25,6 +25,7 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
@@ -169,17 +170,16 @@ class Telemetry:
         self._next_json = t + self._period
         c = unpack_raw(raw)
         self._latest, self._latest_refused = c, refused
-        for name in ("state", "estimate", "health"):  # ~25 us each: through the gate one at a time
+        docs: tuple[tuple[str, Callable[[], dict[str, Any]]], ...] = (
+            ("state", lambda: state_json(c)),
+            ("estimate", lambda: estimate_json(c)),
+            ("health", lambda: health_json(c, refused, self.counters(), final=False)),
+        )
+        for name, make in docs:  # ~25 us each: through the gate one at a time
             time.sleep(0)
             with self._gate:
                 pass
-            if name == "state":
-                doc = state_json(c)
-            elif name == "estimate":
-                doc = estimate_json(c)
-            else:
-                doc = health_json(c, refused, self.counters(), final=False)
-            if self._put(self._json[name], json.dumps(doc)):
+            if self._put(self._json[name], json.dumps(make())):
                 self.published_json += 1
 
     def counters(self) -> dict[str, int]:
