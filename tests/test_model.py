@@ -401,3 +401,22 @@ def test_ik_from_a_far_seed_lands_inside_the_joint_limits(mm: MobileManipulator,
     np.testing.assert_allclose(mm.r_e_V(q), target, atol=1e-9)
     assert np.all(q >= mm.lower) and np.all(q <= mm.upper), q
     np.testing.assert_allclose(q, q_true, atol=1e-6)  # the base turned by the yaw; the elbow branch kept
+
+
+def test_a_link_mass_scale_scales_that_link_alone() -> None:
+    """Scaling the upper arm by 0.8 removes 20 % of its mass (RobotParams) from the total, nothing else."""
+    from hil.model.model import ModelConfig
+    from hil.model.params import RobotParams
+
+    base = MobileManipulator(ModelConfig())
+    scaled = MobileManipulator(ModelConfig(link_mass_scale={"upper_arm": 0.8}))
+    upper = RobotParams().arm.upper_arm.mass
+    assert scaled.total_mass == pytest.approx(base.total_mass - 0.2 * upper, rel=1e-12)
+
+
+def test_an_unknown_link_in_the_mass_scale_is_a_config_error() -> None:
+    from hil.config.base import ConfigError, parse_config
+    from hil.model.model import ModelConfig
+
+    with pytest.raises(ConfigError, match="no link 'elbow'"):
+        parse_config(ModelConfig, {"link_mass_scale": {"elbow": 0.9}}, "m.toml")

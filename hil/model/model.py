@@ -15,7 +15,7 @@ from typing import Annotated
 import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from hil.config.base import ConfigModel
 from hil.model.params import RobotParams
@@ -25,6 +25,7 @@ Array = NDArray[np.float64]
 ARM_JOINTS = ("j1", "j2", "j3")
 EE_FRAME = "ee"
 ROOT_LINK = "vehicle"
+RENDERED_LINKS = ("vehicle", "turret", "upper_arm", "forearm", "payload")  # hil.model.urdf.render_urdf
 IK_MAX_STEP = 0.5  # rad: the largest Gauss-Newton step of `ik` (a trust region)
 _DAMPING = 1e-9 * np.eye(3)  # of the inverse kinematics' Gauss-Newton step
 _solve1 = np.linalg._umath_linalg.solve1
@@ -36,8 +37,18 @@ class ModelConfig(ConfigModel):
     urdf: Path | None = None  # a URDF of your own (same joint and frame names); None renders `robot`
     robot: RobotParams = RobotParams()
     mass_scale: Annotated[float, Field(gt=0.0, le=10.0)] = 1.0  # every body's mass and inertia
+    # per URDF link, on top of mass_scale: e.g. {upper_arm = 0.85} (a model error of one link's mass)
+    link_mass_scale: dict[str, Annotated[float, Field(gt=0.0, le=10.0)]] = {}
     payload_mass: Annotated[float, Field(ge=0.0, le=1e4)] | None = None  # overrides the payload, kg
     gravity: Annotated[float, Field(ge=0.0, le=30.0)] = 9.81  # m/s^2
+
+    @model_validator(mode="after")
+    def _known_links(self) -> ModelConfig:
+        """The rendered robot's links are known here; a URDF of one's own is checked when it is built."""
+        unknown = sorted(set(self.link_mass_scale) - set(RENDERED_LINKS)) if self.urdf is None else []
+        if unknown:
+            raise ValueError(f"link_mass_scale: no link {unknown[0]!r} (links: {', '.join(RENDERED_LINKS)})")
+        return self
 
 
 def skew(a: Array) -> Array:
@@ -62,6 +73,25 @@ def _payload_in_urdf(text: str) -> float:
     return 0.0
 
 
+def scale_link_masses(text: str, scales: dict[str, float]) -> str:
+    """The URDF with each named link's mass and inertia scaled (before Pinocchio merges the fixed payload
+    link into its parent body, so each link keeps its own error). An unknown link name is a ValueError."""
+    root = ET.fromstring(text)
+    links = {link.get("name"): link for link in root.iter("link")}
+    for name, k in scales.items():
+        link = links.get(name)
+        if link is None:
+            known = ", ".join(n for n in links if n)
+            raise ValueError(f"link_mass_scale: no link '{name}' in the URDF (links: {known})")
+        mass, inertia = link.find("inertial/mass"), link.find("inertial/inertia")
+        if mass is not None:
+            mass.set("value", repr(float(mass.get("value", "0")) * k))
+        if inertia is not None:
+            for a in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
+                inertia.set(a, repr(float(inertia.get(a, "0")) * k))
+    return ET.tostring(root, encoding="unicode")
+
+
 def build_pinocchio_model(cfg: ModelConfig) -> pin.Model:
     """The free-flyer + 3-joint model described by `cfg`, with its mass scale and payload applied."""
     if cfg.urdf is not None:
@@ -75,6 +105,8 @@ def build_pinocchio_model(cfg: ModelConfig) -> pin.Model:
             )
         text = render_urdf(robot)
         urdf_payload = robot.arm.payload_mass
+    if cfg.link_mass_scale:
+        text = scale_link_masses(text, cfg.link_mass_scale)
     model = pin.buildModelFromXML(text, pin.JointModelFreeFlyer())
     for name in (*ARM_JOINTS,):
         if not model.existJointName(name):
