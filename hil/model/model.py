@@ -38,7 +38,7 @@ class ModelConfig(ConfigModel):
     robot: RobotParams = RobotParams()
     mass_scale: Annotated[float, Field(gt=0.0, le=10.0)] = 1.0  # every body's mass and inertia
     # per URDF link, on top of mass_scale: e.g. {upper_arm = 0.85} (a model error of one link's mass)
-    link_mass_scale: dict[str, Annotated[float, Field(gt=0.0, le=10.0)]] = {}
+    link_mass_scale: dict[str, Annotated[float, Field(gt=0.0, le=10.0)]] = Field(default_factory=dict)
     payload_mass: Annotated[float, Field(ge=0.0, le=1e4)] | None = None  # overrides the payload, kg
     gravity: Annotated[float, Field(ge=0.0, le=30.0)] = 9.81  # m/s^2
 
