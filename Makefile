@@ -4,6 +4,8 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.setup-done
+NATIVE_SRC := $(shell find native -type f 2>/dev/null) dbc/mobile_manipulator.dbc hil/contract.py
+BUILD_LOG := build/setup.log
 SUDO := $(if $(filter 0,$(shell id -u)),,sudo)
 
 # The throw-away QEMU guest with a real kernel and vcan0 (../shared/tools/vcan-guest next to the checkout).
@@ -18,12 +20,22 @@ GUEST_PYTEST := env HIL_REQUIRE_SOCKETCAN=1 PYTHONDONTWRITEBYTECODE=1 \
 
 setup: $(STAMP)
 
-# idempotent: re-runs only when pyproject.toml changes (or the venv is gone)
-$(STAMP): pyproject.toml
+# idempotent: re-runs when pyproject.toml or the native sources change (or the venv is gone). The build
+# requirements go into the venv itself (one copy of pin, built against and run with), then pip builds the
+# compiled engines without an isolated build env, into the persistent build/ (incremental rebuilds).
+$(STAMP): pyproject.toml $(NATIVE_SRC)
 	@$(PYTHON) -c 'import ensurepip, venv' 2>/dev/null || { echo "installing python3-venv (Debian ships venv apart)"; \
 		$(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq python3-venv; }
+	@test -f /usr/include/openssl/hmac.h || ! command -v apt-get >/dev/null || { echo "installing libssl-dev (the SecOC MAC)"; \
+		$(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq libssl-dev; }
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q -e '.[dev]'
+	$(BIN)/python -m pip install -q $$($(BIN)/python -c 'import tomllib; print(" ".join(repr(r) for r in tomllib.load(open("pyproject.toml", "rb"))["build-system"]["requires"]))' | tr -d "'") cmake ninja
+	@$(BIN)/python native/tools/preflight.py
+	@mkdir -p build
+	@echo "$(BIN)/python -m pip install --no-build-isolation -e '.[dev]'   (compiles native/: a few minutes the first time)"
+	@$(BIN)/python -m pip install -q --no-build-isolation -e '.[dev]' >$(BUILD_LOG) 2>&1 || { \
+		grep -m1 -E 'FATAL_ERROR|mobman-native:|error:' $(BUILD_LOG) | sed 's/^/make setup: /' >&2; \
+		echo "make setup: the native build failed; the whole log is $(BUILD_LOG)" >&2; exit 1; }
 	@touch $@
 
 test: setup
@@ -60,4 +72,4 @@ bench-guest: setup
 		--label emulated --realtime-s 10 --no-telemetry --out $(CURDIR)/results/bench/hil_loop-vcan-emulated.json
 
 clean:
-	rm -rf $(VENV) .pytest_cache .hypothesis .mypy_cache .ruff_cache
+	rm -rf $(VENV) build .pytest_cache .hypothesis .mypy_cache .ruff_cache
