@@ -2,7 +2,10 @@
 a cycle record out. No sockets, no clock: the same `ControllerCore.step` runs in unit tests, in lockstep
 HIL, in log replay and in real time on the vehicle (controller.daemon owns the bus and the clock).
 
-One cycle: ingest frames -> joint state -> Kalman predict/updates -> safety state machine -> law -> limits.
+One cycle, in two halves so that a real-time runner sends the command as early as it can (`step` runs both):
+  `command`  ingest frames -> joint state -> Kalman predict -> safety state machine -> law -> limits -> valve
+  `finish`   the measurement updates of this cycle's frames (one cycle late for the law, see docs/controller.md)
+             -> the observer's torque model -> the cycle record -> CTRL_STATUS when due.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.estimator import Health, VehicleEstimator
+from controller import goals
 from controller.goals import Goal, Verdict, apply_enable, apply_goal, check_target
 from controller.joint_observer import JointObserver
 from controller.laws import (
@@ -44,7 +48,7 @@ from controller.vehicle_model import VehicleModel, solve_small
 from hil.codec import Frame, Reason, Rejection
 from hil.config.controller import ControllerConfig
 from hil.contract import default_contract
-from hil.trajectory import Line, hold
+from hil.trajectory import Line, Profile, hold
 
 Array = NDArray[np.float64]
 STATUS_PERIOD = 0.010
@@ -78,6 +82,20 @@ class CycleRecord:
     nis_usnd: float = 0.0
     rejected: int = 0
     refused: str = ""
+
+
+@dataclass(slots=True)
+class _Late:
+    """What `command` leaves to `finish`: this cycle's measurements and what it decided."""
+
+    now: float
+    H: Array | None  # the arm's inertia when the observer's torque discrepancy is due for fusion
+    incl: dict[str, float] | None
+    usnd: dict[str, float] | None
+    state: State = State.INIT
+    active: bool = False
+    torque: Array = field(default_factory=lambda: np.zeros(3))
+    cmd: Array = field(default_factory=lambda: np.zeros(3))
 
 
 @dataclass(slots=True)
@@ -129,6 +147,7 @@ class ControllerCore:
         self._zero3 = np.zeros(3)
         self.record = CycleRecord()
         self._remote_disable = False  # a Zenoh disable (controller.goals), honoured in the next step
+        self._late: _Late | None = None  # what `finish` still has to do for the cycle `command` ran
 
     @property
     def qdd(self) -> Array:
@@ -181,13 +200,25 @@ class ControllerCore:
             self.qd = self.obs.qd
             M_eff, u, W = vm.reaction(H, nle, self.q, None if held else self.obs.net_torque())
             est.predict(M_eff, vm.stiffness(self.q), u, W, vm.arm_weight(self.q))
-            if not held and q_meas is not None and self._arm_force_due(now):
-                est.update_arm_force(H[6:9, 6:9] @ self.obs.a_d, self.mm.kin(self.q)[1][0:3].T, now)
-            if new_incl is not None:
-                est.update_inclinometer(new_incl["PITCH"], new_incl["ROLL"], now)
-            if new_usnd is not None:
-                est.update_ultrasonic(new_usnd["RANGE"], now)
+            arm_force = not held and q_meas is not None and self._arm_force_due(now)
+            self._late = _Late(now, H if arm_force else None, new_incl, new_usnd)
+        else:
+            self._late = _Late(now, None, None, None)
         return faults
+
+    def _update_measurements(self, late: _Late) -> None:
+        """The measurement updates of the frames that came with the cycle `command` ran, after its command:
+        the law used the prediction, and these corrections reach the next cycle's (at 100 / 50 Hz against a
+        1 kHz cycle, one cycle late is harmless: docs/controller.md)."""
+        est, now = self.est, late.now
+        if est is None:
+            return
+        if late.H is not None:
+            est.update_arm_force(late.H[6:9, 6:9] @ self.obs.a_d, self.mm.kin(self.q)[1][0:3].T, now)
+        if late.incl is not None:
+            est.update_inclinometer(late.incl["PITCH"], late.incl["ROLL"], now)
+        if late.usnd is not None:
+            est.update_ultrasonic(late.usnd["RANGE"], now)
 
     def _arm_force_due(self, now: float) -> bool:
         if now - self._t_arm_force >= self.cfg.estimator.arm_force_period - 1e-9:
@@ -270,6 +301,18 @@ class ControllerCore:
 
     # -- the cycle -----------------------------------------------------------------------------------
     def step(self, frames: Sequence[Frame], now: float, rejections: Sequence[Rejection] = ()) -> CycleOutput:
+        """One whole cycle: `command`, then `finish` (lockstep, replay, the in-process bench, tests)."""
+        valve = self.command(frames, now, rejections)
+        status = self.finish()
+        return CycleOutput(valve, status, self.record)
+
+    def command(
+        self, frames: Sequence[Frame], now: float, rejections: Sequence[Rejection] = ()
+    ) -> dict[str, float]:
+        """The cycle up to its valve command (VALVE_CMD signals), which a real-time runner sends at once;
+        `finish` does the rest. A cycle whose `finish` was never called is finished first."""
+        if self._late is not None:
+            self.finish()
         faults = self._ingest(frames, rejections, now)
         rec = self.record
         req = self.req
@@ -320,24 +363,34 @@ class ControllerCore:
         if cmd is self._zero3:
             cmd = np.zeros(3)
         req.end_cycle()
+        assert self._late is not None
+        self._late.state, self._late.active, self._late.torque, self._late.cmd = state, active, torque, cmd
+        c = cmd.tolist()
+        return {"ACTIVE": float(active), "VALVE_J1": c[0], "VALVE_J2": c[1], "VALVE_J3": c[2]}
+
+    def finish(self) -> dict[str, float] | None:
+        """The rest of the cycle `command` ran, after its command is on the bus: the measurement updates,
+        the observer's torque model, the cycle record; returns the CTRL_STATUS signals when one is due."""
+        late, self._late = self._late, None
+        if late is None:
+            return None
+        self._update_measurements(late)
+        now, state, active, cmd = late.now, late.state, late.active, late.cmd
         self.obs.command(cmd, active, self._zero3 if active else self.mm.G_arm(self._zero3, self.q))
-        est = self.est
+        est, rec = self.est, self.record
         rec.t, rec.state, rec.law, rec.sensing = now, int(state), int(self.law), int(self.sensing)
         rec.move_id, rec.move_active = self.move_id, self.line is not None and not self.line.done(now)
         rec.faults, rec.active = int(self.safety.latched), active
         rec.estimator = int(est.health(now)) if est is not None else int(_FAULT)
-        rec.q, rec.qd, rec.torque, rec.cmd = self.q, self.qd, torque, cmd
+        rec.q, rec.qd, rec.torque, rec.cmd = self.q, self.qd, late.torque, cmd
         if est is not None:
             rec.est_delta, rec.est_sigma = est.est.delta, est.est.sigma[0:6]
             rec.nis_incl, rec.nis_usnd = est.incl.last_nis, est.usnd.last_nis
         rec.rejected, rec.refused = self.rejected_total, self.safety.refused
-        c = cmd.tolist()
-        valve = {"ACTIVE": float(active), "VALVE_J1": c[0], "VALVE_J2": c[1], "VALVE_J3": c[2]}
-        status = None
         if now - self._t_status >= STATUS_PERIOD - 1e-9:
             self._t_status = now
-            status = self.status()
-        return CycleOutput(valve, status, rec)
+            return self.status()
+        return None
 
     def status(self) -> dict[str, float]:
         r = self.record
@@ -349,6 +402,33 @@ class ControllerCore:
         }  # fmt: skip
 
     # -- operator requests from outside the bus (controller.goals), applied by the daemon between cycles --
+    @property
+    def state(self) -> State:
+        return self.safety.state
+
+    @property
+    def latched(self) -> Fault:
+        return self.safety.latched
+
+    @property
+    def console_enable(self) -> bool:
+        return self.req.enable
+
+    def goal_blocker(self, now: float) -> str | None:
+        return goals.check_goal_state(self, now)
+
+    def target_blocker(self, target_V: Array) -> str | None:
+        return check_target(self, target_V)
+
+    def start_line(self, target_V: Array, now: float, duration: float, profile: Profile, move_id: int) -> None:
+        goals.start_line(self, target_V, now, duration, profile, move_id)
+
+    def remote_disable(self) -> None:
+        self._remote_disable = True
+
+    def remote_enable_edge(self) -> None:
+        self.req.enable_edge = True
+
     def request_goal(self, goal: Goal, now: float) -> Verdict:
         """Start a target or named-move goal at `now` (the coming cycle's time), or reject it with a reason."""
         return apply_goal(self, goal, now)

@@ -3,8 +3,8 @@ enable and disable, and the thread-safe inbox that carries them into the control
 
 Why an inbox: the Zenoh thread that receives a request must never touch the controller core. It submits a
 `Ticket`; the daemon drains the inbox between cycles, in the loop thread, and applies each request at the
-start of the next cycle (`ControllerCore.request_goal` / `request_enable`); the verdict goes back through the
-ticket. A full inbox or a loop that does not cycle rejects at once instead of queueing without bound.
+start of the next cycle (`request_goal` / `request_enable` of the engine, controller.engine); the verdict goes
+back through the ticket. A full inbox or a loop that does not cycle rejects at once instead of queueing without bound.
 
 The rules, each in one place here:
 * a goal (target or named move) needs state ENABLED and no move running; its target must lie within the
@@ -22,15 +22,17 @@ from __future__ import annotations
 import threading
 from collections import deque
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Literal, Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
-from controller.safety import State
+from controller.safety import Fault, State
 from hil.trajectory import Line, Profile
 
 if TYPE_CHECKING:
     from controller.core import ControllerCore, CycleRecord
+    from hil.config.controller import ControllerConfig
 
 Kind = Literal["target", "move", "enable", "disable"]
 INBOX_SIZE = 8  # requests waiting for the next cycle; more than a person can send between two cycles
@@ -63,14 +65,35 @@ def rejected(reason: str) -> Verdict:
     return Verdict(False, reason)
 
 
+class GoalTarget(Protocol):
+    """What the rules below need of a controller: both engines (controller.engine) and the reference core."""
+
+    cfg: ControllerConfig
+
+    @property
+    def state(self) -> State: ...
+    @property
+    def latched(self) -> Fault: ...
+    @property
+    def console_enable(self) -> bool: ...
+    @property
+    def shoulder_V(self) -> NDArray[np.float64]: ...
+    def goal_blocker(self, now: float) -> str | None: ...
+    def target_blocker(self, target_V: NDArray[np.float64]) -> str | None: ...
+    def start_line(self, target_V: NDArray[np.float64], now: float, duration: float, profile: Profile,
+                   move_id: int) -> None: ...  # fmt: skip
+    def remote_disable(self) -> None: ...
+    def remote_enable_edge(self) -> None: ...
+
+
 # -- validation (pure: the core's state in, a verdict out) ----------------------------------------------
-def check_goal_state(core: ControllerCore, now: float) -> Verdict | None:
-    """None if the state machine allows a new goal now, else the rejection."""
+def check_goal_state(core: ControllerCore, now: float) -> str | None:
+    """None if the state machine allows a new goal now, else why not."""
     state = core.safety.state
     if state != State.ENABLED:
-        return rejected(f"state {state.name}: goals need ENABLED")
+        return f"state {state.name}: goals need ENABLED"
     if core.line is not None and not core.line.done(now):
-        return rejected(f"move {core.move_id} is still running (ends at t={core.line.t_end:.3f} s)")
+        return f"move {core.move_id} is still running (ends at t={core.line.t_end:.3f} s)"
     return None
 
 
@@ -92,10 +115,19 @@ def check_target(core: ControllerCore, target_V: np.ndarray) -> str | None:
     return None
 
 
-def apply_goal(core: ControllerCore, goal: Goal, now: float) -> Verdict:
+def start_line(core: ControllerCore, target_V: np.ndarray, now: float, duration: float, profile: Profile,
+               move_id: int) -> None:  # fmt: skip
+    """A new line from where the current one is now to `target_V`."""
+    assert core.line is not None  # ENABLED always has a line (a hold at least)
+    start, _, _ = core.line.at(now)
+    core.line = Line(start, target_V, now, duration, profile)
+    core.move_id = move_id
+
+
+def apply_goal(core: GoalTarget, goal: Goal, now: float) -> Verdict:
     """Start the move a target or named-move goal asks for, or say why not. Loop thread only."""
-    if (v := check_goal_state(core, now)) is not None:
-        return v
+    if (why := core.goal_blocker(now)) is not None:
+        return rejected(why)
     move_id, duration, profile = 0, goal.duration, goal.profile
     if goal.kind == "move":
         move = next((m for m in core.cfg.moves if goal.move in (m.id, m.name)), None)
@@ -107,33 +139,30 @@ def apply_goal(core: ControllerCore, goal: Goal, now: float) -> Verdict:
         assert goal.target is not None
         rel = np.array(goal.target, dtype=float)
     target_V = core.shoulder_V + rel
-    if (why := check_target(core, target_V)) is not None:
+    if (why := core.target_blocker(target_V)) is not None:
         return rejected(why)
-    assert core.line is not None  # ENABLED always has a line (a hold at least)
-    start, _, _ = core.line.at(now)
-    core.line = Line(start, target_V, now, duration, profile)
-    core.move_id = move_id
+    core.start_line(target_V, now, duration, profile, move_id)
     return Verdict(True, f"moving to {np.round(rel, 4).tolist()} m from the shoulder in {duration:g} s",
                    move_id, now)  # fmt: skip
 
 
-def apply_enable(core: ControllerCore, on: bool, now: float) -> Verdict | None:
+def apply_enable(core: GoalTarget, on: bool, now: float) -> Verdict | None:
     """Pre-check an enable or disable; None = passed on to the state machine, settled after the cycle."""
-    state = core.safety.state
+    state = core.state
     if not on:
         if state != State.ENABLED:
             return rejected(f"state {state.name}: nothing to disable")
-        core._remote_disable = True
+        core.remote_disable()
         return None
     if state == State.ENABLED:
         return rejected("already ENABLED")
     if state == State.FAULT:
-        return rejected(f"state FAULT, latched {core.safety.latched!r}: reset on the console first")
+        return rejected(f"state FAULT, latched {core.latched!r}: reset on the console first")
     if state != State.READY:
         return rejected(f"state {state.name}: enable needs READY")
-    if not core.req.enable:
+    if not core.console_enable:
         return rejected("the console's ENABLE is not held (it stays the dead-man switch)")
-    core.req.enable_edge = True
+    core.remote_enable_edge()
     return None
 
 
@@ -147,6 +176,15 @@ def settle_enable(on: bool, rec: CycleRecord) -> Verdict:
     if state != State.ENABLED:
         return Verdict(True, state.name, t=rec.t)
     return Verdict(False, "still ENABLED", t=rec.t)
+
+
+class Requestable(Protocol):
+    """What the inbox needs of the loop's controller (both engines, controller.engine)."""
+
+    @property
+    def record(self) -> CycleRecord: ...
+    def request_goal(self, goal: Goal, now: float) -> Verdict: ...
+    def request_enable(self, on: bool, now: float) -> Verdict | None: ...
 
 
 # -- the hand-off between the Zenoh thread and the loop -------------------------------------------------
@@ -202,7 +240,7 @@ class GoalInbox:
             t.resolve(rejected("busy: too many requests waiting for the next cycle"))
         return t
 
-    def apply(self, core: ControllerCore, now: float) -> None:
+    def apply(self, core: Requestable, now: float) -> None:
         """At the start of a cycle: apply every waiting request to the core (loop thread)."""
         if not self._q:  # unlocked peek: the common case costs one len()
             return
@@ -221,9 +259,10 @@ class GoalInbox:
             else:
                 t.resolve(core.request_goal(t.goal, now))
 
-    def settle(self, rec: CycleRecord) -> None:
+    def settle(self, core: Requestable) -> None:
         """After the cycle: the verdicts of enable/disable requests the state machine has now decided."""
         if self._pending:
+            rec = core.record
             for t in self._pending:
                 t.resolve(settle_enable(t.goal.kind == "enable", rec))
             self._pending = []
