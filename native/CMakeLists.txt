@@ -68,11 +68,17 @@ function(mobman_module target package)
   nanobind_add_module(${target} NOMINSIZE NB_STATIC ${ARGN})
   target_link_libraries(${target} PRIVATE hil_native)
   # the wheels' libraries next to this module in site-packages: <pkg>/_native.so -> ../cmeel.prefix/lib
-  set_target_properties(${target} PROPERTIES OUTPUT_NAME _native INSTALL_RPATH "$ORIGIN/../cmeel.prefix/lib")
+  # (each package's module in a build folder of its own: they share the name _native)
+  set_target_properties(${target} PROPERTIES OUTPUT_NAME _native INSTALL_RPATH "$ORIGIN/../cmeel.prefix/lib"
+    LIBRARY_OUTPUT_DIRECTORY "${CMAKE_CURRENT_BINARY_DIR}/${package}")
   install(TARGETS ${target} LIBRARY DESTINATION ${package})
 endfunction()
 
 mobman_module(hil_native_module hil hil/bindings.cpp)
+# the controller's cycle (mirrors controller/*.py); Pinocchio only through hil::PinModel (model.cpp)
+mobman_module(controller_native_module controller controller/bindings.cpp controller/core.cpp
+  controller/estimator.cpp controller/vehicle_model.cpp controller/model_cache.cpp controller/safety.cpp)
+target_compile_options(controller_native_module PRIVATE -Wall -Wextra -Wno-deprecated-declarations)
 
 install(FILES "${DBC}" DESTINATION hil/_dbc)
 install(DIRECTORY "${CMAKE_CURRENT_SOURCE_DIR}/../config/" DESTINATION hil/_config)

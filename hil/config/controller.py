@@ -120,6 +120,9 @@ class DaemonConfig(ConfigModel):
 
 
 class ControllerConfig(ConfigModel):
+    # which implementation runs the cycle (controller.engine): the compiled one (native/controller, the default)
+    # or the Python reference (controller.core with filterpy), held equal by tests/native/test_controller_native.py
+    engine: Literal["compiled", "python"] = "compiled"
     daemon: DaemonConfig = DaemonConfig()
     model: ModelConfig = ModelConfig()
     cycle: CycleConfig = CycleConfig()

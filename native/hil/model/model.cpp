@@ -99,6 +99,11 @@ void PinModel::frame_jacobian(const VecX& q, int frame, Mat6X& J) {
                                   pinocchio::LOCAL_WORLD_ALIGNED, Jr);
 }
 
+Vec3 PinModel::update_frame_translation(int frame) {
+  return pinocchio::updateFramePlacement(p_->model, p_->data, static_cast<pinocchio::FrameIndex>(frame))
+      .translation();
+}
+
 VecX PinModel::integrate(const VecX& q, const VecX& v) const {
   VecX out(p_->model.nq);
   Eigen::Ref<VecX> o(out);

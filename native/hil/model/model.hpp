@@ -58,6 +58,9 @@ class PinModel {
   Vec3 joint_translation(int joint) const;  // after forward_kinematics
   // The frame Jacobian in LOCAL_WORLD_ALIGNED axes (6 x nv), kinematics included.
   void frame_jacobian(const VecX& q, int frame, Mat6X& J);
+  // updateFramePlacement: the frame's placement from its parent joint's (after a kinematics pass such as
+  // frame_jacobian), as the controller's CachedModel.kin reads r_e^V next to J_fb.
+  Vec3 update_frame_translation(int frame);
   VecX integrate(const VecX& q, const VecX& v) const;  // q (+) v on the configuration manifold
 
  private:

@@ -1,0 +1,384 @@
+"""The controller's engine API: one cycle, raw frames in and out, on either implementation.
+
+Runners (the daemon, log replay, the in-process bench, the benchmarks) drive a controller through this API
+only and do not care which engine runs it (`ControllerConfig.engine`):
+
+  compiled  native/controller (C++ over Pinocchio's C++ API and Eigen), the default;
+  python    controller.core.ControllerCore with filterpy: the reference the compiled one is tested against
+            (tests/native/test_controller_native.py: filter to 1e-12, valve commands to 1e-9, states and faults
+            exactly, cycle for cycle on the paper suite and every fault scenario).
+
+Frames cross as hil.frames blobs (24-byte records; only the runner that owns a python-can bus converts):
+
+    flags = engine.receive(blob)     # decode and queue what arrived (RX_ENCODER / RX_SYNC: an accepted one)
+    out = engine.command(now)        # the cycle up to its command: one VALVE_CMD frame, send it at once
+    tail = engine.finish()           # the rest: late measurement updates, record; CTRL_STATUS frame when due
+    out = engine.step(blob, now)     # all three (lockstep, replay, the in-process bench)
+
+`record` is the last cycle's CycleRecord (built on demand for the compiled engine), `record_raw(seq)` its
+binary telemetry form (hil.telemetry.schema, what the publisher and the daemon's log store).
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterable
+from typing import Literal, Protocol
+
+import numpy as np
+import pinocchio as pin
+import scipy.stats
+from numpy.typing import NDArray
+
+from controller.core import ControllerCore, CycleRecord
+from controller.goals import Goal, Verdict, apply_enable, apply_goal
+from controller.model_cache import CachedModel
+from controller.safety import Fault, State
+from hil.codec import Codec, Frame
+from hil.config.controller import ControllerConfig
+from hil.contract import default_contract
+from hil.frames import pack, unpack
+from hil.trajectory import Profile
+
+Array = NDArray[np.float64]
+EngineName = Literal["compiled", "python"]
+RX_ENCODER, RX_SYNC = 1, 2
+NEUTRAL = {"ACTIVE": 0.0, "VALVE_J1": 0.0, "VALVE_J2": 0.0, "VALVE_J3": 0.0}
+PROFILES: dict[str, int] = {"one_minus_cos": 0, "half_sine": 1}
+
+
+class ControllerEngine(Protocol):
+    """The API both engines implement (see the module docstring)."""
+
+    name: EngineName
+    cfg: ControllerConfig
+    codec: Codec
+
+    def receive(self, frames: bytes) -> int: ...
+    @property
+    def sync_step(self) -> float: ...
+    def command(self, now: float) -> bytes: ...
+    def finish(self) -> bytes: ...
+    def step(self, frames: bytes, now: float) -> bytes: ...
+    def hello(self) -> bytes: ...
+    def neutral(self) -> bytes: ...
+    @property
+    def record(self) -> CycleRecord: ...
+    def record_raw(self, seq: int = 0) -> bytes: ...
+    def status(self) -> dict[str, float]: ...
+    @property
+    def state(self) -> State: ...
+    @property
+    def latched(self) -> Fault: ...
+    @property
+    def rejected_total(self) -> int: ...
+    overruns: int
+    def latest(self, name: str) -> dict[str, float] | None: ...
+    def request_goal(self, goal: Goal, now: float) -> Verdict: ...
+    def request_enable(self, on: bool, now: float) -> Verdict | None: ...
+
+
+def make_engine(cfg: ControllerConfig, codec: Codec | None = None) -> ControllerEngine:
+    """The engine `cfg.engine` names, with `codec` (default: security off, no trip store: tests, benches)."""
+    codec = codec if codec is not None else Codec("CTRL", require_auth=False)
+    if cfg.engine == "python":
+        return PythonEngine(cfg, codec)
+    return CompiledEngine(cfg, codec)
+
+
+class _Common:
+    """What both engines share: the codec's side of the API and the goal rules (controller.goals)."""
+
+    cfg: ControllerConfig
+    codec: Codec
+
+    def hello(self) -> bytes:
+        """A CTRL_STATUS frame now (lockstep: the controller's hello until the first BENCH_SYNC)."""
+        return pack([self.codec.encode("CTRL_STATUS", self.status())])
+
+    def neutral(self) -> bytes:
+        """A neutral VALVE_CMD frame (ACTIVE = 0: the valve unit holds the arm), e.g. at shutdown."""
+        return pack([self.codec.encode("VALVE_CMD", NEUTRAL)])
+
+    def status(self) -> dict[str, float]:
+        raise NotImplementedError
+
+    def request_goal(self, goal: Goal, now: float) -> Verdict:
+        """Start a target or named-move goal at `now` (the coming cycle's time), or reject it with a reason."""
+        return apply_goal(self, goal, now)  # type: ignore[arg-type]
+
+    def request_enable(self, on: bool, now: float) -> Verdict | None:
+        """Enable or disable for the coming cycle; None = decided by that cycle's state machine."""
+        return apply_enable(self, on, now)  # type: ignore[arg-type]
+
+
+class PythonEngine(_Common):
+    """The reference: hil.codec.Codec and controller.core.ControllerCore (filterpy inside)."""
+
+    name: EngineName = "python"
+
+    def __init__(self, cfg: ControllerConfig, codec: Codec) -> None:
+        self.cfg, self.codec = cfg, codec
+        self.core = ControllerCore(cfg)
+        self._frames: list[Frame] = []
+        self._rejections: list = []  # type: ignore[type-arg]
+        self._sync_step = 0.0
+
+    def receive(self, frames: bytes) -> int:
+        flags = 0
+        for m in unpack(frames):
+            item = self.codec.decode(m)
+            if isinstance(item, Frame):
+                self._frames.append(item)
+                if item.name == "JOINT_ENCODERS":
+                    flags |= RX_ENCODER
+                elif item.name == "BENCH_SYNC":
+                    flags |= RX_SYNC
+                    self._sync_step = item.values["STEP"]
+            else:
+                self._rejections.append(item)
+        return flags
+
+    @property
+    def sync_step(self) -> float:
+        return self._sync_step
+
+    def command(self, now: float) -> bytes:
+        valve = self.core.command(self._frames, now, self._rejections)
+        self._frames, self._rejections = [], []
+        return pack([self.codec.encode("VALVE_CMD", valve)])
+
+    def finish(self) -> bytes:
+        status = self.core.finish()
+        return b"" if status is None else pack([self.codec.encode("CTRL_STATUS", status)])
+
+    def step(self, frames: bytes, now: float) -> bytes:
+        self.receive(frames)
+        return self.command(now) + self.finish()
+
+    @property
+    def record(self) -> CycleRecord:
+        return self.core.record
+
+    def record_raw(self, seq: int = 0) -> bytes:
+        from hil.telemetry.schema import pack_raw
+
+        return pack_raw(seq, self.core.record)
+
+    def status(self) -> dict[str, float]:
+        return self.core.status()
+
+    @property
+    def state(self) -> State:
+        return self.core.safety.state
+
+    @property
+    def latched(self) -> Fault:
+        return self.core.safety.latched
+
+    @property
+    def rejected_total(self) -> int:
+        return self.core.rejected_total
+
+    @property
+    def overruns(self) -> int:
+        return self.core.overruns
+
+    @overruns.setter
+    def overruns(self, n: int) -> None:
+        self.core.overruns = n
+
+    def latest(self, name: str) -> dict[str, float] | None:
+        return self.core.latest.get(name)
+
+    # controller.goals.GoalTarget
+    @property
+    def console_enable(self) -> bool:
+        return self.core.req.enable
+
+    @property
+    def shoulder_V(self) -> Array:
+        return self.core.shoulder_V
+
+    def goal_blocker(self, now: float) -> str | None:
+        return self.core.goal_blocker(now)
+
+    def target_blocker(self, target_V: Array) -> str | None:
+        return self.core.target_blocker(target_V)
+
+    def start_line(self, target_V: Array, now: float, duration: float, profile: Profile, move_id: int) -> None:
+        self.core.start_line(target_V, now, duration, profile, move_id)
+
+    def remote_disable(self) -> None:
+        self.core.remote_disable()
+
+    def remote_enable_edge(self) -> None:
+        self.core.remote_enable_edge()
+
+
+# -- the compiled engine -------------------------------------------------------------------------------------
+def native_config(cfg: ControllerConfig) -> dict[str, object]:
+    """The configuration as native/controller/config.hpp reads it, with the constants derived here that need a
+    library the compiled core does not link (scipy's chi-square gates, the contract's per-message timeouts)."""
+    contract = default_contract()
+    dt = cfg.cycle.dt
+    e, a, lim = cfg.estimator, cfg.actuators, cfg.limits
+    if len(lim.cmd_max) != 3:
+        raise ValueError(f"limits.cmd_max: one limit per valve (3), got {len(lim.cmd_max)}")
+    est = e.model_dump()
+    est["suspension"] = {
+        "corners": [list(c) for c in e.suspension.corners],
+        "stiffness": list(e.suspension.stiffness),
+        "damping": list(e.suspension.damping),
+    }
+    est["gate"] = [float(scipy.stats.chi2.ppf(e.gate_probability, n)) for n in (1, 2, 3)]
+    return {
+        "dt": dt,
+        "max_rejected_per_s": cfg.cycle.max_rejected_per_s,
+        "timeouts": [cfg.cycle.timeout_factor * max(i.cycle_time_s, dt) for i in contract.info.values()],
+        "gravity": cfg.model.gravity,
+        "estimator": est,
+        "pd": cfg.pd.model_dump(),
+        "jt": cfg.jt.model_dump(),
+        "actuators": a.model_dump(),
+        "limits": lim.model_dump(),
+        "moves": [m.model_dump() | {"profile": PROFILES[m.profile]} for m in cfg.moves],
+        "operator_heartbeat": cfg.safety.operator_heartbeat,
+        "plant_status_required": cfg.safety.plant_status_required,
+    }
+
+
+def vehicle_body_gravity(mm: CachedModel) -> Array:
+    """VehicleModel.G_body: the vehicle body's own weight on its coordinates (the arm's inertias zeroed)."""
+    body = pin.Model(mm.model)
+    for i in range(2, body.njoints):
+        body.inertias[i] = pin.Inertia.Zero()
+    q = mm.q_full(np.zeros(3), np.zeros(3), np.zeros(3))
+    return np.array(pin.computeGeneralizedGravity(body, body.createData(), q))[0:6]
+
+
+_DECODED = struct.Struct("<iid11d")  # native/controller/bindings.cpp DecodedRecord
+
+
+class CompiledEngine(_Common):
+    """native/controller's ControllerCore; frames decoded by `codec` (hil.codec) until the compiled codec
+    decodes them inside the same call."""
+
+    name: EngineName = "compiled"
+
+    def __init__(self, cfg: ControllerConfig, codec: Codec) -> None:
+        from controller import _native
+
+        self.cfg, self.codec = cfg, codec
+        mm = CachedModel(cfg.model)
+        self.core = _native.Core(native_config(cfg), mm.model.saveToString(), vehicle_body_gravity(mm))
+        contract = default_contract()
+        self._index = {m.name: k for k, m in enumerate(contract.db.messages)}
+        self._signals = {m.name: tuple(s.name for s in m.signals) for m in contract.db.messages}
+        self._status_signals = self._signals["CTRL_STATUS"]
+        self._reasons = {r: k + 1 for k, r in enumerate(type_reasons())}
+
+    def _decoded(self, items: Iterable[object]) -> bytes:
+        out = bytearray()
+        pad = (0.0,) * 11
+        for item in items:
+            if isinstance(item, Frame):
+                vals = tuple(item.values[s] for s in self._signals[item.name])
+                out += _DECODED.pack(self._index[item.name], 0, item.timestamp, *(vals + pad)[:11])
+            else:
+                k = self._index.get(item.name, -1) if item.name else -1  # type: ignore[attr-defined]
+                out += _DECODED.pack(k, self._reasons[item.reason], item.timestamp, *pad)  # type: ignore[attr-defined]
+        return bytes(out)
+
+    def receive(self, frames: bytes) -> int:
+        return int(self.core.take_decoded(self._decoded(self.codec.decode(m) for m in unpack(frames))))
+
+    @property
+    def sync_step(self) -> float:
+        return float(self.core.sync_step)
+
+    def command(self, now: float) -> bytes:
+        active, c1, c2, c3 = self.core.command(now)
+        valve = {"ACTIVE": float(active), "VALVE_J1": c1, "VALVE_J2": c2, "VALVE_J3": c3}
+        return pack([self.codec.encode("VALVE_CMD", valve)])
+
+    def finish(self) -> bytes:
+        if not self.core.finish():
+            return b""
+        return pack([self.codec.encode("CTRL_STATUS", self.status())])
+
+    def step(self, frames: bytes, now: float) -> bytes:
+        self.receive(frames)
+        return self.command(now) + self.finish()
+
+    @property
+    def record(self) -> CycleRecord:
+        from hil.telemetry.schema import unpack_raw
+
+        c = unpack_raw(self.core.record_raw(0))
+        vec = {k: np.array(c[k]) for k in ("q", "qd", "x_des", "x_e", "torque", "cmd", "est_delta", "est_sigma")}
+        return CycleRecord(t=c["t"], state=c["state"], law=c["law"], sensing=c["sensing"], move_id=c["move_id"],
+                           move_active=c["move_active"], faults=c["faults"], estimator=c["estimator"],
+                           active=c["active"], nis_incl=c["nis_incl"], nis_usnd=c["nis_usnd"],
+                           rejected=self.core.rejected_total, refused=self.core.refused, **vec)  # fmt: skip
+
+    def record_raw(self, seq: int = 0) -> bytes:
+        return bytes(self.core.record_raw(seq & 0xFFFFFFFF))
+
+    def status(self) -> dict[str, float]:
+        return {k: v for k, v in zip(self._status_signals, self.core.status(), strict=True) if k not in ("CRC", "COUNTER")}
+
+    @property
+    def state(self) -> State:
+        return State(self.core.state)
+
+    @property
+    def latched(self) -> Fault:
+        return Fault(self.core.latched)
+
+    @property
+    def rejected_total(self) -> int:
+        return int(self.core.rejected_total)
+
+    @property
+    def overruns(self) -> int:
+        return int(self.core.overruns)
+
+    @overruns.setter
+    def overruns(self, n: int) -> None:
+        self.core.overruns = n
+
+    def latest(self, name: str) -> dict[str, float] | None:
+        v = self.core.latest(self._index[name])
+        return None if v is None else dict(zip(self._signals[name], v, strict=True))
+
+    # controller.goals.GoalTarget
+    @property
+    def console_enable(self) -> bool:
+        return bool(self.core.console_enable)
+
+    @property
+    def shoulder_V(self) -> Array:
+        return np.asarray(self.core.shoulder_V)
+
+    def goal_blocker(self, now: float) -> str | None:
+        return self.core.goal_blocker(now) or None
+
+    def target_blocker(self, target_V: Array) -> str | None:
+        return self.core.target_blocker(np.asarray(target_V, dtype=float)) or None
+
+    def start_line(self, target_V: Array, now: float, duration: float, profile: Profile, move_id: int) -> None:
+        self.core.start_line(np.asarray(target_V, dtype=float), now, duration, PROFILES[profile], move_id)
+
+    def remote_disable(self) -> None:
+        self.core.remote_disable()
+
+    def remote_enable_edge(self) -> None:
+        self.core.remote_enable_edge()
+
+
+def type_reasons() -> list[object]:
+    """hil.codec.Reason in declaration order (native hil::Reason is the same order after NONE)."""
+    from hil.codec import Reason
+
+    return list(Reason)

@@ -1,0 +1,155 @@
+// The controller's pure cycle, compiled (mirrors controller/core.py: the same halves, the same order of
+// operations). Decoded frames and the time in; the valve command, status and a cycle record out. No sockets, no
+// clock, no allocation in a steady cycle, no exceptions but the reference's own (a configuration the suspension
+// cannot carry, a PD bandwidth the valves cannot reach, an inverse kinematics that does not converge: ValueError
+// in both engines).
+//
+//   command  ingest frames -> joint state -> Kalman predict -> safety state machine -> law -> limits -> valve
+//   finish   this cycle's measurement updates (one cycle late for the law) -> the observer's torque model ->
+//            the cycle record -> CTRL_STATUS when due
+#pragma once
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "controller/config.hpp"
+#include "controller/estimator.hpp"
+#include "controller/joint_observer.hpp"
+#include "controller/laws.hpp"
+#include "controller/model_cache.hpp"
+#include "controller/safety.hpp"
+#include "controller/sensing.hpp"
+#include "controller/trajectory.hpp"
+#include "controller/vehicle_model.hpp"
+#include "hil/codec.hpp"
+
+namespace ctrl {
+
+constexpr double STATUS_PERIOD = 0.010;
+enum RxFlags : int { RX_ENCODER = 1, RX_SYNC = 2 };  // what an accepted frame is, for the runner's clock
+
+// Everything one cycle decided, for telemetry, the daemon's record and log replay (controller.core.CycleRecord).
+struct CycleRecord {
+  double t = 0.0;
+  int state = 0, law = 0, sensing = 0, move_id = 0;
+  bool move_active = false;
+  uint32_t faults = 0;
+  int estimator = 0;
+  bool active = false;
+  Vec3 q = Vec3::Zero(), qd = Vec3::Zero(), x_des = Vec3::Zero(), x_e = Vec3::Zero(), torque = Vec3::Zero(),
+       cmd = Vec3::Zero();
+  Vec6 est_delta = Vec6::Zero(), est_sigma = Vec6::Zero();
+  double nis_incl = 0.0, nis_usnd = 0.0;
+  long rejected = 0;
+  std::string refused;
+};
+constexpr int RAW_RECORD_SIZE = 288;  // hil.telemetry.schema.RAW_SIZE
+// the binary form of a record (hil.telemetry.schema.pack_raw, schema v1) into out[RAW_RECORD_SIZE]
+void pack_raw(const CycleRecord& r, uint32_t seq, uint8_t* out);
+
+class ControllerCore {
+ public:
+  // model: pin.Model.saveToString() of the controller's model; G_body: VehicleModel.G_body of that model
+  ControllerCore(const ControllerConfig& cfg, const std::string& model, const Vec6& G_body);
+
+  // -- the cycle -------------------------------------------------------------------------------------------
+  // queue one decoded frame or rejection for the coming cycle; returns its RxFlags when accepted
+  int take(const hil::Decoded& d);
+  double sync_step() const { return sync_step_; }  // STEP of the last accepted BENCH_SYNC
+  // the first half over the queued items: the valve command (ACTIVE and percent) the runner sends at once
+  void command(double now, bool& active, Vec3& cmd);
+  bool finish();  // the second half; true when a CTRL_STATUS is due (its signals: `status`)
+  void status(hil::Values& v) const;  // CTRL_STATUS signals (DBC order; COUNTER, CRC ignored by the codec)
+  const CycleRecord& record() const { return rec_; }
+
+  // -- operator requests from outside the bus (controller.goals), between cycles ----------------------------
+  std::string goal_blocker(double now) const;         // why a new goal cannot start now ("": it can)
+  std::string target_blocker(const Vec3& target_V);  // why a target (vehicle frame) is outside the workspace
+  void start_line(const Vec3& target_V, double now, double duration, Profile profile, int move_id);
+  void remote_disable() { remote_disable_ = true; }  // ENABLE reads low for the coming cycle only
+  void remote_enable_edge() { req_.enable_edge = true; }
+
+  // -- state, for runners and tests ------------------------------------------------------------------------
+  State state() const { return safety_.state; }
+  uint32_t latched() const { return safety_.latched; }
+  const Requests& requests() const { return req_; }
+  long rejected_total() const { return rejected_total_; }
+  long overruns = 0;
+  const Vec3& shoulder_V() const { return shoulder_V_; }
+  const Vec3& q() const { return q_; }
+  bool has_latest(int msg) const { return have_[static_cast<size_t>(msg)]; }
+  const std::array<double, dbc::MAX_SIGNALS>& latest(int msg) const { return latest_[static_cast<size_t>(msg)]; }
+  VehicleEstimator* estimator() { return est_.get(); }
+  JointObserver& observer() { return obs_; }
+  CachedModel& model() { return mm_; }
+  const ControllerConfig& config() const { return cfg_; }
+
+ private:
+  uint32_t ingest_(double now);
+  void update_measurements_();
+  void joint_state_(const double* v, double now);
+  bool outside_limits_(const Vec3& q) const;
+  void view_(double now, VehicleView& view, Vec3& x_e, Vec3& xd_e);
+  const Required& required_(Sensing s) const { return required_cache_[static_cast<size_t>(s)]; }
+  uint32_t input_faults_(Sensing s, double now);
+  uint32_t plant_faults_() const;
+  std::string blockers_(double now, bool stale_checked) const;
+  void on_enable_(double now);
+  void start_move_(double now);
+  void control_(double now, Vec3& torque, Vec3& x_des, Vec3& x_e, double& err);
+  bool arm_force_due_(double now);
+
+  ControllerConfig cfg_;
+  CachedModel mm_;
+  Vec6 G_body_;
+  double dt_;
+  InputClock clock_;
+  SafetyMachine safety_;
+  Requests req_;
+  CommandLimiter limiter_;
+  Latest latest_{};
+  std::array<bool, dbc::N_MESSAGES> have_{};
+  std::unique_ptr<VehicleModel> vm_;
+  std::unique_ptr<VehicleEstimator> est_;
+  JointObserver obs_;
+  Vec3 q_ = Vec3::Zero(), qd_ = Vec3::Zero();
+  bool have_enc_ = false;
+  double t_enc_ = 0.0;
+  Law law_ = Law::JT;
+  Sensing sensing_ = Sensing::IDEAL;
+  bool have_line_ = false;
+  Line line_;  // JT: inertial frame; PD: vehicle frame (fixed base)
+  Vec3 q_des_ = Vec3::Zero();
+  PDGains gains_;
+  int move_id_ = 0;
+  bool have_qs_prev_ = false;
+  Vec6 qs_prev_ = Vec6::Zero(), qs_rate_ = Vec6::Zero();
+  // the rejected-frame window: (time, count) in a ring
+  std::vector<std::pair<double, long>> rej_;
+  size_t rej_head_ = 0, rej_n_ = 0;
+  long rej_in_window_ = 0;
+  long rejected_total_ = 0;
+  double t_status_ = -std::numeric_limits<double>::infinity();
+  double t_arm_force_ = -std::numeric_limits<double>::infinity();
+  Vec3 shoulder_V_;
+  std::array<Required, 5> required_cache_;
+  Vec3 q_low_, q_high_;
+  bool beyond_limits_ = false;
+  CycleRecord rec_;
+  bool remote_disable_ = false;
+  std::vector<hil::Decoded> queue_;
+  double sync_step_ = 0.0;
+  // what `finish` still has to do (controller.core._Late)
+  struct Late {
+    bool pending = false;
+    double now = 0.0;
+    bool arm_force = false, incl = false, usnd = false;
+    double pitch = 0.0, roll = 0.0, range = 0.0;
+    State state = State::INIT;
+    bool active = false;
+    Vec3 torque = Vec3::Zero(), cmd = Vec3::Zero();
+  } late_;
+};
+
+}  // namespace ctrl

@@ -1,0 +1,235 @@
+// The vehicle estimator (mirrors controller/estimator.py; filterpy's predict and update in kf_predict/kf_update).
+#include "controller/estimator.hpp"
+
+#include <Eigen/LU>
+#include <algorithm>
+#include <cmath>
+
+namespace ctrl {
+
+void kf_predict(VecN& x, MatN& P, const MatN& F, const MatN& Q, const Vec6& u, const MatN6& B) {
+  x = F * x + B * u;
+  P = F * P * F.transpose() + Q;
+}
+
+template <int NZ>
+void kf_update(VecN& x, MatN& P, const Eigen::Matrix<double, NZ, 1>& z, const Eigen::Matrix<double, NZ, NZ>& R,
+               const Eigen::Matrix<double, NZ, NX>& H) {
+  using MatNZ = Eigen::Matrix<double, NX, NZ>;
+  const Eigen::Matrix<double, NZ, 1> y = z - H * x;
+  const MatNZ PHT = P * H.transpose();
+  const Eigen::Matrix<double, NZ, NZ> S = H * PHT + R;
+  const Eigen::Matrix<double, NZ, NZ> SI = S.inverse();
+  const MatNZ K = PHT * SI;
+  x = x + K * y;
+  const MatN I_KH = MatN::Identity() - K * H;
+  P = I_KH * P * I_KH.transpose() + K * R * K.transpose();
+}
+
+template void kf_update<1>(VecN&, MatN&, const Eigen::Matrix<double, 1, 1>&, const Eigen::Matrix<double, 1, 1>&,
+                           const Eigen::Matrix<double, 1, NX>&);
+template void kf_update<2>(VecN&, MatN&, const Eigen::Matrix<double, 2, 1>&, const Eigen::Matrix<double, 2, 2>&,
+                           const Eigen::Matrix<double, 2, NX>&);
+template void kf_update<3>(VecN&, MatN&, const Eigen::Matrix<double, 3, 1>&, const Eigen::Matrix<double, 3, 3>&,
+                           const Eigen::Matrix<double, 3, NX>&);
+
+const char* health_name(Health h) {
+  switch (h) {
+    case Health::OK: return "OK";
+    case Health::PREDICT_ONLY: return "PREDICT_ONLY";
+    case Health::DEGRADED: return "DEGRADED";
+    default: return "FAULT";
+  }
+}
+
+VehicleEstimator::VehicleEstimator(const EstimatorConfig& cfg, const VehicleModel& model, double dt, double g,
+                                   double incl_timeout, double usnd_timeout)
+    : cfg_(cfg), dt_(dt) {
+  VecN p0;
+  p0.segment<6>(0).setConstant(0.01);
+  p0.segment<6>(6).setConstant(0.01);
+  p0.segment<3>(12).setConstant(500.0);
+  p0.segment<2>(15).setConstant(0.01);
+  p0.segment<3>(17).setConstant(500.0);
+  p0[20] = std::max(cfg.mass_uncertainty, 1e-6);
+  P = p0.array().square().matrix().asDiagonal();
+  for (int i = 0; i < 6; ++i) {
+    const double sa2 = cfg.sigma_accel[i] * cfg.sigma_accel[i];
+    Q(i, i) = sa2 * std::pow(dt, 3) / 3;
+    Q(i, 6 + i) = Q(6 + i, i) = sa2 * std::pow(dt, 2) / 2;
+    Q(6 + i, 6 + i) = sa2 * dt;
+  }
+  const double sd2 = cfg.sigma_disturbance * cfg.sigma_disturbance;
+  for (int i = 0; i < 3; ++i) {
+    Q(12 + i, 12 + i) = sd2 * dt;
+    Q(FE0 + i, FE0 + i) = cfg.sigma_ee_force * cfg.sigma_ee_force * dt;
+  }
+  R_force = Mat3::Identity() * (cfg.sigma_joint_torque * cfg.sigma_joint_torque);
+  R_incl = Eigen::Matrix2d::Identity() * (cfg.sigma_inclinometer * cfg.sigma_inclinometer);
+  R_usnd(0, 0) = cfg.sigma_ultrasonic * cfg.sigma_ultrasonic;
+  const Vec3& ps = cfg.ultrasonic_position;
+  H_usnd(0, 2) = 1.0;
+  H_usnd(0, 3) = ps[1];
+  H_usnd(0, 4) = -ps[0];
+  const Vec3& pi = cfg.inclinometer_position;
+  // a_sensor = delta_ddot[0:3] + alpha x p: pitch reading theta - a_x / g, roll reading phi + a_y / g
+  Vec6 lin_x, lin_y;
+  lin_x << 1.0, 0.0, 0.0, 0.0, pi[2], -pi[1];
+  lin_y << 0.0, 1.0, 0.0, -pi[2], 0.0, pi[0];
+  Eigen::Matrix<double, 2, 6> acc_sel;
+  acc_sel.row(0) = (-lin_x / g).transpose();
+  acc_sel.row(1) = (lin_y / g).transpose();
+  Eigen::Matrix<double, 2, NX> T_tilt = Eigen::Matrix<double, 2, NX>::Zero();
+  T_tilt(0, 4) = 1.0;
+  T_tilt(1, 3) = 1.0;
+  H_incl(0, Y0) = H_incl(1, Y0 + 1) = 1.0;
+  incl_alpha = 1.0 - std::exp(-2.0 * M_PI * cfg.inclinometer_cutoff_hz * dt);
+  const long lag = std::max(0L, static_cast<long>(std::nearbyint(cfg.ultrasonic_latency / dt)));
+  usnd_hist_.assign(static_cast<size_t>(lag + 1), 0.0);
+  arm.timeout = std::numeric_limits<double>::infinity();
+  incl.timeout = incl_timeout;
+  usnd.timeout = usnd_timeout;
+  rhs_.block<6, 6>(0, 6) = -model.C;
+  rhs_.block<6, 3>(0, 12) = model.E;
+  for (int i = 0; i < 6; ++i) {
+    pos_eye_(i, i) = 1.0;
+    pos_eye_(i, 6 + i) = dt;  // rows of I + A dt
+  }
+  T_tilt_y_ = incl_alpha * T_tilt;  // and the filter's memory on its own states
+  T_tilt_y_.block<2, 2>(0, Y0) += (1.0 - incl_alpha) * Eigen::Matrix2d::Identity();
+  acc_sel_a_ = incl_alpha * acc_sel;
+}
+
+// F = I + A dt + A^2 dt^2 / 2 and B likewise, for the arm's current pose: A's position rows are [0 I 0], its
+// velocity rows R = M^-1 [-K -C E 0 W g_arm], every other row zero but the sensor filter's (exact, below). Kept
+// when the inputs repeat bit for bit (a still arm).
+void VehicleEstimator::discretise_(const Mat6& M, const Mat6& K, const Mat63& W, const Vec6& g_arm) {
+  if (disc_have_ && same_bits(key_M_, M) && same_bits(key_K_, K) && same_bits(key_W_, W) && same_bits(key_g_, g_arm))
+    return;
+  key_M_ = M;
+  key_K_ = K;
+  key_W_ = W;
+  key_g_ = g_arm;
+  disc_have_ = true;
+  Minv_ = M.inverse();
+  const double dt = dt_, h = dt_ * dt_ / 2;
+  rhs_.leftCols<6>() = -K;
+  rhs_.block<6, 3>(0, FE0) = W;
+  rhs_.col(EPS) = g_arm;  // the arm's weight on the vehicle, scaled by (1 + eps)
+  R_.noalias() = Minv_ * rhs_;
+  const Mat6 A_v = R_.middleCols<6>(6);
+  F.topRows<6>() = R_ * h + pos_eye_;  // position rows: [I, I dt, 0] + R h
+  Eigen::Matrix<double, 6, NX> AR;
+  AR.noalias() = A_v * R_;
+  F.middleRows<6>(6) = R_ * dt + AR * h;  // velocity rows: I + R dt + (A_v R + [0, A_p, 0]) h
+  F.block<6, 6>(6, 6) += R_.leftCols<6>() * h + Mat6::Identity();
+  B.topRows<6>() = Minv_ * h;
+  B.middleRows<6>(6) = Minv_ * dt + (A_v * Minv_) * h;
+  // y <- y + alpha (T x + D u - y): the sensor's filter of the reading (tilt + acceleration leak)
+  F.middleRows<2>(Y0) = acc_sel_a_ * R_ + T_tilt_y_;
+  B.middleRows<2>(Y0) = acc_sel_a_ * Minv_;
+}
+
+void VehicleEstimator::predict(const Mat6& M_eff, const Mat6& K, const Vec6& u, const Mat63& W, const Vec6& g_arm) {
+  discretise_(M_eff, K, W, g_arm);
+  u_ = u;
+  kf_predict(x, P, F, Q, u, B);
+  const double z = H_usnd.dot(x.transpose());
+  const size_t cap = usnd_hist_.size();  // append to the deque(maxlen=cap)
+  usnd_hist_[(hist_head_ + hist_n_) % cap] = z;
+  if (hist_n_ < cap)
+    ++hist_n_;
+  else
+    hist_head_ = (hist_head_ + 1) % cap;
+  published_ = false;
+}
+
+Vec6 VehicleEstimator::vehicle_acceleration() const { return R_ * x + Minv_ * u_; }
+
+template <int NZ>
+bool VehicleEstimator::update_(SensorTrack& track, const Eigen::Matrix<double, NZ, 1>& y,
+                               const Eigen::Matrix<double, NZ, NX>& H, const Eigen::Matrix<double, NZ, NZ>& R,
+                               const Eigen::Matrix<double, NZ, 1>& z, double now, const int* observed,
+                               int n_observed) {
+  const Eigen::Matrix<double, NZ, NZ> S = H * P * H.transpose() + R;
+  const double nis = y.dot(S.partialPivLu().solve(y));
+  track.seen = true;
+  track.t_last = now;
+  track.last_nis = nis;
+  if (nis > cfg_.gate[NZ]) {
+    track.gated += 1;
+    track.gated_in_row += 1;
+    if (track.gated_in_row < cfg_.gate_reset_after) return false;
+    // lost, not a bad sensor: widen what this sensor observes, then take the frame
+    track.resets += 1;
+    const double yy = y.dot(y);
+    for (int i = 0; i < n_observed; ++i) P(observed[i], observed[i]) += yy;
+  }
+  track.gated_in_row = 0;
+  kf_update<NZ>(x, P, z, R, H);
+  track.accepted += 1;
+  track.nis_sum += nis;
+  published_ = false;
+  return true;
+}
+
+bool VehicleEstimator::update_inclinometer(double pitch, double roll, double now) {
+  static constexpr int observed[] = {3, 4, 15, 16};
+  const Eigen::Vector2d z(pitch, roll);
+  const Eigen::Vector2d y = z - H_incl * x;
+  return update_<2>(incl, y, H_incl, R_incl, z, now, observed, 4);
+}
+
+bool VehicleEstimator::update_arm_force(const Vec3& d_tau, const Mat3& J_T, double now) {
+  static constexpr int observed[] = {17, 18, 19};
+  Eigen::Matrix<double, 3, NX> H = Eigen::Matrix<double, 3, NX>::Zero();
+  H.middleCols<3>(FE0) = J_T;
+  const Vec3 y = d_tau - H * x;
+  return update_<3>(arm, y, H, R_force, d_tau, now, observed, 3);
+}
+
+bool VehicleEstimator::update_ultrasonic(double rng, double now) {
+  static constexpr int observed[] = {2, 3, 4};
+  const double meas = rng - cfg_.ground_clearance;
+  const double now_pred = (H_usnd * x)(0, 0);
+  const double predicted_then = hist_n_ > 0 ? usnd_hist_[hist_head_] : now_pred;
+  Eigen::Matrix<double, 1, 1> y, z;
+  y(0, 0) = meas - predicted_then;
+  z(0, 0) = now_pred + y(0, 0);  // same innovation, applied now
+  return update_<1>(usnd, y, H_usnd, R_usnd, z, now, observed, 3);
+}
+
+const Estimate& VehicleEstimator::est() {
+  if (!published_) {
+    est_.delta = x.segment<6>(0);
+    est_.delta_dot = x.segment<6>(6);
+    est_.disturbance = x.segment<3>(12);
+    est_.ee_force = x.segment<3>(FE0);
+    est_.sigma = P.diagonal().cwiseMax(0.0).cwiseSqrt();
+    published_ = true;
+  }
+  return est_;
+}
+
+bool VehicleEstimator::converged(double now) {
+  if (health(now) != Health::OK) {
+    ok_since_set_ = false;
+    return false;
+  }
+  if (!ok_since_set_) {
+    ok_since_ = now;
+    ok_since_set_ = true;
+  }
+  return now - ok_since_ >= cfg_.enable_after;
+}
+
+Health VehicleEstimator::health(double now) const {
+  const double worst = std::max(incl.age(now) - incl.timeout, usnd.age(now) - usnd.timeout);
+  if (worst <= 0.0) return Health::OK;
+  const double late = std::max(incl.age(now), usnd.age(now));
+  if (late >= cfg_.fault_after) return Health::FAULT;
+  if (late >= cfg_.degraded_after) return Health::DEGRADED;
+  return Health::PREDICT_ONLY;
+}
+
+}  // namespace ctrl

@@ -1,0 +1,190 @@
+// The controller's vehicle model (mirrors controller/vehicle_model.py; its construction mirrors
+// hil.model.suspension.vehicle_linearisation and the corner force law of hil.model.suspension.Suspension).
+#include "controller/vehicle_model.hpp"
+
+#include <Eigen/LU>
+#include <Eigen/QR>
+#include <cmath>
+#include <sstream>
+#include <stdexcept>
+
+namespace ctrl {
+namespace {
+
+// Suspension._wrench: [f; tau] at O in the vehicle frame from the four corners (R row-major as in the reference;
+// damped), the same scalar operations in the same order.
+Vec6 corner_wrench(const SuspensionConfig& s, const std::vector<double>& preload, const Vec3& r, const Mat3& Rm,
+                   const Vec3& v_l, const Vec3& w_l) {
+  const double r00 = Rm(0, 0), r01 = Rm(0, 1), r02 = Rm(0, 2), r10 = Rm(1, 0), r11 = Rm(1, 1), r12 = Rm(1, 2),
+               r20 = Rm(2, 0), r21 = Rm(2, 1), r22 = Rm(2, 2);
+  const double rx = r[0], ry = r[1], rz = r[2];
+  const double vx = r00 * v_l[0] + r01 * v_l[1] + r02 * v_l[2];
+  const double vy = r10 * v_l[0] + r11 * v_l[1] + r12 * v_l[2];
+  const double vz = r20 * v_l[0] + r21 * v_l[1] + r22 * v_l[2];
+  const double wx = r00 * w_l[0] + r01 * w_l[1] + r02 * w_l[2];
+  const double wy = r10 * w_l[0] + r11 * w_l[1] + r12 * w_l[2];
+  const double wz = r20 * w_l[0] + r21 * w_l[1] + r22 * w_l[2];
+  const double kx = s.stiffness[0], ky = s.stiffness[1], kz = s.stiffness[2];
+  const double cx = s.damping[0], cy = s.damping[1], cz = s.damping[2];
+  double fx = 0.0, fy = 0.0, fz = 0.0, tx = 0.0, ty = 0.0, tz = 0.0;
+  for (size_t i = 0; i < s.corners.size(); ++i) {
+    const double px = s.corners[i][0], py = s.corners[i][1], pz = s.corners[i][2], p0 = preload[i];
+    const double ax = r00 * px + r01 * py + r02 * pz;
+    const double ay = r10 * px + r11 * py + r12 * pz;
+    const double az = r20 * px + r21 * py + r22 * pz;
+    const double Fx = -kx * (ax + rx - px) - cx * (vx + wy * az - wz * ay);
+    const double Fy = -ky * (ay + ry - py) - cy * (vy + wz * ax - wx * az);
+    const double Fz = -kz * (az + rz - pz) - cz * (vz + wx * ay - wy * ax) + p0;
+    fx += Fx;
+    fy += Fy;
+    fz += Fz;
+    tx += ay * Fz - az * Fy;
+    ty += az * Fx - ax * Fz;
+    tz += ax * Fy - ay * Fx;
+  }
+  Vec6 w;
+  w << r00 * fx + r10 * fy + r20 * fz, r01 * fx + r11 * fy + r21 * fz, r02 * fx + r12 * fy + r22 * fz,
+      r00 * tx + r10 * ty + r20 * tz, r01 * tx + r11 * ty + r21 * tz, r02 * tx + r12 * ty + r22 * tz;
+  return w;
+}
+
+// Suspension.solve_preloads: the least-norm vertical corner loads that balance the vehicle rows of G
+std::vector<double> solve_preloads(const SuspensionConfig& s, const Vec6& G) {
+  const int n = static_cast<int>(s.corners.size());
+  Eigen::MatrixXd A = Eigen::MatrixXd::Zero(6, n);
+  for (int i = 0; i < n; ++i) {
+    A(2, i) = 1.0;
+    A(3, i) = s.corners[static_cast<size_t>(i)][1];
+    A(4, i) = -s.corners[static_cast<size_t>(i)][0];
+  }
+  const Eigen::VectorXd sol = A.completeOrthogonalDecomposition().solve(G);
+  const Eigen::VectorXd residual = A * sol - G;
+  if (residual.cwiseAbs().maxCoeff() > 1e-6 * std::max(1.0, G.cwiseAbs().maxCoeff())) {
+    std::ostringstream m;
+    m << "suspension preloads cannot balance the static load (residual " << residual.transpose() << ")";
+    throw std::invalid_argument(m.str());
+  }
+  if ((sol.array() <= 0.0).any()) {
+    std::ostringstream m;
+    m << "a corner would need a negative (tensile) preload: " << sol.transpose() << " N";
+    throw std::invalid_argument(m.str());
+  }
+  return std::vector<double>(sol.data(), sol.data() + n);
+}
+
+}  // namespace
+
+void vehicle_linearisation(CachedModel& mm, const SuspensionConfig& susp, const Vec3& q_m, Mat6& K, Mat6& C,
+                           Vec6& G_ref, double eps) {
+  hil::PinModel& pm = mm.pin();
+  hil::VecX q0;
+  mm.q_full(Vec3::Zero(), Vec3::Zero(), q_m, q0);
+  G_ref = pm.gravity_torques(q0).head<6>();
+  const std::vector<double> preload = solve_preloads(susp, G_ref);
+  auto gen_force = [&](const hil::VecX& q, const Vec6& v6) -> Vec6 {
+    const Mat3 R = Eigen::Map<const Eigen::Quaterniond>(q.data() + 3).toRotationMatrix();
+    const Vec6 w = corner_wrench(susp, preload, q.head<3>(), R, v6.head<3>(), v6.tail<3>());
+    return w - pm.gravity_torques(q).head<6>();
+  };
+  const int nv = mm.nv();
+  for (int j = 0; j < 6; ++j) {
+    hil::VecX dq = hil::VecX::Zero(nv);
+    dq[j] = eps;
+    const Vec6 plus = gen_force(pm.integrate(q0, dq), Vec6::Zero());
+    const Vec6 minus = gen_force(pm.integrate(q0, -dq), Vec6::Zero());
+    K.col(j) = (-(plus - minus)).array() / (2 * eps);
+    Vec6 dv = Vec6::Zero();
+    dv[j] = eps;
+    const Vec6 cp = gen_force(q0, dv), cm = gen_force(q0, -dv);
+    C.col(j) = (-(cp - cm)).array() / (2 * eps);
+  }
+}
+
+VehicleModel::VehicleModel(CachedModel& mm, const SuspensionConfig& susp, const Vec3& q_ref, const Vec6& G_body_)
+    : G_body(G_body_), mm_(mm) {
+  Mat6 K_ref;
+  vehicle_linearisation(mm, susp, q_ref, K_ref, C, G_ref);
+  const Vec3 g = mm.pin().gravity();
+  K_g_lin_ = -mm.total_mass() * skew(g);
+  mm.q_full(Vec3::Zero(), Vec3::Zero(), q_ref, q_);
+  K_rest = K_ref - gravity_stiffness(q_ref);
+  K = K_ref;
+  E(2, 0) = E(3, 1) = E(4, 2) = 1.0;  // z, roll, pitch rows carry the disturbance states
+  v_ = hil::VecX::Zero(mm.nv());
+}
+
+Mat6 VehicleModel::gravity_stiffness(const Vec3& q_m) {
+  q_.segment<3>(7) = q_m;
+  const Vec3 c = mm_.pin().com(q_);
+  Mat6 Kg = Mat6::Zero();
+  Kg.block<3, 3>(0, 3) = K_g_lin_;
+  Kg.block<3, 3>(3, 3) = skew(c) * K_g_lin_;
+  return Kg;
+}
+
+const Mat6& VehicleModel::stiffness(const Vec3& q_m) {
+  if (!K_have_ || !same_bits(K_key_, q_m)) {
+    K = K_rest + gravity_stiffness(q_m);
+    K_key_ = q_m;
+    K_have_ = true;
+  }
+  return K;
+}
+
+void VehicleModel::arm_dynamics(const Vec3& q_m, const Vec3& qd_m, bool inverse) {
+  q_.segment<3>(7) = q_m;
+  v_.segment<3>(6) = qd_m;
+  H_ = mm_.pin().crba(q_);
+  nle_ = mm_.pin().nle(q_, v_);
+  if (inverse) H_mm_inv = H_.block<3, 3>(6, 6).inverse();
+}
+
+void VehicleModel::reaction(const Mat9& H, const Vec9& nle, const Vec3& q_m, const Vec3* tau_net, Mat6& M_eff,
+                            Vec6& u, Mat63& W) {
+  const auto H_vv = H.block<6, 6>(0, 0);
+  const auto H_vm = H.block<6, 3>(0, 6);
+  const CachedModel::Kin& k = mm_.kin(q_m);
+  if (!W_have_ || !same_bits(W_key_, k.r)) {  // [I; [r_e]x] changes only with the pose
+    W_rigid_.topRows<3>().setIdentity();
+    W_rigid_.bottomRows<3>() = skew(k.r);
+    W_key_ = k.r;
+    W_have_ = true;
+  }
+  if (tau_net == nullptr) {
+    M_eff = H_vv;
+    u = G_ref - nle.head<6>();
+    W = W_rigid_;
+    return;
+  }
+  Eigen::Matrix<double, 3, 10> rhs;  // [H_mv, tau_net - (C+G)_m, J^T], solved with the H_mm^-1 of arm_dynamics
+  rhs.leftCols<6>() = H_vm.transpose();
+  rhs.col(6) = *tau_net - nle.segment<3>(6);
+  rhs.rightCols<3>() = k.J.topRows<3>().transpose();
+  const Eigen::Matrix<double, 3, 10> X = H_mm_inv * rhs;
+  M_eff = H_vv - H_vm * X.leftCols<6>();
+  u = G_ref - nle.head<6>() - H_vm * X.col(6);
+  W = W_rigid_ - H_vm * X.rightCols<3>();
+}
+
+Vec6 VehicleModel::u_static(const Vec3& q_m) {
+  q_.segment<3>(7) = q_m;
+  return G_ref - mm_.pin().gravity_torques(q_).head<6>();
+}
+
+const Vec6& VehicleModel::arm_weight(const Vec3& q_m) {
+  if (!g_have_ || !same_bits(g_key_, q_m)) {  // a held arm repeats its encoder counts: so does its weight
+    q_.segment<3>(7) = q_m;
+    g_arm_ = G_body - mm_.pin().gravity_torques(q_).head<6>();
+    g_key_ = q_m;
+    g_have_ = true;
+  }
+  return g_arm_;
+}
+
+Vec6 VehicleModel::static_deflection(const Vec3& q_m) {
+  const Mat6 Kq = stiffness(q_m);
+  const Vec6 u = u_static(q_m);
+  return Kq.partialPivLu().solve(u);
+}
+
+}  // namespace ctrl
