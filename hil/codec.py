@@ -197,11 +197,7 @@ class Codec:
     def decode_values(self, name: str, values: Mapping[str, float]) -> dict[str, float]:
         """The values as a receiver would see them after this message's encoding (quantisation, ranges),
         without touching this codec's counters or freshness (for replay and tests)."""
-        msg = self.contract.by_name[name]
-        sig = dict(values)
-        for s in msg.signals:
-            sig.setdefault(s.name, 0)
-        return _numeric(msg.decode(msg.encode(sig, strict=True), decode_choices=False, scaling=True))
+        return decode_values(self.contract, name, values)
 
     def _mac(self, msg: Message, data: bytes, fv: int) -> int:
         assert msg.autosar is not None and msg.autosar.secoc is not None
@@ -324,6 +320,15 @@ class Codec:
         for (_, reason), n in self.stats.items():
             out[reason] += n
         return dict(out)
+
+
+def decode_values(contract: Contract, name: str, values: Mapping[str, float]) -> dict[str, float]:
+    """`values` as a receiver sees them after message `name`'s encoding (quantisation, ranges)."""
+    msg = contract.by_name[name]
+    sig = dict(values)
+    for s in msg.signals:
+        sig.setdefault(s.name, 0)
+    return _numeric(msg.decode(msg.encode(sig, strict=True), decode_choices=False, scaling=True))
 
 
 def codec_from_security(

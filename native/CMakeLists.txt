@@ -51,7 +51,7 @@ add_custom_command(
 # -- the shared floor: codec and model (Pinocchio's algorithms in one translation unit, model.cpp) -------
 add_library(hil_native STATIC
   ${GEN}/mobile_manipulator.c ${GEN}/dbc_table.cpp
-  hil/e2e.cpp
+  hil/e2e.cpp hil/secoc.cpp hil/codec.cpp
   hil/model/model.cpp hil/model/model_io.cpp)
 target_include_directories(hil_native PUBLIC
   "${CMAKE_CURRENT_SOURCE_DIR}" "${GEN}" "${CMEEL_PREFIX}/include" "${CMEEL_PREFIX}/include/eigen3")

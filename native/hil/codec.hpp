@@ -63,6 +63,7 @@ struct CodecConfig {
   bool require_auth = true;
   int max_counter_delta = 4;
   std::map<std::string, std::string> keys;  // SecOC key bytes by message name
+  std::string node_label = "None";          // for rejection details: "CTRL", "ENC+INCL+...", as hil.codec
 };
 
 struct Decoded {

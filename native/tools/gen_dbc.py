@@ -37,7 +37,17 @@ def main(dbc: str, out: str) -> None:
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
     subprocess.run(
-        [sys.executable, "-m", "cantools", "generate_c_source", dbc, "-o", str(out_dir), "--database-name", DB],
+        [
+            sys.executable,
+            "-m",
+            "cantools",
+            "generate_c_source",
+            dbc,
+            "-o",
+            str(out_dir),
+            "--database-name",
+            DB,
+        ],
         check=True,
         stdout=subprocess.DEVNULL,
     )
@@ -74,7 +84,9 @@ def main(dbc: str, out: str) -> None:
     for k, n in enumerate(nodes):
         hpp.append(f"constexpr uint32_t NODE_{n} = 1u << {k};")
     for i, m in enumerate(msgs):
-        hpp.append(f"namespace {m.name} {{ constexpr int INDEX = {i}; constexpr uint32_t ID = 0x{m.frame_id:03X};")
+        hpp.append(
+            f"namespace {m.name} {{ constexpr int INDEX = {i}; constexpr uint32_t ID = 0x{m.frame_id:03X};"
+        )
         for j, s in enumerate(m.signals):
             hpp.append(f"  constexpr int {s.name} = {j};")
         hpp.append("}")
@@ -140,7 +152,7 @@ def main(dbc: str, out: str) -> None:
             f"{senders}, {receivers}, {{{ids}}}, {int(e2e.payload_length)}, {str(sec is not None).lower()}, "
             f"{int(sec.payload_length) if sec else 0}, {int(sec.data_id) if sec else 0}, "
             f"{int(sec.auth_tx_bit_length or 0) if sec else 0}, {len(m.signals)}, SIG_{m.name}, "
-            f'{idx("CRC")}, {idx("COUNTER")}, {idx("MAC")}, pack_{m.name}, unpack_{m.name}}},'
+            f"{idx('CRC')}, {idx('COUNTER')}, {idx('MAC')}, pack_{m.name}, unpack_{m.name}}},"
         )
     cpp.append("const MessageInfo MESSAGES[N_MESSAGES] = {")
     cpp += rows
@@ -151,7 +163,9 @@ def main(dbc: str, out: str) -> None:
         cpp.append(f"    case 0x{m.frame_id:03X}u: return {k};")
     cpp.append("    default: return -1;\n  }\n}")
     cpp.append("int index_of_name(const char* name) {")
-    cpp.append("  for (int k = 0; k < N_MESSAGES; ++k) if (std::strcmp(MESSAGES[k].name, name) == 0) return k;")
+    cpp.append(
+        "  for (int k = 0; k < N_MESSAGES; ++k) if (std::strcmp(MESSAGES[k].name, name) == 0) return k;"
+    )
     cpp.append("  return -1;\n}")
     cpp.append("}  // namespace dbc")
     (out_dir / "dbc_table.hpp").write_text("\n".join(hpp) + "\n")

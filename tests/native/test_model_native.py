@@ -13,7 +13,9 @@ from hil.model.model import EE_FRAME, MobileManipulator, ModelConfig
 
 @pytest.fixture(scope="module")
 def pair() -> tuple[MobileManipulator, PinModel]:
-    mm = MobileManipulator(ModelConfig(mass_scale=0.9, link_mass_scale={"upper_arm": 1.15}, payload_mass=12.0))
+    mm = MobileManipulator(
+        ModelConfig(mass_scale=0.9, link_mass_scale={"upper_arm": 1.15}, payload_mass=12.0)
+    )
     return mm, PinModel(mm.model.saveToString())
 
 
