@@ -26,7 +26,7 @@ setup: $(STAMP)
 $(STAMP): pyproject.toml $(NATIVE_SRC)
 	@$(PYTHON) -c 'import ensurepip, venv' 2>/dev/null || { echo "installing python3-venv (Debian ships venv apart)"; \
 		$(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq python3-venv; }
-	@test -f /usr/include/openssl/hmac.h || ! command -v apt-get >/dev/null || { echo "installing libssl-dev (the SecOC MAC)"; \
+	@test -f /usr/include/openssl/evp.h || ! command -v apt-get >/dev/null || { echo "installing libssl-dev (the SecOC MAC)"; \
 		$(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq libssl-dev; }
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q $$($(BIN)/python -c 'import tomllib; print(" ".join(repr(r) for r in tomllib.load(open("pyproject.toml", "rb"))["build-system"]["requires"]))' | tr -d "'") cmake ninja

@@ -35,8 +35,8 @@ endforeach()
 find_library(PINOCCHIO_LIB pinocchio_default PATHS "${CMEEL_PREFIX}/lib" NO_DEFAULT_PATH REQUIRED)
 find_library(BOOST_SERIALIZATION_LIB boost_serialization PATHS "${CMEEL_PREFIX}/lib" NO_DEFAULT_PATH REQUIRED)
 find_package(OpenSSL)
-if(NOT OPENSSL_FOUND OR NOT EXISTS "${OPENSSL_INCLUDE_DIR}/openssl/hmac.h")
-  message(FATAL_ERROR "mobman-native: missing header openssl/hmac.h (apt-get install libssl-dev)")
+if(NOT OPENSSL_FOUND OR NOT EXISTS "${OPENSSL_INCLUDE_DIR}/openssl/evp.h")
+  message(FATAL_ERROR "mobman-native: missing header openssl/evp.h (apt-get install libssl-dev)")
 endif()
 
 # -- the DBC, compiled: cantools' C source generator plus the table of its messages ----------------------

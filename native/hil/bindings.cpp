@@ -7,6 +7,7 @@
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/vector.h>
 
+#include <chrono>
 #include <cstring>
 
 #include "dbc_table.hpp"
@@ -149,6 +150,28 @@ NB_MODULE(_native, m) {
              return out;
            })
       .def_prop_ro("rejected_total", &hil::Codec::rejected_total);
+
+  m.def(
+      "bench_codec",
+      [](hil::Codec& tx, hil::Codec& rx, const std::string& name, const nb::dict& values, int n) {
+        // the compiled codec's own cost, as the compiled cores pay it: encode + decode of one frame, timed
+        // one frame at a time (steady_clock) so the caller can take percentiles
+        const int k = message_index(name);
+        const hil::Values v = values_of(k, values);
+        std::vector<double> ns(static_cast<size_t>(n));
+        hil::RawFrame f;
+        hil::Decoded d;
+        for (int i = 0; i < n; ++i) {
+          const auto t0 = std::chrono::steady_clock::now();
+          tx.encode(k, v, f);
+          rx.decode(f, d);
+          const auto t1 = std::chrono::steady_clock::now();
+          if (d.reason != hil::Reason::NONE) throw nb::value_error("bench_codec: a frame was rejected");
+          ns[static_cast<size_t>(i)] = std::chrono::duration<double, std::nano>(t1 - t0).count();
+        }
+        return ns;
+      },
+      "tx"_a, "rx"_a, "name"_a, "values"_a, "n"_a);
 
   nb::class_<hil::PinModel>(m, "PinModel")
       .def(nb::init<const std::string&>(), "serialized"_a)

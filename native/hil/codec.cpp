@@ -45,7 +45,7 @@ Codec::Codec(CodecConfig cfg, TripStore store) : cfg_(std::move(cfg)), store_(st
     const auto& m = dbc::MESSAGES[k];
     auto it = cfg_.keys.find(m.name);
     if (it == cfg_.keys.end() || !m.secured) continue;
-    key_[k] = it->second;
+    auth_[k] = std::make_unique<Authenticator>(it->second);
     if (m.senders & cfg_.sender_nodes)
       fv_tx_[k] = std::make_unique<FreshnessTx>(m.name, store_.get, store_.set, roll_frames(m.cycle_time_s));
     if (consumes(k)) fv_rx_[k] = std::make_unique<FreshnessRx>(m.name, store_.get, store_.set);
@@ -54,10 +54,10 @@ Codec::Codec(CodecConfig cfg, TripStore store) : cfg_(std::move(cfg)), store_(st
 
 Codec::~Codec() = default;
 
-uint64_t Codec::mac(int msg, const uint8_t* data, uint64_t fv) const {
+uint64_t Codec::mac(int msg, const uint8_t* data, uint64_t fv) {
   const auto& m = dbc::MESSAGES[msg];
   uint8_t digest[32];
-  authenticator(key_[msg], m.secoc_data_id, data, m.secoc_length, fv, digest);
+  (*auth_[msg])(m.secoc_data_id, data, m.secoc_length, fv, digest);
   return truncate_mac(digest, m.auth_bits);
 }
 

@@ -77,6 +77,7 @@ struct Decoded {
 
 class FreshnessTx;
 class FreshnessRx;
+class Authenticator;
 
 class Codec {
  public:
@@ -104,12 +105,12 @@ class Codec {
 
  private:
   Reason reject(Reason r, int msg, uint32_t id, Decoded& out);
-  uint64_t mac(int msg, const uint8_t* data, uint64_t fv) const;
+  uint64_t mac(int msg, const uint8_t* data, uint64_t fv);
   bool out_of_range(int msg, const Values& v, std::string* detail) const;
 
   CodecConfig cfg_;
   TripStore store_;
-  std::array<std::string, dbc::N_MESSAGES> key_{};
+  std::array<std::unique_ptr<Authenticator>, dbc::N_MESSAGES> auth_;
   std::array<std::unique_ptr<FreshnessTx>, dbc::N_MESSAGES> fv_tx_;
   std::array<std::unique_ptr<FreshnessRx>, dbc::N_MESSAGES> fv_rx_;
   std::array<uint8_t, dbc::N_MESSAGES> tx_counter_{};

@@ -1,7 +1,8 @@
 #include "hil/secoc.hpp"
 
 #include <openssl/evp.h>
-#include <openssl/hmac.h>
+#include <openssl/core_names.h>
+#include <openssl/params.h>
 
 #include <algorithm>
 #include <cmath>
@@ -22,17 +23,38 @@ uint64_t truncate_mac(const uint8_t digest[32], int bits) {
   return v >> ((8 - bits % 8) % 8);
 }
 
-void authenticator(const std::string& key, uint16_t data_id, const uint8_t* payload, int length, uint64_t fv,
-                   uint8_t digest[32]) {
+struct Authenticator::Impl {
+  EVP_MAC* mac = nullptr;
+  EVP_MAC_CTX* ctx = nullptr;
+};
+
+Authenticator::Authenticator(const std::string& key) : p_(std::make_unique<Impl>()) {
+  p_->mac = EVP_MAC_fetch(nullptr, "HMAC", nullptr);
+  p_->ctx = p_->mac != nullptr ? EVP_MAC_CTX_new(p_->mac) : nullptr;
+  char digest_name[] = "SHA256";
+  OSSL_PARAM params[] = {OSSL_PARAM_construct_utf8_string("digest", digest_name, 0), OSSL_PARAM_construct_end()};
+  if (p_->ctx == nullptr ||
+      EVP_MAC_init(p_->ctx, reinterpret_cast<const unsigned char*>(key.data()), key.size(), params) != 1)
+    throw std::runtime_error("OpenSSL: HMAC-SHA256 unavailable");
+}
+
+Authenticator::~Authenticator() {
+  EVP_MAC_CTX_free(p_->ctx);
+  EVP_MAC_free(p_->mac);
+}
+
+void Authenticator::operator()(uint16_t data_id, const uint8_t* payload, int length, uint64_t fv,
+                               uint8_t digest[32]) {
   uint8_t auth[2 + 64 + 8];
   auth[0] = static_cast<uint8_t>(data_id >> 8);
   auth[1] = static_cast<uint8_t>(data_id & 0xFF);
   for (int i = 0; i < length; ++i) auth[2 + i] = payload[i];
   for (int i = 0; i < 8; ++i) auth[2 + length + i] = static_cast<uint8_t>(fv >> (56 - 8 * i));
-  unsigned int n = 32;
-  if (HMAC(EVP_sha256(), key.data(), static_cast<int>(key.size()), auth, static_cast<size_t>(2 + length + 8),
-           digest, &n) == nullptr)
-    throw std::runtime_error("HMAC-SHA256 failed");
+  size_t n = 0;
+  if (EVP_MAC_init(p_->ctx, nullptr, 0, nullptr) != 1 ||  // same key: the pads are kept
+      EVP_MAC_update(p_->ctx, auth, static_cast<size_t>(2 + length + 8)) != 1 ||
+      EVP_MAC_final(p_->ctx, digest, &n, 32) != 1 || n != 32)
+    throw std::runtime_error("OpenSSL: HMAC-SHA256 failed");
 }
 
 FreshnessTx::FreshnessTx(std::string name, const TripGet& get, TripSet set, int roll)

@@ -27,7 +27,7 @@ def missing() -> str | None:
         if not (prefix / header).exists():
             return f"missing header {header} in {prefix}: pip install {pkg}"
     if not any((Path(d) / "openssl" / "hmac.h").exists() for d in ("/usr/include", "/usr/local/include")):
-        return "missing header openssl/hmac.h (OpenSSL's libcrypto, for the SecOC MAC): apt-get install libssl-dev"
+        return "missing header openssl/evp.h (OpenSSL's libcrypto, for the SecOC MAC): apt-get install libssl-dev"
     return None
 
 
