@@ -21,8 +21,8 @@ binary telemetry form (hil.telemetry.schema, what the publisher and the daemon's
 
 from __future__ import annotations
 
-import struct
-from collections.abc import Iterable
+from collections import Counter
+from collections.abc import Mapping
 from typing import Literal, Protocol
 
 import numpy as np
@@ -34,10 +34,11 @@ from controller.core import ControllerCore, CycleRecord
 from controller.goals import Goal, Verdict, apply_enable, apply_goal
 from controller.model_cache import CachedModel
 from controller.safety import Fault, State
-from hil.codec import Codec, Frame
+from hil.codec import Codec, Frame, Rejection, security_parts
 from hil.config.controller import ControllerConfig
 from hil.contract import default_contract
 from hil.frames import pack, unpack
+from hil.secoc import TripStore
 from hil.trajectory import Profile
 
 Array = NDArray[np.float64]
@@ -52,7 +53,7 @@ class ControllerEngine(Protocol):
 
     name: EngineName
     cfg: ControllerConfig
-    codec: Codec
+    consumed: frozenset[str]  # the messages the controller reads (the bus's receive filter)
 
     def receive(self, frames: bytes) -> int: ...
     @property
@@ -74,34 +75,35 @@ class ControllerEngine(Protocol):
     def rejected_total(self) -> int: ...
     overruns: int
     def latest(self, name: str) -> dict[str, float] | None: ...
+    def codec_stats(self) -> Counter[tuple[str, str]]: ...  # (message or 0x..id, reason) -> count
     def request_goal(self, goal: Goal, now: float) -> Verdict: ...
     def request_enable(self, on: bool, now: float) -> Verdict | None: ...
 
 
-def make_engine(cfg: ControllerConfig, codec: Codec | None = None) -> ControllerEngine:
-    """The engine `cfg.engine` names, with `codec` (default: security off, no trip store: tests, benches)."""
-    codec = codec if codec is not None else Codec("CTRL", require_auth=False)
+def make_engine(
+    cfg: ControllerConfig,
+    keys: Mapping[str, bytes] | None = None,
+    trip_store: TripStore | None = None,
+    require_auth: bool = False,
+) -> ControllerEngine:
+    """The engine `cfg.engine` names, with the codec's keys, trip counters and authentication rule (default:
+    no keys, nothing persisted, unauthenticated frames accepted: tests, benches; the daemon passes its
+    `[security]`, `engine_from_security`)."""
     if cfg.engine == "python":
-        return PythonEngine(cfg, codec)
-    return CompiledEngine(cfg, codec)
+        return PythonEngine(cfg, Codec("CTRL", keys=keys, trip_store=trip_store, require_auth=require_auth))
+    return CompiledEngine(cfg, keys, trip_store, require_auth)
+
+
+def engine_from_security(cfg: ControllerConfig, state_file: str = "controller_freshness.json") -> ControllerEngine:
+    """The daemon's engine: keys and trip counters from `[security]` (hil.codec.security_parts)."""
+    keys, store, require_auth = security_parts(cfg.security, state_file)
+    return make_engine(cfg, keys, store, require_auth)
 
 
 class _Common:
-    """What both engines share: the codec's side of the API and the goal rules (controller.goals)."""
+    """The goal rules both engines share (controller.goals)."""
 
     cfg: ControllerConfig
-    codec: Codec
-
-    def hello(self) -> bytes:
-        """A CTRL_STATUS frame now (lockstep: the controller's hello until the first BENCH_SYNC)."""
-        return pack([self.codec.encode("CTRL_STATUS", self.status())])
-
-    def neutral(self) -> bytes:
-        """A neutral VALVE_CMD frame (ACTIVE = 0: the valve unit holds the arm), e.g. at shutdown."""
-        return pack([self.codec.encode("VALVE_CMD", NEUTRAL)])
-
-    def status(self) -> dict[str, float]:
-        raise NotImplementedError
 
     def request_goal(self, goal: Goal, now: float) -> Verdict:
         """Start a target or named-move goal at `now` (the coming cycle's time), or reject it with a reason."""
@@ -119,9 +121,10 @@ class PythonEngine(_Common):
 
     def __init__(self, cfg: ControllerConfig, codec: Codec) -> None:
         self.cfg, self.codec = cfg, codec
+        self.consumed = codec.consumed
         self.core = ControllerCore(cfg)
         self._frames: list[Frame] = []
-        self._rejections: list = []  # type: ignore[type-arg]
+        self._rejections: list[Rejection] = []
         self._sync_step = 0.0
 
     def receive(self, frames: bytes) -> int:
@@ -155,6 +158,17 @@ class PythonEngine(_Common):
     def step(self, frames: bytes, now: float) -> bytes:
         self.receive(frames)
         return self.command(now) + self.finish()
+
+    def hello(self) -> bytes:
+        """A CTRL_STATUS frame now (lockstep: the controller's hello until the first BENCH_SYNC)."""
+        return pack([self.codec.encode("CTRL_STATUS", self.status())])
+
+    def neutral(self) -> bytes:
+        """A neutral VALVE_CMD frame (ACTIVE = 0: the valve unit holds the arm), e.g. at shutdown."""
+        return pack([self.codec.encode("VALVE_CMD", NEUTRAL)])
+
+    def codec_stats(self) -> Counter[tuple[str, str]]:
+        return Counter(self.codec.stats)
 
     @property
     def record(self) -> CycleRecord:
@@ -257,59 +271,60 @@ def vehicle_body_gravity(mm: CachedModel) -> Array:
     return np.array(pin.computeGeneralizedGravity(body, body.createData(), q))[0:6]
 
 
-_DECODED = struct.Struct("<iid11d")  # native/controller/bindings.cpp DecodedRecord
-
-
 class CompiledEngine(_Common):
-    """native/controller's ControllerCore; frames decoded by `codec` (hil.codec) until the compiled codec
-    decodes them inside the same call."""
+    """native/controller: the compiled codec (hil::Codec) and cycle (ControllerCore) in one object; one call per
+    half cycle, raw frames in and out."""
 
     name: EngineName = "compiled"
 
-    def __init__(self, cfg: ControllerConfig, codec: Codec) -> None:
+    def __init__(self, cfg: ControllerConfig, keys: Mapping[str, bytes] | None, trip_store: TripStore | None,
+                 require_auth: bool) -> None:  # fmt: skip
         from controller import _native
 
-        self.cfg, self.codec = cfg, codec
-        mm = CachedModel(cfg.model)
-        self.core = _native.Core(native_config(cfg), mm.model.saveToString(), vehicle_body_gravity(mm))
+        self.cfg = cfg
         contract = default_contract()
+        self.consumed = frozenset(contract.receives("CTRL"))
+        mm = CachedModel(cfg.model)
+        store = trip_store or TripStore(None)
+        self.core = _native.Engine(native_config(cfg), mm.model.saveToString(), vehicle_body_gravity(mm),
+                                   sorted(self.consumed), dict(keys or {}), require_auth, 4, store.get,
+                                   store.set)  # fmt: skip
         self._index = {m.name: k for k, m in enumerate(contract.db.messages)}
         self._signals = {m.name: tuple(s.name for s in m.signals) for m in contract.db.messages}
         self._status_signals = self._signals["CTRL_STATUS"]
-        self._reasons = {r: k + 1 for k, r in enumerate(type_reasons())}
-
-    def _decoded(self, items: Iterable[object]) -> bytes:
-        out = bytearray()
-        pad = (0.0,) * 11
-        for item in items:
-            if isinstance(item, Frame):
-                vals = tuple(item.values[s] for s in self._signals[item.name])
-                out += _DECODED.pack(self._index[item.name], 0, item.timestamp, *(vals + pad)[:11])
-            else:
-                k = self._index.get(item.name, -1) if item.name else -1  # type: ignore[attr-defined]
-                out += _DECODED.pack(k, self._reasons[item.reason], item.timestamp, *pad)  # type: ignore[attr-defined]
-        return bytes(out)
+        # the hot path: the bound methods themselves (no Python frame of ours around them)
+        self.receive = self.core.receive  # type: ignore[method-assign]
+        self.command = self.core.command  # type: ignore[method-assign]
+        self.finish = self.core.finish  # type: ignore[method-assign]
+        self.step = self.core.step  # type: ignore[method-assign]
+        self.hello = self.core.hello  # type: ignore[method-assign]
+        self.neutral = self.core.neutral  # type: ignore[method-assign]
+        self.record_raw = self.core.record_raw  # type: ignore[method-assign]
 
     def receive(self, frames: bytes) -> int:
-        return int(self.core.take_decoded(self._decoded(self.codec.decode(m) for m in unpack(frames))))
+        return int(self.core.receive(frames))
 
     @property
     def sync_step(self) -> float:
         return float(self.core.sync_step)
 
     def command(self, now: float) -> bytes:
-        active, c1, c2, c3 = self.core.command(now)
-        valve = {"ACTIVE": float(active), "VALVE_J1": c1, "VALVE_J2": c2, "VALVE_J3": c3}
-        return pack([self.codec.encode("VALVE_CMD", valve)])
+        return bytes(self.core.command(now))
 
     def finish(self) -> bytes:
-        if not self.core.finish():
-            return b""
-        return pack([self.codec.encode("CTRL_STATUS", self.status())])
+        return bytes(self.core.finish())
 
     def step(self, frames: bytes, now: float) -> bytes:
-        self.receive(frames)
-        return self.command(now) + self.finish()
+        return bytes(self.core.step(frames, now))
+
+    def hello(self) -> bytes:
+        return bytes(self.core.hello())
+
+    def neutral(self) -> bytes:
+        return bytes(self.core.neutral())
+
+    def codec_stats(self) -> Counter[tuple[str, str]]:
+        return Counter(self.core.codec_stats())
 
     @property
     def record(self) -> CycleRecord:
@@ -323,7 +338,7 @@ class CompiledEngine(_Common):
                            rejected=self.core.rejected_total, refused=self.core.refused, **vec)  # fmt: skip
 
     def record_raw(self, seq: int = 0) -> bytes:
-        return bytes(self.core.record_raw(seq & 0xFFFFFFFF))
+        return bytes(self.core.record_raw(seq))
 
     def status(self) -> dict[str, float]:
         return {k: v for k, v in zip(self._status_signals, self.core.status(), strict=True) if k not in ("CRC", "COUNTER")}
@@ -375,10 +390,3 @@ class CompiledEngine(_Common):
 
     def remote_enable_edge(self) -> None:
         self.core.remote_enable_edge()
-
-
-def type_reasons() -> list[object]:
-    """hil.codec.Reason in declaration order (native hil::Reason is the same order after NONE)."""
-    from hil.codec import Reason
-
-    return list(Reason)

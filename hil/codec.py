@@ -331,12 +331,10 @@ def decode_values(contract: Contract, name: str, values: Mapping[str, float]) ->
     return _numeric(msg.decode(msg.encode(sig, strict=True), decode_choices=False, scaling=True))
 
 
-def codec_from_security(
-    sec: SecurityConfig, node: str | Sequence[str], state_file: str, consume: Iterable[str] | None = None
-) -> Codec:
-    """The codec a program builds from its `[security]` section: keys loaded (a key file others may read is
-    a ConfigError, exit 2), trip counters persisted as `state_dir/state_file`, authentication required
-    exactly when SecOC is on. One place, so the controller and the emulator cannot drift apart."""
+def security_parts(sec: SecurityConfig, state_file: str) -> tuple[dict[str, bytes], TripStore, bool]:
+    """What a program's `[security]` section gives its codec: the keys (a key file others may read is a
+    ConfigError, exit 2), the trip counters persisted as `state_dir/state_file`, and whether authentication is
+    required (exactly when SecOC is on). One place, so the controller and the emulator cannot drift apart."""
     from pathlib import Path
 
     from hil.config.base import ConfigError
@@ -350,4 +348,12 @@ def codec_from_security(
         except KeyFileError as exc:
             raise ConfigError(str(exc)) from None
     store = TripStore(Path(sec.state_dir) / state_file if sec.state_dir else None)
-    return Codec(node, keys=keys, trip_store=store, require_auth=sec.mode == "secoc", consume=consume)
+    return keys, store, sec.mode == "secoc"
+
+
+def codec_from_security(
+    sec: SecurityConfig, node: str | Sequence[str], state_file: str, consume: Iterable[str] | None = None
+) -> Codec:
+    """The codec a program builds from its `[security]` section (`security_parts`)."""
+    keys, store, require_auth = security_parts(sec, state_file)
+    return Codec(node, keys=keys, trip_store=store, require_auth=require_auth, consume=consume)

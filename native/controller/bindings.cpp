@@ -2,13 +2,16 @@
 // implement) and the filter's equality tests against filterpy (tests/native/test_controller_native.py).
 #include <nanobind/eigen/dense.h>
 #include <nanobind/nanobind.h>
+#include <nanobind/stl/function.h>
+#include <nanobind/stl/map.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/tuple.h>
 #include <nanobind/stl/vector.h>
 
 #include <cstring>
 
-#include "controller/core.hpp"
+#include "controller/engine.hpp"
+#include "hil/secoc.hpp"
 
 namespace nb = nanobind;
 using namespace nb::literals;
@@ -100,19 +103,61 @@ ControllerConfig parse_config(const nb::dict& c) {
   return cfg;
 }
 
-// -- decoded frames across the boundary (until the compiled codec decodes raw frames here): `<iid` + values --
-struct DecodedRecord {
-  int32_t msg;
-  int32_t reason;  // hil::Reason (0: accepted)
-  double t;
-  double values[dbc::MAX_SIGNALS];
-};
-static_assert(sizeof(DecodedRecord) == 16 + 8 * dbc::MAX_SIGNALS, "controller/engine.py packs '<iid11d'");
-
-nb::bytes record_raw(const ControllerCore& c, uint32_t seq) {
+nb::bytes record_raw(Engine& e, uint32_t seq) {
   uint8_t buf[RAW_RECORD_SIZE];
-  pack_raw(c.record(), seq, buf);
+  pack_raw(e.core().record(), seq, buf);
   return nb::bytes(reinterpret_cast<const char*>(buf), RAW_RECORD_SIZE);
+}
+
+nb::bytes frame_bytes(const hil::RawFrame& f) { return nb::bytes(reinterpret_cast<const char*>(&f), sizeof f); }
+
+int receive(Engine& e, const nb::bytes& blob) {
+  const size_t n = blob.size() / sizeof(hil::RawFrame);
+  if (n * sizeof(hil::RawFrame) != blob.size()) throw nb::value_error("frames: whole 24-byte records (hil.frames)");
+  if (reinterpret_cast<uintptr_t>(blob.c_str()) % alignof(hil::RawFrame) == 0)
+    return e.receive(reinterpret_cast<const hil::RawFrame*>(blob.c_str()), n);
+  int flags = 0;  // (a bytes object's data is aligned in CPython; copied when it is not)
+  for (size_t i = 0; i < n; ++i) {
+    hil::RawFrame f;
+    std::memcpy(&f, blob.c_str() + i * sizeof f, sizeof f);
+    flags |= e.receive(&f, 1);
+  }
+  return flags;
+}
+
+nb::bytes command(Engine& e, double now) {
+  hil::RawFrame f;
+  e.command(now, f);
+  return frame_bytes(f);
+}
+
+nb::bytes finish(Engine& e) {
+  hil::RawFrame f;
+  return e.finish(f) ? frame_bytes(f) : nb::bytes("", 0);
+}
+
+nb::bytes step(Engine& e, const nb::bytes& blob, double now) {
+  receive(e, blob);
+  hil::RawFrame f[2];
+  e.command(now, f[0]);
+  const bool status = e.finish(f[1]);
+  return nb::bytes(reinterpret_cast<const char*>(f), (status ? 2 : 1) * sizeof(hil::RawFrame));
+}
+
+hil::CodecConfig codec_config(const std::vector<std::string>& consumed, const std::map<std::string, nb::bytes>& keys,
+                              bool require_auth, int max_counter_delta) {
+  hil::CodecConfig cfg;
+  cfg.sender_nodes = dbc::NODE_CTRL;
+  for (const auto& c : consumed) {
+    const int k = dbc::index_of_name(c.c_str());
+    if (k < 0) throw nb::key_error(c.c_str());
+    cfg.consumed |= 1u << k;
+  }
+  for (const auto& [name, key] : keys) cfg.keys[name] = std::string(key.c_str(), key.size());
+  cfg.require_auth = require_auth;
+  cfg.max_counter_delta = max_counter_delta;
+  cfg.node_label = "CTRL";
+  return cfg;
 }
 
 template <int NZ>
@@ -129,7 +174,6 @@ std::tuple<VecN, MatN> update_n(const VecN& x, const MatN& P, const Eigen::Vecto
 NB_MODULE(_native, m) {
   m.doc() = "mobman-hil compiled controller cycle (mirrors controller/core.py; controller/engine.py is its API)";
   m.attr("RAW_RECORD_SIZE") = RAW_RECORD_SIZE;
-  m.attr("DECODED_RECORD_SIZE") = static_cast<int>(sizeof(DecodedRecord));
   m.attr("RX_ENCODER") = static_cast<int>(RX_ENCODER);
   m.attr("RX_SYNC") = static_cast<int>(RX_SYNC);
 
@@ -156,106 +200,123 @@ NB_MODULE(_native, m) {
       },
       "x"_a, "P"_a, "z"_a, "R"_a, "H"_a);
 
-  nb::class_<ControllerCore>(m, "Core")
+  nb::class_<Engine>(m, "Engine")
       .def(
           "__init__",
-          [](ControllerCore* self, const nb::dict& cfg, const std::string& model, const Vec6& G_body) {
-            new (self) ControllerCore(parse_config(cfg), model, G_body);
+          [](Engine* self, const nb::dict& cfg, const std::string& model, const Vec6& G_body,
+             const std::vector<std::string>& consumed, const std::map<std::string, nb::bytes>& keys,
+             bool require_auth, int max_counter_delta, hil::TripGet trip_get, hil::TripSet trip_set) {
+            new (self) Engine(parse_config(cfg), model, G_body,
+                              codec_config(consumed, keys, require_auth, max_counter_delta),
+                              hil::TripStore{std::move(trip_get), std::move(trip_set)});
           },
-          "config"_a, "model"_a, "G_body"_a)
-      .def(
-          "take_decoded",
-          [](ControllerCore& c, nb::bytes blob) {
-            const size_t n = blob.size() / sizeof(DecodedRecord);
-            if (n * sizeof(DecodedRecord) != blob.size()) throw nb::value_error("take_decoded: whole records only");
-            int flags = 0;
-            hil::Decoded dec;
-            for (size_t i = 0; i < n; ++i) {
-              DecodedRecord r;
-              std::memcpy(&r, blob.c_str() + i * sizeof(DecodedRecord), sizeof r);
-              dec.msg = r.msg;
-              dec.reason = static_cast<hil::Reason>(r.reason);
-              dec.t = r.t;
-              std::memcpy(dec.values.data(), r.values, sizeof r.values);
-              flags |= c.take(dec);
-            }
-            return flags;
-          },
-          "records"_a, "Queue decoded frames and rejections for the coming cycle; returns their RX_* flags.")
-      .def_prop_ro("sync_step", &ControllerCore::sync_step)
-      .def(
-          "command",
-          [](ControllerCore& c, double now) {
-            bool active;
-            Vec3 cmd;
-            c.command(now, active, cmd);
-            return std::make_tuple(active, cmd[0], cmd[1], cmd[2]);
-          },
-          "now"_a)
-      .def("finish", &ControllerCore::finish)
+          "config"_a, "model"_a, "G_body"_a, "consumed"_a, "keys"_a, "require_auth"_a, "max_counter_delta"_a,
+          "trip_get"_a, "trip_set"_a)
+      .def("receive", &receive, "frames"_a, "Decode and queue raw frames (hil.frames); returns their RX_* flags.")
+      .def_prop_ro("sync_step", [](Engine& e) { return e.core().sync_step(); })
+      .def("command", &command, "now"_a, "The cycle up to its command: the VALVE_CMD frame.")
+      .def("finish", &finish, "The rest of the cycle: the CTRL_STATUS frame when due, else b''.")
+      .def("step", &step, "frames"_a, "now"_a, "receive + command + finish: the frames to send.")
+      .def("hello",
+           [](Engine& e) {
+             hil::RawFrame f;
+             e.hello(f);
+             return frame_bytes(f);
+           })
+      .def("neutral",
+           [](Engine& e) {
+             hil::RawFrame f;
+             e.valve(false, Vec3::Zero(), f);
+             return frame_bytes(f);
+           })
       .def("status",
-           [](const ControllerCore& c) {
+           [](Engine& e) {
              hil::Values v;
-             c.status(v);
+             e.core().status(v);
              return std::vector<double>(v.begin(), v.begin() + dbc::MESSAGES[dbc::CTRL_STATUS::INDEX].n_signals);
            })
       .def("record_raw", &record_raw, "seq"_a = 0)
-      .def_prop_ro("refused", [](const ControllerCore& c) { return c.record().refused; })
-      .def_prop_ro("state", [](const ControllerCore& c) { return static_cast<int>(c.state()); })
-      .def_prop_ro("latched", &ControllerCore::latched)
-      .def_prop_ro("console_enable", [](const ControllerCore& c) { return c.requests().enable; })
-      .def_prop_ro("estop", [](const ControllerCore& c) { return c.requests().estop(); })
-      .def_prop_ro("rejected_total", &ControllerCore::rejected_total)
-      .def_rw("overruns", &ControllerCore::overruns)
-      .def_prop_ro("shoulder_V", [](const ControllerCore& c) { return Vec3(c.shoulder_V()); })
-      .def_prop_ro("q", [](const ControllerCore& c) { return Vec3(c.q()); })
+      .def("codec_stats", [](Engine& e) { return e.codec().stats(); })
+      .def_prop_ro("codec_rejected_total", [](Engine& e) { return e.codec().rejected_total(); })
+      .def_prop_ro("refused", [](Engine& e) { return e.core().record().refused; })
+      .def_prop_ro("state", [](Engine& e) { return static_cast<int>(e.core().state()); })
+      .def_prop_ro("latched", [](Engine& e) { return e.core().latched(); })
+      .def_prop_ro("console_enable", [](Engine& e) { return e.core().requests().enable; })
+      .def_prop_ro("estop", [](Engine& e) { return e.core().requests().estop(); })
+      .def_prop_ro("rejected_total", [](Engine& e) { return e.core().rejected_total(); })
+      .def_prop_rw(
+          "overruns", [](Engine& e) { return e.core().overruns; }, [](Engine& e, long n) { e.core().overruns = n; })
+      .def_prop_ro("shoulder_V", [](Engine& e) { return Vec3(e.core().shoulder_V()); })
+      .def_prop_ro("q", [](Engine& e) { return Vec3(e.core().q()); })
       .def(
           "latest",
-          [](const ControllerCore& c, int msg) -> nb::object {
-            if (msg < 0 || msg >= dbc::N_MESSAGES || !c.has_latest(msg)) return nb::none();
-            const auto& v = c.latest(msg);
+          [](Engine& e, int msg) -> nb::object {
+            if (msg < 0 || msg >= dbc::N_MESSAGES || !e.core().has_latest(msg)) return nb::none();
+            const auto& v = e.core().latest(msg);
             return nb::cast(std::vector<double>(v.begin(), v.begin() + dbc::MESSAGES[msg].n_signals));
           },
           "msg"_a)
-      .def("goal_blocker", &ControllerCore::goal_blocker, "now"_a)
-      .def("target_blocker", &ControllerCore::target_blocker, "target_V"_a)
+      .def("goal_blocker", [](Engine& e, double now) { return e.core().goal_blocker(now); }, "now"_a)
+      .def("target_blocker", [](Engine& e, const Vec3& t) { return e.core().target_blocker(t); }, "target_V"_a)
       .def(
           "start_line",
-          [](ControllerCore& c, const Vec3& target, double now, double duration, int profile, int move_id) {
-            c.start_line(target, now, duration, static_cast<Profile>(profile), move_id);
+          [](Engine& e, const Vec3& target, double now, double duration, int profile, int move_id) {
+            e.core().start_line(target, now, duration, static_cast<Profile>(profile), move_id);
           },
           "target_V"_a, "now"_a, "duration"_a, "profile"_a, "move_id"_a)
-      .def("remote_disable", &ControllerCore::remote_disable)
-      .def("remote_enable_edge", &ControllerCore::remote_enable_edge)
+      .def("remote_disable", [](Engine& e) { e.core().remote_disable(); })
+      .def("remote_enable_edge", [](Engine& e) { e.core().remote_enable_edge(); })
       // the estimator and the observer, for the equality tests
-      .def_prop_ro("has_estimator", [](ControllerCore& c) { return c.estimator() != nullptr; })
-      .def_prop_rw(
-          "est_x", [](ControllerCore& c) { return VecN(c.estimator()->x); },
-          [](ControllerCore& c, const VecN& x) { c.estimator()->x = x; })
-      .def_prop_rw(
-          "est_P", [](ControllerCore& c) { return MatN(c.estimator()->P); },
-          [](ControllerCore& c, const MatN& P) { c.estimator()->P = P; })
-      .def_prop_ro("est_F", [](ControllerCore& c) { return MatN(c.estimator()->F); })
-      .def_prop_ro("est_B", [](ControllerCore& c) { return MatN6(c.estimator()->B); })
-      .def_prop_ro("est_Q", [](ControllerCore& c) { return MatN(c.estimator()->Q); })
+      .def_prop_ro("has_estimator", [](Engine& e) { return e.core().estimator() != nullptr; })
+      .def_prop_ro("est_x", [](Engine& e) { return VecN(e.core().estimator()->x); })
+      .def_prop_ro("est_P", [](Engine& e) { return MatN(e.core().estimator()->P); })
+      .def(
+          "set_continuous",
+          [](Engine& e, const nb::dict& d) {
+            ContinuousState s;
+            if (e.core().estimator() != nullptr) {
+              s.x = nb::cast<VecN>(d["x"]);
+              s.P = nb::cast<MatN>(d["P"]);
+              s.usnd_hist = nb::cast<std::vector<double>>(d["usnd_hist"]);
+            }
+            s.obs_q = nb::cast<Vec3>(d["obs_q"]);
+            s.obs_qd = nb::cast<Vec3>(d["obs_qd"]);
+            s.obs_qdd = nb::cast<Vec3>(d["obs_qdd"]);
+            s.obs_a_d = nb::cast<Vec3>(d["obs_a_d"]);
+            s.obs_tau = nb::cast<Vec3>(d["obs_tau"]);
+            s.limiter_prev = nb::cast<Vec3>(d["limiter_prev"]);
+            s.q_des = nb::cast<Vec3>(d["q_des"]);
+            s.qs_prev = nb::cast<Vec6>(d["qs_prev"]);
+            s.qs_rate = nb::cast<Vec6>(d["qs_rate"]);
+            e.core().set_continuous(s);
+          },
+          "state"_a, "Copy the reference's continuous state in (the per-cycle equality tests only).")
+      .def_prop_ro("est_F", [](Engine& e) { return MatN(e.core().estimator()->F); })
+      .def_prop_ro("est_B", [](Engine& e) { return MatN6(e.core().estimator()->B); })
+      .def_prop_ro("est_Q", [](Engine& e) { return MatN(e.core().estimator()->Q); })
       .def_prop_ro("est_inputs",
-                   [](ControllerCore& c) {
-                     const VehicleEstimator* e = c.estimator();
-                     return std::make_tuple(Mat6(e->last_M()), Mat6(e->last_K()), Mat63(e->last_W()),
-                                            Vec6(e->last_g_arm()), Vec6(e->last_u()));
+                   [](Engine& e) {
+                     const VehicleEstimator* v = e.core().estimator();
+                     return std::make_tuple(Mat6(v->last_M()), Mat6(v->last_K()), Mat63(v->last_W()),
+                                            Vec6(v->last_g_arm()), Vec6(v->last_u()));
                    })
       .def("est_update_inclinometer",
-           [](ControllerCore& c, double p, double r, double now) { return c.estimator()->update_inclinometer(p, r, now); })
+           [](Engine& e, double p, double r, double now) { return e.core().estimator()->update_inclinometer(p, r, now); })
       .def("est_update_ultrasonic",
-           [](ControllerCore& c, double rng, double now) { return c.estimator()->update_ultrasonic(rng, now); })
-      .def("est_update_arm_force", [](ControllerCore& c, const Vec3& d_tau, const Mat3& J_T,
-                                      double now) { return c.estimator()->update_arm_force(d_tau, J_T, now); })
+           [](Engine& e, double rng, double now) { return e.core().estimator()->update_ultrasonic(rng, now); })
+      .def("est_update_arm_force", [](Engine& e, const Vec3& d_tau, const Mat3& J_T,
+                                      double now) { return e.core().estimator()->update_arm_force(d_tau, J_T, now); })
       .def("est_track",
-           [](ControllerCore& c, const std::string& name) {
-             VehicleEstimator* e = c.estimator();
-             const SensorTrack& t = name == "incl" ? e->incl : name == "usnd" ? e->usnd : e->arm;
+           [](Engine& e, const std::string& name) {
+             VehicleEstimator* v = e.core().estimator();
+             const SensorTrack& t = name == "incl" ? v->incl : name == "usnd" ? v->usnd : v->arm;
              return std::make_tuple(t.accepted, t.gated, t.gated_in_row, t.resets, t.last_nis, t.nis_sum);
            })
-      .def_prop_ro("obs_qd", [](ControllerCore& c) { return Vec3(c.observer().qd()); })
-      .def_prop_ro("obs_a_d", [](ControllerCore& c) { return Vec3(c.observer().a_d()); });
+      .def("reset_tracks",
+           [](Engine& e) {
+             VehicleEstimator* v = e.core().estimator();
+             v->incl.gated_in_row = v->usnd.gated_in_row = v->arm.gated_in_row = 0;
+           })
+      .def_prop_ro("obs_qd", [](Engine& e) { return Vec3(e.core().observer().qd()); })
+      .def_prop_ro("obs_a_d", [](Engine& e) { return Vec3(e.core().observer().a_d()); });
 }

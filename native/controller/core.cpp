@@ -476,6 +476,21 @@ void ControllerCore::control_(double now, Vec3& torque, Vec3& x_des, Vec3& x_e, 
   err = distance(p, x_e);
 }
 
+void ControllerCore::set_continuous(const ContinuousState& s) {
+  if (est_) {
+    est_->x = s.x;
+    est_->P = s.P;
+    est_->set_usnd_history(s.usnd_hist);
+    est_->touch();
+  }
+  obs_.set_state(s.obs_q, s.obs_qd, s.obs_qdd, s.obs_a_d, s.obs_tau);
+  qd_ = s.obs_qd;
+  limiter_.set_prev(s.limiter_prev);
+  q_des_ = s.q_des;
+  qs_prev_ = s.qs_prev;
+  qs_rate_ = s.qs_rate;
+}
+
 // -- operator requests (controller.goals) -------------------------------------------------------------------------
 std::string ControllerCore::goal_blocker(double now) const {  // goals.check_goal_state
   if (safety_.state != State::ENABLED) return std::string("state ") + state_name(safety_.state) + ": goals need ENABLED";

@@ -48,6 +48,19 @@ constexpr int RAW_RECORD_SIZE = 288;  // hil.telemetry.schema.RAW_SIZE
 // the binary form of a record (hil.telemetry.schema.pack_raw, schema v1) into out[RAW_RECORD_SIZE]
 void pack_raw(const CycleRecord& r, uint32_t seq, uint8_t* out);
 
+// The cycle's continuous state: what the per-cycle equality tests copy from the reference before each cycle, so
+// that rounding differences (numpy's BLAS against Eigen) cannot compound through the controller's own feedback
+// (tests/native/test_controller_native.py; everything discrete evolves on its own and is compared exactly).
+struct ContinuousState {
+  VecN x = VecN::Zero();
+  MatN P = MatN::Zero();
+  std::vector<double> usnd_hist;  // oldest first
+  Vec3 obs_q = Vec3::Zero(), obs_qd = Vec3::Zero(), obs_qdd = Vec3::Zero(), obs_a_d = Vec3::Zero(),
+       obs_tau = Vec3::Zero();
+  Vec3 limiter_prev = Vec3::Zero(), q_des = Vec3::Zero();
+  Vec6 qs_prev = Vec6::Zero(), qs_rate = Vec6::Zero();
+};
+
 class ControllerCore {
  public:
   // model: pin.Model.saveToString() of the controller's model; G_body: VehicleModel.G_body of that model
@@ -84,6 +97,7 @@ class ControllerCore {
   JointObserver& observer() { return obs_; }
   CachedModel& model() { return mm_; }
   const ControllerConfig& config() const { return cfg_; }
+  void set_continuous(const ContinuousState& s);
 
  private:
   uint32_t ingest_(double now);

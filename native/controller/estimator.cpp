@@ -3,15 +3,37 @@
 
 #include <Eigen/LU>
 #include <algorithm>
+#include <array>
 #include <cmath>
 
 namespace ctrl {
 
+// filterpy's predict, P = F P F^T + Q: the rows of F that are rows of the identity (the random walks, the
+// constant eps) copy their rows and columns of P exactly, so only the others are multiplied out (14 of 21 here).
 void kf_predict(VecN& x, MatN& P, const MatN& F, const MatN& Q, const Vec6& u, const MatN6& B) {
+  std::array<int, NX> rows;
+  int n = 0;
+  for (int i = 0; i < NX; ++i) {
+    bool unit = true;
+    for (int j = 0; j < NX && unit; ++j) unit = F(i, j) == (i == j ? 1.0 : 0.0);
+    if (!unit) rows[static_cast<size_t>(n++)] = i;
+  }
   x = F * x + B * u;
-  P = F * P * F.transpose() + Q;
+  MatN FP = P;
+  for (int k = 0; k < n; ++k) {
+    const int i = rows[static_cast<size_t>(k)];
+    FP.row(i).noalias() = F.row(i) * P;
+  }
+  MatN FPF = FP;
+  for (int k = 0; k < n; ++k) {
+    const int i = rows[static_cast<size_t>(k)];
+    FPF.col(i).noalias() = FP * F.row(i).transpose();
+  }
+  P = FPF + Q;
 }
 
+// filterpy's KalmanFilter.update, the Joseph form (I - K H) P (I - K H)^T + K R K^T multiplied out as
+// A - (A H^T) K^T + K R K^T with A = P - K (H P): the same matrix in n x 21 products instead of 21 x 21 ones.
 template <int NZ>
 void kf_update(VecN& x, MatN& P, const Eigen::Matrix<double, NZ, 1>& z, const Eigen::Matrix<double, NZ, NZ>& R,
                const Eigen::Matrix<double, NZ, NX>& H) {
@@ -22,8 +44,12 @@ void kf_update(VecN& x, MatN& P, const Eigen::Matrix<double, NZ, 1>& z, const Ei
   const Eigen::Matrix<double, NZ, NZ> SI = S.inverse();
   const MatNZ K = PHT * SI;
   x = x + K * y;
-  const MatN I_KH = MatN::Identity() - K * H;
-  P = I_KH * P * I_KH.transpose() + K * R * K.transpose();
+  MatN A = P;
+  A.noalias() -= K * (H * P);
+  const MatNZ AHT = A * H.transpose();
+  P = A;
+  P.noalias() -= AHT * K.transpose();
+  P.noalias() += K * R * K.transpose();
 }
 
 template void kf_update<1>(VecN&, MatN&, const Eigen::Matrix<double, 1, 1>&, const Eigen::Matrix<double, 1, 1>&,
@@ -142,6 +168,19 @@ void VehicleEstimator::predict(const Mat6& M_eff, const Mat6& K, const Vec6& u, 
   else
     hist_head_ = (hist_head_ + 1) % cap;
   published_ = false;
+}
+
+std::vector<double> VehicleEstimator::usnd_history() const {
+  std::vector<double> h(hist_n_);
+  for (size_t i = 0; i < hist_n_; ++i) h[i] = usnd_hist_[(hist_head_ + i) % usnd_hist_.size()];
+  return h;
+}
+
+void VehicleEstimator::set_usnd_history(const std::vector<double>& h) {
+  const size_t n = std::min(h.size(), usnd_hist_.size());
+  hist_head_ = 0;
+  hist_n_ = n;
+  for (size_t i = 0; i < n; ++i) usnd_hist_[i] = h[h.size() - n + i];
 }
 
 Vec6 VehicleEstimator::vehicle_acceleration() const { return R_ * x + Minv_ * u_; }

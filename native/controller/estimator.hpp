@@ -94,6 +94,10 @@ class VehicleEstimator {
   const Mat63& last_W() const { return key_W_; }
   const Vec6& last_g_arm() const { return key_g_; }
   const Vec6& last_u() const { return u_; }
+  // the ultrasonic's predictions of the last lag + 1 cycles, oldest first (the per-cycle equality tests)
+  std::vector<double> usnd_history() const;
+  void set_usnd_history(const std::vector<double>& h);
+  void touch() { published_ = false; }  // x or P were set from outside
 
  private:
   template <int NZ>

@@ -29,6 +29,11 @@ class JointObserver {
   const Vec3& tau_hat() const { return tau_; }
   bool started = false;
 
+  // the whole state at once (the per-cycle equality tests align it with the reference's)
+  void set_state(const Vec3& q, const Vec3& qd, const Vec3& qdd, const Vec3& a_d, const Vec3& tau) {
+    q_ = q, qd_ = qd, qdd_ = qdd, a_d_ = a_d, tau_ = tau;
+  }
+
   void start(const Vec3& q, const Vec3& tau_hold) {
     q_ = q;
     qd_.setZero();

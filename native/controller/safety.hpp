@@ -100,6 +100,8 @@ class CommandLimiter {
     return clamped_since_set_ && now - clamped_since_ > fault_after_;
   }
   bool clamped = false;
+  const Vec3& prev() const { return prev_; }
+  void set_prev(const Vec3& p) { prev_ = p; }  // (the per-cycle equality tests)
 
  private:
   Vec3 cmd_max_;

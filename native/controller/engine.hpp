@@ -1,0 +1,66 @@
+// The compiled engine of controller/engine.py: the controller's codec (hil::Codec) and its cycle
+// (ControllerCore) in one object, so that one call takes a step's raw frames and returns the frames to send.
+// A "compiled cycle" is this: frames in (decode, checks) -> the core -> frames out (encode, MAC).
+#pragma once
+
+#include <string>
+
+#include "controller/core.hpp"
+#include "hil/codec.hpp"
+#include "hil/frames.hpp"
+
+namespace ctrl {
+
+class Engine {
+ public:
+  Engine(const ControllerConfig& cfg, const std::string& model, const Vec6& G_body, hil::CodecConfig codec,
+         hil::TripStore store)
+      : codec_(std::move(codec), std::move(store)), core_(cfg, model, G_body) {}
+
+  // decode and queue received frames; returns the RxFlags of the accepted ones
+  int receive(const hil::RawFrame* frames, size_t n) {
+    int flags = 0;
+    for (size_t i = 0; i < n; ++i) {
+      codec_.decode(frames[i], dec_);
+      flags |= core_.take(dec_);
+    }
+    return flags;
+  }
+  // the cycle up to its command: the VALVE_CMD frame to send at once
+  void command(double now, hil::RawFrame& out) {
+    bool active;
+    Vec3 cmd;
+    core_.command(now, active, cmd);
+    valve(active, cmd, out);
+  }
+  // the rest of the cycle; true (and the CTRL_STATUS frame) when a status is due
+  bool finish(hil::RawFrame& out) {
+    if (!core_.finish()) return false;
+    hello(out);
+    return true;
+  }
+  void hello(hil::RawFrame& out) {  // a CTRL_STATUS frame now
+    core_.status(values_);
+    codec_.encode(dbc::CTRL_STATUS::INDEX, values_, out);
+  }
+  void valve(bool active, const Vec3& cmd, hil::RawFrame& out) {  // a VALVE_CMD frame
+    namespace v = dbc::VALVE_CMD;
+    values_.fill(0.0);
+    values_[v::ACTIVE] = active ? 1.0 : 0.0;
+    values_[v::VALVE_J1] = cmd[0];
+    values_[v::VALVE_J2] = cmd[1];
+    values_[v::VALVE_J3] = cmd[2];
+    codec_.encode(v::INDEX, values_, out);
+  }
+
+  ControllerCore& core() { return core_; }
+  hil::Codec& codec() { return codec_; }
+
+ private:
+  hil::Codec codec_;
+  ControllerCore core_;
+  hil::Decoded dec_;
+  hil::Values values_{};
+};
+
+}  // namespace ctrl

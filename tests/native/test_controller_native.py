@@ -1,0 +1,192 @@
+"""The compiled controller (native/controller) against the Python reference (controller.core, filterpy inside).
+
+1. The filter's equations: the compiled predict and update equal filterpy's `predict` / `KalmanFilter.update`
+   to 1e-12 (relative to the largest magnitude involved) on hypothesis-generated states, covariances,
+   transitions, measurements and measurement matrices of the estimator's three kinds.
+2. The estimator's measurement updates with their gates: accepted or gated, NIS, the gated-in-a-row count,
+   the reset that widens the covariance, on generated states and measurements under several gate settings.
+3. The whole cycle on every shipped paper and fault scenario (tests/native/pair.py: both engines on the same
+   frame stream): valve commands within 1e-9 %, states, faults, estimator health, refusals and every other
+   discrete output exactly, every cycle.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+from filterpy.kalman import KalmanFilter
+from filterpy.kalman import predict as kf_predict
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from controller import _native
+from controller.engine import CompiledEngine, PythonEngine, make_engine
+from hil.bench.cli import scenario_dir
+from hil.codec import Codec
+from hil.config.controller import ControllerConfig
+from hil.frames import pack
+from tests.native.pair import continuous_state, run_pair
+
+NX = 21
+TOL = 1e-12
+
+
+def _close(a: np.ndarray, b: np.ndarray, *scale_from: np.ndarray) -> bool:
+    scale = max(float(np.max(np.abs(s))) for s in (a, b, *scale_from))
+    return float(np.max(np.abs(a - b))) <= TOL * max(scale, 1e-300)
+
+
+@st.composite
+def filter_states(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray]:
+    """A state and an SPD covariance with the estimator's spread of scales (1e-2 rad ... 5e2 N)."""
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    scales = 10.0 ** rng.uniform(-4, 2.7, NX)
+    A = rng.normal(size=(NX, NX)) * scales[:, None]
+    P = A @ A.T / NX + np.diag(scales**2) * 1e-3
+    x = rng.normal(size=NX) * scales
+    return x, P
+
+
+@st.composite
+def transitions(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """F with a random set of identity rows (the estimator's random walks), Q, u, B."""
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    F = np.eye(NX)
+    dense = rng.random(NX) < draw(st.floats(0.0, 1.0))
+    F[dense] += rng.normal(size=(int(dense.sum()), NX)) * 10.0 ** rng.uniform(-6, 0)
+    q = rng.normal(size=(NX, NX)) * 1e-3
+    return F, q @ q.T, rng.normal(size=6), rng.normal(size=(NX, 6)) * 1e-3
+
+
+@st.composite
+def measurements(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(z, R, H) of the inclinometer (selects the filter states), the ultrasonic (z + tilt levers), the
+    observer's torque discrepancy (J^T on the force states) or a dense H."""
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    kind = draw(st.sampled_from(["incl", "usnd", "arm", "dense"]))
+    n = {"incl": 2, "usnd": 1, "arm": 3}.get(kind, draw(st.integers(1, 3)))
+    H = np.zeros((n, NX))
+    if kind == "incl":
+        H[0, 15] = H[1, 16] = 1.0
+    elif kind == "usnd":
+        H[0, 2], H[0, 3], H[0, 4] = 1.0, rng.uniform(-1, 1), rng.uniform(-1, 1)
+    elif kind == "arm":
+        H[:, 17:20] = rng.normal(size=(3, 3))
+    else:
+        H[:] = rng.normal(size=(n, NX))
+    r = rng.normal(size=(n, n))
+    return rng.normal(size=n) * 10.0 ** rng.uniform(-3, 2), r @ r.T, H
+
+
+def _noise(R0: np.ndarray, H: np.ndarray, P: np.ndarray, c: float) -> np.ndarray:
+    """A measurement noise of the filter's conditioning: S = H P H^T + R with cond(S) below about 1e4, as each of
+    the estimator's sensors has it (the inclinometer's noise is of the order of its filter states' spread, the
+    torque discrepancy's of J^T P_FF J); with an S near singular, any two implementations of the inverse
+    differ by cond(S) roundings, a property of the matrix, not of the code."""
+    scale = float(np.linalg.norm(H @ P @ H.T, 2))
+    return c * scale * (np.eye(len(R0)) + R0 / max(float(np.linalg.norm(R0, 2)), 1e-300))
+
+
+@settings(max_examples=300, deadline=None)
+@given(filter_states(), transitions())
+def test_predict_equals_filterpy(state: tuple[np.ndarray, np.ndarray], model: tuple[np.ndarray, ...]) -> None:
+    x, P = state
+    F, Q, u, B = model
+    x_f, P_f = kf_predict(x, P, F, Q, u, B)
+    x_c, P_c = _native.kf_predict(x, P, F, Q, u, B)
+    assert _close(x_c, x_f, x) and _close(P_c, P_f, P)
+
+
+@settings(max_examples=300, deadline=None)
+@given(filter_states(), measurements(), st.floats(1e-4, 10.0))
+def test_update_equals_filterpy(state: tuple[np.ndarray, np.ndarray], meas: tuple[np.ndarray, ...],
+                                c: float) -> None:  # fmt: skip
+    x, P = state
+    z, R0, H = meas
+    R = _noise(R0, H, P, c)
+    kf = KalmanFilter(dim_x=NX, dim_z=len(z))
+    kf.x, kf.P = x.copy(), P.copy()
+    kf.update(z, R=R, H=H)
+    x_c, P_c = _native.kf_update(x, P, z, R, H)
+    assert _close(x_c, kf.x, x, kf.x - x) and _close(P_c, kf.P, P)  # (the scale: prior, posterior, correction)
+
+
+# -- the estimator's updates with their gates, in both engines ------------------------------------------------
+GATES = ((0.9999, 5), (0.99, 1), (0.9, 3))
+
+
+@cache
+def _engines(gate: tuple[float, int]) -> tuple[PythonEngine, CompiledEngine]:
+    """Both engines after one encoder frame (the estimator exists), the gate configured."""
+    base = ControllerConfig()
+    est = base.estimator.model_copy(update={"gate_probability": gate[0], "gate_reset_after": gate[1]})
+    cfg = base.model_copy(update={"estimator": est})
+    enc = Codec("ENC", require_auth=False)
+    a = make_engine(cfg.model_copy(update={"engine": "python"}))
+    b = make_engine(cfg.model_copy(update={"engine": "compiled"}))
+    assert isinstance(a, PythonEngine) and isinstance(b, CompiledEngine)
+    frame = pack([enc.encode("JOINT_ENCODERS", {"Q1": 0.0, "Q2": 0.9, "Q3": -1.6})])
+    a.step(frame, 0.0)
+    b.step(frame, 0.0)
+    return a, b
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(GATES), filter_states(), st.sampled_from(["incl", "usnd", "arm"]),
+       st.lists(st.floats(0.0, 12.0), min_size=1, max_size=8), st.integers(0, 2**32 - 1))  # fmt: skip
+def test_gated_updates_equal_the_reference(gate: tuple[float, int], state: tuple[np.ndarray, np.ndarray],
+                                           sensor: str, sigmas: list[float], seed: int) -> None:  # fmt: skip
+    """A run of frames `sigmas` innovation-sigmas off the estimate: each accepted or gated alike, the same NIS,
+    gated-in-a-row count and resets (the widened covariance), the same posterior."""
+    a, b = _engines(gate)
+    est = a.core.est
+    assert est is not None
+    x, P = state
+    est.kf.x, est.kf.P = x.copy(), P.copy()
+    for tr in (est.incl, est.usnd, est.arm):
+        tr.gated_in_row = 0
+    b.core.set_continuous(continuous_state(a.core))
+    b.core.reset_tracks()
+    rng = np.random.default_rng(seed)
+    J_T = rng.normal(size=(3, 3))
+    for i, k in enumerate(sigmas):
+        now = 1.0 + 0.01 * i
+        if sensor == "incl":
+            y = rng.normal(size=2)
+            S = P[15:17, 15:17] + est.R_incl
+            z = est.kf.x[15:17] + k * np.linalg.cholesky(S) @ (y / np.linalg.norm(y))
+            ok = (est.update_inclinometer(z[0], z[1], now), b.core.est_update_inclinometer(z[0], z[1], now))
+        elif sensor == "usnd":
+            rng_m = est.cfg.ground_clearance + float(est.H_usnd[0] @ est.kf.x) + k * 0.01 * rng.choice([-1, 1])
+            ok = (est.update_ultrasonic(rng_m, now), b.core.est_update_ultrasonic(rng_m, now))
+        else:
+            d_tau = J_T @ est.kf.x[17:20] + k * 100.0 * rng.normal(size=3)
+            ok = (est.update_arm_force(d_tau, J_T, now), b.core.est_update_arm_force(d_tau, J_T, now))
+        assert ok[0] == ok[1]
+        tr = getattr(est, {"incl": "incl", "usnd": "usnd", "arm": "arm"}[sensor])
+        acc, gated, in_row, resets, nis, _ = b.core.est_track(sensor)
+        assert (tr.accepted, tr.gated, tr.gated_in_row, tr.resets) == (acc, gated, in_row, resets)
+        assert abs(tr.last_nis - nis) <= 1e-9 * max(1.0, tr.last_nis)
+        assert _close(b.core.est_x, est.kf.x, x) and _close(b.core.est_P, est.kf.P, P)
+
+
+# -- the whole cycle, every shipped scenario -------------------------------------------------------------------
+SCENARIO_NAMES = sorted(p.relative_to(scenario_dir()).as_posix() for d in ("paper", "faults")
+                        for p in (scenario_dir() / d).glob("*.toml"))  # fmt: skip
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SCENARIO_NAMES)
+def test_engines_agree_cycle_for_cycle(name: str, tmp_path: Path) -> None:
+    cmp = run_pair(name, tmp_path)
+    assert cmp.cycles > 1000
+    assert not cmp.mismatches, "\n".join(cmp.mismatches)
+    assert cmp.max_cmd_diff <= 1e-9, cmp
+    assert cmp.max_torque_diff <= 1e-6 and cmp.max_x_e_diff <= 1e-12, cmp
+    assert cmp.max_sigma_rel <= 1e-9, cmp
+    assert 2 in cmp.states, cmp  # (each enables at some point: the comparison covers the laws)
+    assert not cmp.diverged or name == "faults/controller-restart.toml", cmp  # (see pair.SIGMA_DIVERGED)
