@@ -7,6 +7,7 @@ Real time: one cycle per JOINT_ENCODERS frame; if encoders stop, a cycle still r
 safety layer sees the timeout and keeps commanding neutral valves. Lockstep (bench): one cycle per
 BENCH_SYNC, at time STEP * dt; until the first one arrives a CTRL_STATUS goes out every `hello_period`.
 The daemon starts READY (never ENABLED); SIGTERM or SIGINT -> a neutral VALVE_CMD, then a clean exit.
+The cycle runs on the engine `[engine]` names (controller.engine: compiled by default, or the Python reference).
 """
 
 from __future__ import annotations
@@ -18,22 +19,22 @@ import signal
 import sys
 import time
 from collections.abc import Sequence
-from typing import ClassVar, Protocol
+from typing import Any, ClassVar, Protocol
 
 import can
 
 from controller import realtime
-from controller.core import ControllerCore, CycleOutput, CycleRecord
+from controller.engine import RX_ENCODER, RX_SYNC, ControllerEngine, engine_from_security
 from controller.goals import GoalInbox
 from controller.record import CycleLog
 from controller.safety import Fault, State
 from hil.bus import BusSpecError, open_bus
-from hil.codec import Codec, Frame, Rejection, codec_from_security
 from hil.config.base import exit_on_config_error, load_toml
 from hil.config.controller import ControllerConfig
+from hil.frames import pack, unpack
 
 log = logging.getLogger("hil-controller")
-NEUTRAL = {"ACTIVE": 0.0, "VALVE_J1": 0.0, "VALVE_J2": 0.0, "VALVE_J3": 0.0}
+_ENABLED = State.ENABLED
 
 
 class JournalFormatter(logging.Formatter):
@@ -60,103 +61,108 @@ def setup_logging(level: str) -> None:
     logging.basicConfig(level=level, handlers=[handler], force=True)
 
 
-def make_codec(cfg: ControllerConfig) -> Codec:
+def make_engine(cfg: ControllerConfig) -> ControllerEngine:
     if cfg.security.mode != "secoc":
         log.warning(
             "SECURITY OFF: valve and operator commands are not authenticated ([security] mode = 'off')"
         )
-    return codec_from_security(cfg.security, "CTRL", "controller_freshness.json")
+    return engine_from_security(cfg)
 
 
 class TelemetrySink(Protocol):
     """What the loop needs of telemetry (hil.telemetry.publisher.Telemetry): a hand-off that never blocks."""
 
+    offered: int
+    runtime: dict[str, Any]
+
     def begin_cycle(self) -> None: ...
-    def offer(self, record: CycleRecord) -> None: ...
+    def offer_raw(self, raw: bytes, refused: str) -> None: ...
     def close(self) -> None: ...
 
 
 class Daemon:
+    """The loop around one engine (controller.engine). A cycle: the command is computed and sent first, then
+    the rest of the cycle runs (the measurement updates of the frames that came with it, the record, the
+    status frame), then the telemetry hand-off and the bookkeeping."""
+
     def __init__(
         self,
         cfg: ControllerConfig,
         bus: can.BusABC,
-        codec: Codec,
+        engine: ControllerEngine,
         telemetry: TelemetrySink | None = None,
         goals: GoalInbox | None = None,
     ) -> None:
         self.cfg = cfg
-        self.core = ControllerCore(cfg)
+        self.engine = engine
         self.bus = bus
-        self.codec = codec
         self.telemetry = telemetry
         self.goals = goals  # operator requests from Zenoh, applied here between cycles, never from its thread
         self.running = True
-        self.frames: list[Frame] = []
-        self.rejections: list[Rejection] = []
         self.log = CycleLog() if cfg.daemon.record is not None else None
         self.cycles = 0
+        self.gc = realtime.LoopGC()
         self._state = -1  # the last state and refusal logged: the journal shows every transition and why
         self._refused = ""
+        self._channel = getattr(bus, "channel_info", None)
 
     def stop(self, *_: object) -> None:
         self.running = False
 
-    def _take(self, msg: can.Message) -> Frame | None:
-        item = self.codec.decode(msg)
-        if isinstance(item, Frame):
-            self.frames.append(item)
-            return item
-        self.rejections.append(item)
-        return None
+    def _send(self, frames: bytes) -> None:
+        for m in unpack(frames):
+            self.bus.send(m)
 
-    def cycle(self, now: float) -> CycleOutput:
+    def cycle(self, now: float) -> None:
         t0 = time.perf_counter()
+        eng = self.engine
         if self.telemetry is not None:
             self.telemetry.begin_cycle()  # the publisher waits until offer: no GIL contention meanwhile
         if self.goals is not None:
-            self.goals.apply(self.core, now)
-        out = self.core.step(self.frames, now, self.rejections)
+            self.goals.apply(eng, now)
+        self._send(eng.command(now))  # the valve command goes out first ...
+        status = eng.finish()  # ... then the rest of the cycle
         if self.goals is not None:
-            self.goals.settle(out.record)
-        self.frames, self.rejections = [], []
-        self.bus.send(self.codec.encode("VALVE_CMD", out.valve))
-        if out.status is not None:
-            self.bus.send(self.codec.encode("CTRL_STATUS", out.status))
-        if self.telemetry is not None:
-            self.telemetry.offer(out.record)  # inside the timed cycle: its cost is the loop's cost
+            self.goals.settle(eng)
+        if status:
+            self._send(status)
         dt = time.perf_counter() - t0
+        state, refused = eng.state, eng.refused
+        if self.telemetry is not None:
+            self.telemetry.offer_raw(eng.record_raw(self.telemetry.offered & 0xFFFFFFFF), refused)
         if self.cfg.cycle.clock == "realtime" and dt > self.cfg.cycle.dt:
-            self.core.overruns += 1
+            eng.overruns += 1
         if self.log is not None:
-            self.log.append(out.record, dt * 1e6)
+            self.log.append_raw(eng.record_raw(self.cycles & 0xFFFFFFFF), dt * 1e6)
         self.cycles += 1
-        rec = out.record
-        if rec.state != self._state or rec.refused != self._refused:
-            self._journal(rec, now)
-        return out
+        if state != self._state or refused != self._refused:
+            self._journal(state, refused, now)
+        self.gc.after_cycle(now, state == _ENABLED)
 
-    def _journal(self, rec: CycleRecord, now: float) -> None:
+    def _journal(self, state: State, refused: str, now: float) -> None:
         """One line per state change and per new refusal reason (rare: never in a steady cycle)."""
-        if rec.state != self._state:
-            faults = f", faults {Fault(rec.faults)!r}" if rec.faults else ""
-            ps = self.core.latest.get("PLANT_STATUS")
-            if rec.faults & Fault.PLANT_FAULT and ps is not None:  # which of the valve unit's flags
+        if state != self._state:
+            latched = self.engine.latched
+            faults = f", faults {latched!r}" if latched else ""
+            ps = self.engine.latest("PLANT_STATUS")
+            if latched & Fault.PLANT_FAULT and ps is not None:  # which of the valve unit's flags
                 flags = [k for k in ("WATCHDOG_TRIPPED", "ESTOP_LATCHED", "AUTH_FAULT") if ps.get(k)]
                 faults += f" (valve unit: {', '.join(flags) or 'no flag now'})"
-            log.info("state %s at t=%.3f s%s", State(rec.state).name, now, faults)
-        if rec.refused and rec.refused != self._refused:
-            log.warning("enable refused: %s", rec.refused)
-        self._state, self._refused = rec.state, rec.refused
+            log.info("state %s at t=%.3f s%s", State(state).name, now, faults)
+        if refused and refused != self._refused:
+            log.warning("enable refused: %s", refused)
+        self._state, self._refused = state, refused
 
     def run_realtime(self) -> None:
+        """One cycle per accepted JOINT_ENCODERS frame, at once; a cycle every 2 dt if the encoders stop."""
         fallback = 2.0 * self.cfg.cycle.dt
         last = time.monotonic()
+        receive = self.engine.receive
         while self.running:
             msg = self.bus.recv(timeout=max(0.0, last + fallback - time.monotonic()))
             now = time.monotonic()
-            f = self._take(msg) if msg is not None else None
-            if (f is not None and f.name == "JOINT_ENCODERS") or now - last >= fallback:
+            flags = receive(pack((msg,))) if msg is not None else 0
+            if flags & RX_ENCODER or now - last >= fallback:
                 self.cycle(now)
                 last = now
 
@@ -167,17 +173,16 @@ class Daemon:
             msg = self.bus.recv(timeout=hello if not synced else 0.5)
             if msg is None:
                 if not synced:
-                    self.bus.send(self.codec.encode("CTRL_STATUS", self.core.status()))
+                    self._send(self.engine.hello())
                 continue
-            f = self._take(msg)
-            if f is not None and f.name == "BENCH_SYNC":
+            if self.engine.receive(pack((msg,))) & RX_SYNC:
                 synced = True
-                self.cycle(f.values["STEP"] * self.cfg.cycle.dt)
+                self.cycle(self.engine.sync_step * self.cfg.cycle.dt)
 
     def shutdown(self) -> None:
         """Leave the valves neutral and the bus closed."""
         try:
-            self.bus.send(self.codec.encode("VALVE_CMD", NEUTRAL))
+            self._send(self.engine.neutral())
         except can.CanError as exc:
             log.error("could not send the neutral valve command at exit: %s", exc)
         self.bus.shutdown()
@@ -209,11 +214,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         load_toml(ControllerConfig, args.config) if args.config else ControllerConfig(), args
     )
     setup_logging(cfg.daemon.log_level)
-    codec = make_codec(cfg)
+    engine = make_engine(cfg)
     if args.check:
-        print(f"{args.config or '(defaults)'}: valid; bus {cfg.daemon.bus}; security {cfg.security.mode}")
+        print(f"{args.config or '(defaults)'}: valid; bus {cfg.daemon.bus}; security {cfg.security.mode}; "
+              f"engine {engine.name}")  # fmt: skip
         return 0
-    telemetry: TelemetrySink | None = None
+    telemetry: Any = None
     goals: GoalInbox | None = None
     # Telemetry first: threads inherit SCHED_FIFO and the CPU affinity of the thread that creates them, and
     # only the loop should have them (not the publisher thread, not Zenoh's runtime).
@@ -222,25 +228,29 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         goals = GoalInbox()
         telemetry = start_publisher(cfg, cfg.telemetry, goals=goals)
-    realtime.apply(cfg.daemon.realtime)
+    rt = realtime.apply(cfg.daemon.realtime)
     try:
-        bus = open_bus(cfg.daemon.bus, receive=codec.consumed)
+        bus = open_bus(cfg.daemon.bus, receive=engine.consumed)
     except BusSpecError as exc:
         print(f"hil-controller: {exc}", file=sys.stderr)
         if telemetry is not None:
             telemetry.close()
         return 2
-    d = Daemon(cfg, bus, codec, telemetry, goals)
+    d = Daemon(cfg, bus, engine, telemetry, goals)
     signal.signal(signal.SIGTERM, d.stop)
     signal.signal(signal.SIGINT, d.stop)
+    d.gc.start()  # after every start-up allocation: frozen, and no automatic collection in the loop
+    if telemetry is not None:
+        telemetry.runtime = {"engine": engine.name, **rt, "gc": d.gc.report}
     log.info(
-        "controller READY on %s (%s clock), law/sensing from the operator's enable",
-        cfg.daemon.bus,
-        cfg.cycle.clock,
-    )
+        "controller READY on %s (%s clock, %s engine; %s, priority %d, CPUs %s, mlockall %s), law/sensing "
+        "from the operator's enable", cfg.daemon.bus, cfg.cycle.clock, engine.name, rt["sched"]["policy"],
+        rt["sched"]["priority"], rt["cpu_affinity"]["cpus"], "on" if rt["mlockall"]["applied"] else "off",
+    )  # fmt: skip
     try:
         d.run_lockstep() if cfg.cycle.clock == "lockstep" else d.run_realtime()
     finally:
+        d.gc.stop()
         d.shutdown()
         if telemetry is not None:
             telemetry.close()
@@ -249,8 +259,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     log.info(
         "controller stopped after %d cycles (%d overruns, %d frames rejected)",
         d.cycles,
-        d.core.overruns,
-        d.core.rejected_total,
+        engine.overruns,
+        engine.rejected_total,
     )
     return 0
 

@@ -72,6 +72,8 @@ class ControllerEngine(Protocol):
     @property
     def latched(self) -> Fault: ...
     @property
+    def refused(self) -> str: ...  # why the last enable request was refused ("": it was not)
+    @property
     def rejected_total(self) -> int: ...
     overruns: int
     def latest(self, name: str) -> dict[str, float] | None: ...
@@ -189,6 +191,10 @@ class PythonEngine(_Common):
     @property
     def latched(self) -> Fault:
         return self.core.safety.latched
+
+    @property
+    def refused(self) -> str:
+        return self.core.record.refused
 
     @property
     def rejected_total(self) -> int:
@@ -350,6 +356,10 @@ class CompiledEngine(_Common):
     @property
     def latched(self) -> Fault:
         return Fault(self.core.latched)
+
+    @property
+    def refused(self) -> str:
+        return str(self.core.refused)
 
     @property
     def rejected_total(self) -> int:

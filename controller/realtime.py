@@ -1,27 +1,36 @@
 """Real-time settings of the daemon's process: SCHED_FIFO, CPU affinity, mlockall — each optional, each
-reported with a clear warning (not an error) when the system does not permit it."""
+reported with a clear warning (not an error) when the system does not permit it — and the garbage collector
+kept out of the enabled loop. `apply` returns what took effect; the daemon publishes it in its status
+queryable (hil.telemetry.publisher, `runtime`) and logs it at start."""
 
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import gc
 import logging
 import os
+from typing import Any
 
 from hil.config.controller import RealtimeConfig
 
 log = logging.getLogger("hil-controller")
 MCL_CURRENT, MCL_FUTURE = 1, 2
+POLICIES = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR"}
 
 
-def apply(cfg: RealtimeConfig) -> list[str]:
-    """Apply what is configured; returns the warnings (also logged)."""
+def apply(cfg: RealtimeConfig) -> dict[str, Any]:
+    """Apply what is configured; returns the report (`warnings` among it, each also logged)."""
     warnings: list[str] = []
+    report: dict[str, Any] = {}
     if cfg.cpu_affinity:
         try:
             os.sched_setaffinity(0, set(cfg.cpu_affinity))
         except (OSError, ValueError) as exc:
             warnings.append(f"CPU affinity {list(cfg.cpu_affinity)} not applied: {exc}")
+    cpus = sorted(os.sched_getaffinity(0))
+    report["cpu_affinity"] = {"requested": list(cfg.cpu_affinity) if cfg.cpu_affinity else None, "cpus": cpus,
+                              "applied": bool(cfg.cpu_affinity) and cpus == sorted(set(cfg.cpu_affinity))}  # fmt: skip
     if cfg.sched_fifo_priority is not None:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.sched_fifo_priority))
@@ -30,6 +39,11 @@ def apply(cfg: RealtimeConfig) -> list[str]:
                 f"SCHED_FIFO priority {cfg.sched_fifo_priority} not permitted ({exc}); running with the "
                 "default scheduler. Grant CAP_SYS_NICE or LimitRTPRIO= in the systemd unit."
             )
+    policy = os.sched_getscheduler(0)
+    report["sched"] = {"requested_fifo_priority": cfg.sched_fifo_priority, "policy": POLICIES.get(policy, str(policy)),
+                       "priority": os.sched_getparam(0).sched_priority,
+                       "applied": cfg.sched_fifo_priority is not None and policy == os.SCHED_FIFO}  # fmt: skip
+    locked = False
     if cfg.mlockall:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
         if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
@@ -37,6 +51,41 @@ def apply(cfg: RealtimeConfig) -> list[str]:
             warnings.append(
                 f"mlockall failed ({os.strerror(err)}); memory may page. Raise LimitMEMLOCK= in the systemd unit."
             )
+        else:
+            locked = True
+    report["mlockall"] = {"requested": cfg.mlockall, "applied": locked}
     for w in warnings:
         log.warning(w)
-    return warnings
+    report["warnings"] = warnings
+    return report
+
+
+class LoopGC:
+    """No garbage collection inside the enabled loop: everything made at start-up is frozen (gc.freeze: never
+    traversed again), automatic collection is off, and the loop collects the youngest generation itself only
+    while it is not ENABLED, after a cycle's command has gone out, at most once per `period` seconds. The
+    cycles create no cyclic garbage (tests/controller/test_daemon_loop.py holds both engines to that), so
+    nothing accumulates while enabled."""
+
+    def __init__(self, period: float = 1.0) -> None:
+        self.period = period
+        self._next = 0.0
+        self.idle_collections = 0
+
+    def start(self) -> None:
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+
+    def after_cycle(self, now: float, enabled: bool) -> None:
+        if not enabled and now >= self._next:
+            self._next = now + self.period
+            gc.collect(0)
+            self.idle_collections += 1
+
+    def report(self) -> dict[str, Any]:
+        return {"automatic": gc.isenabled(), "frozen_objects": gc.get_freeze_count(),
+                "idle_collections": self.idle_collections, "period_s": self.period}  # fmt: skip
+
+    def stop(self) -> None:
+        gc.enable()

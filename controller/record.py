@@ -1,5 +1,10 @@
 """The daemon's own record of every cycle (what it received, estimated and commanded), as column arrays
-written to a .npz at exit: the reference the telemetry and replay tests compare against."""
+written to a .npz at exit: the reference the telemetry and replay tests compare against.
+
+Each cycle is appended as its binary telemetry record (hil.telemetry.schema, the 288 bytes both engines give
+as `record_raw`, the same bytes the publisher sends) plus the cycle's compute time: one copy per cycle in the
+loop, the columns are made from the records at exit.
+"""
 
 from __future__ import annotations
 
@@ -15,28 +20,40 @@ SCALARS = ("t", "state", "law", "sensing", "move_id", "move_active", "faults", "
            "nis_incl", "nis_usnd", "rejected", "compute_us")  # fmt: skip
 VECTORS = {"q": 3, "qd": 3, "x_des": 3, "x_e": 3, "torque": 3, "cmd": 3, "est_delta": 6, "est_sigma": 6}
 CHUNK = 4096
+# the binary record's layout (hil.telemetry.schema._HEADER, then the vectors), as a numpy dtype
+RAW = np.dtype([("version", "<u2"), ("size", "<u2"), ("seq", "<u4"), ("t", "<f8"), ("state", "u1"),
+                ("law", "u1"), ("sensing", "u1"), ("move_id", "u1"), ("move_active", "u1"), ("active", "u1"),
+                ("estimator", "u1"), ("pad", "u1"), ("faults", "<u4"), ("rejected", "<u4"),
+                ("nis_incl", "<f8"), ("nis_usnd", "<f8")] + [(k, "<f8", (n,)) for k, n in VECTORS.items()])  # fmt: skip
 
 
 class CycleLog:
     def __init__(self) -> None:
         self.n = 0
-        self._s = {k: np.zeros(CHUNK) for k in SCALARS}
-        self._v = {k: np.zeros((CHUNK, n)) for k, n in VECTORS.items()}
+        self._raw = bytearray(CHUNK * RAW.itemsize)
+        self._compute = np.zeros(CHUNK)
+
+    def append_raw(self, raw: bytes, compute_us: float = 0.0) -> None:
+        """One cycle's binary record (`engine.record_raw()`) and its compute time."""
+        i = self.n
+        if i == len(self._compute):
+            self._raw += bytearray(CHUNK * RAW.itemsize)
+            self._compute = np.concatenate((self._compute, np.zeros(CHUNK)))
+        size = RAW.itemsize
+        self._raw[i * size : (i + 1) * size] = raw
+        self._compute[i] = compute_us
+        self.n = i + 1
 
     def append(self, r: CycleRecord, compute_us: float = 0.0) -> None:
-        if self.n == len(self._s["t"]):
-            self._s = {k: np.concatenate((a, np.zeros(CHUNK))) for k, a in self._s.items()}
-            self._v = {k: np.concatenate((a, np.zeros((CHUNK, a.shape[1])))) for k, a in self._v.items()}
-        i = self.n
-        for k, a in self._s.items():
-            a[i] = compute_us if k == "compute_us" else float(getattr(r, k))
-        for k, b in self._v.items():
-            b[i] = getattr(r, k)
-        self.n += 1
+        from hil.telemetry.schema import pack_raw
+
+        self.append_raw(pack_raw(0, r), compute_us)
 
     def columns(self) -> dict[str, NDArray[np.float64]]:
-        out: dict[str, NDArray[np.float64]] = {k: a[: self.n] for k, a in self._s.items()}
-        out.update({k: b[: self.n] for k, b in self._v.items()})
+        rec = np.frombuffer(bytes(self._raw[: self.n * RAW.itemsize]), dtype=RAW)
+        out: dict[str, NDArray[np.float64]] = {k: rec[k].astype(float) for k in SCALARS if k != "compute_us"}
+        out["compute_us"] = self._compute[: self.n].copy()
+        out.update({k: rec[k].astype(float) for k in VECTORS})
         return out
 
     def save(self, path: str | Path, **meta: Any) -> Path:

@@ -77,7 +77,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from hil.bench.replay import replay_run
 
-    rep = replay_run(Path(args.run))
+    rep = replay_run(Path(args.run), args.engine)
     print(rep.summary())
     return 0 if rep.exact else 1
 
@@ -108,8 +108,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--bus", default=None, help="base bus spec; udp_multicast ports are offset per scenario")
     p.add_argument("--no-plots", action="store_true")
     p.set_defaults(fn=cmd_paper)
-    rp = bs.add_parser("replay", help="replay a run's CAN log through the controller core, compare commands")
+    rp = bs.add_parser("replay", help="replay a run's CAN log through a controller engine, compare commands")
     rp.add_argument("run", help="a results folder of `hil bench run` (with can.blf and controller.toml)")
+    rp.add_argument("--engine", choices=("compiled", "python"), help="default: the run's (controller.toml)")
     rp.set_defaults(fn=cmd_replay)
     ls = bs.add_parser("list", help="the shipped scenarios")
     ls.set_defaults(fn=cmd_list)

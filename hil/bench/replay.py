@@ -1,9 +1,11 @@
-"""Replay a run's CAN log through the controller core, offline, and compare with the commands it sent.
+"""Replay a run's CAN log through a controller engine, offline, and compare with the commands it sent.
 
-The log holds every frame in bus order. Frames the controller consumes are decoded with its own codec
-(keys included, so authentication and freshness behave as in the run); each BENCH_SYNC runs one cycle of a
-fresh `ControllerCore` built from the run's controller.toml. Each produced VALVE_CMD, put through the same
-encoding, must equal the VALVE_CMD the live controller put on the bus for that cycle, signal for signal.
+The log holds every frame in bus order. Frames the controller consumes go, raw, to a fresh engine
+(controller.engine) built from the run's controller.toml, keys included, so authentication and freshness
+behave as in the run; each accepted BENCH_SYNC runs one cycle. Each VALVE_CMD the engine produces must equal,
+signal for signal, the VALVE_CMD the live controller put on the bus for that cycle. The engine is the run's
+(`engine` in controller.toml) unless another is asked for: a run recorded with one engine replays through the
+other to the same commands (up to the frame's quantisation).
 """
 
 from __future__ import annotations
@@ -13,11 +15,12 @@ from pathlib import Path
 
 import can
 
-from controller.core import ControllerCore
-from hil.codec import Codec, Frame, Rejection
+from controller.engine import RX_SYNC, make_engine
+from hil.codec import Codec, Frame
 from hil.config.base import load_toml
 from hil.config.controller import ControllerConfig
 from hil.contract import default_contract
+from hil.frames import pack, unpack
 from hil.secoc import load_keys
 
 SIGNALS = ("ACTIVE", "VALVE_J1", "VALVE_J2", "VALVE_J3")
@@ -48,15 +51,16 @@ def _reader(path: Path) -> can.io.generic.MessageReader:
     return can.LogReader(str(path))
 
 
-def replay_log(log: Path, cfg: ControllerConfig, keys: dict[str, bytes] | None) -> ReplayReport:
-    core = ControllerCore(cfg)
-    ctrl = Codec("CTRL", keys=keys or {}, require_auth=bool(keys))
+def replay_log(
+    log: Path, cfg: ControllerConfig, keys: dict[str, bytes] | None, engine: str | None = None
+) -> ReplayReport:
+    if engine is not None:
+        cfg = cfg.model_copy(update={"engine": engine})
+    eng = make_engine(cfg, keys=keys or {}, require_auth=bool(keys))
     wire = Codec(None, require_auth=False)  # reads the logged commands: layout and range only
-    shape = Codec("CTRL", require_auth=False)  # puts replayed commands through the frame's quantisation
+    mine = Codec(None, require_auth=False)  # and the replayed ones (a counter of their own)
     valve_id = default_contract().info["VALVE_CMD"].frame_id
-    consumed = {default_contract().info[n].frame_id for n in ctrl.consumed}
-    frames: list[Frame] = []
-    rejections: list[Rejection] = []
+    consumed = {default_contract().info[n].frame_id for n in eng.consumed}
     produced: list[dict[str, float]] = []
     logged: list[dict[str, float]] = []
     rep = ReplayReport()
@@ -69,16 +73,11 @@ def replay_log(log: Path, cfg: ControllerConfig, keys: dict[str, bytes] | None) 
             continue
         if msg.arbitration_id not in consumed:
             continue
-        item = ctrl.decode(msg)
-        if isinstance(item, Rejection):
-            rejections.append(item)
-            continue
-        frames.append(item)
-        if item.name == "BENCH_SYNC":
-            out = core.step(frames, item.values["STEP"] * cfg.cycle.dt, rejections)
-            frames, rejections = [], []
-            f = shape.decode_values("VALVE_CMD", out.valve)
-            produced.append({k: f[k] for k in SIGNALS})
+        if eng.receive(pack((msg,))) & RX_SYNC:
+            for m in unpack(eng.step(b"", eng.sync_step * cfg.cycle.dt)):
+                f = mine.decode(m)
+                if isinstance(f, Frame) and f.name == "VALVE_CMD":
+                    produced.append({k: f.values[k] for k in SIGNALS})
     rep.cycles = len(produced)
     for i, (got, want) in enumerate(zip(produced, logged, strict=False)):
         rep.compared += 1
@@ -87,7 +86,7 @@ def replay_log(log: Path, cfg: ControllerConfig, keys: dict[str, bytes] | None) 
     return rep
 
 
-def replay_run(run: Path) -> ReplayReport:
+def replay_run(run: Path, engine: str | None = None) -> ReplayReport:
     cfg = load_toml(ControllerConfig, run / "controller.toml")
     keys = load_keys(run / "keys.toml") if cfg.security.mode == "secoc" else None
-    return replay_log(run / "can.blf", cfg, keys)
+    return replay_log(run / "can.blf", cfg, keys, engine)

@@ -85,6 +85,9 @@ class Telemetry:
         self._latest: dict[str, Any] = unpack_raw(pack_raw(0, CycleRecord()))
         self._latest_refused = ""
         self._started = time.time()
+        # what the daemon's process runs with (engine, SCHED_FIFO, affinity, mlockall, the loop's GC): set by
+        # the daemon after start-up (controller.realtime), shown by the status queryable
+        self.runtime: dict[str, Any] = {}
         opts: dict[str, Any] = {"congestion_control": zenoh.CongestionControl.DROP, "priority": PRIORITY,
                                 "express": False}  # fmt: skip
         self._raw = (
@@ -117,6 +120,10 @@ class Telemetry:
     def offer(self, record: CycleRecord) -> None:
         """Hand one cycle over and end the cycle (the publisher may run again); never blocks, drops (and
         counts) when the publisher is behind."""
+        self.offer_raw(pack_raw(self.offered, record), record.refused)
+
+    def offer_raw(self, raw: bytes, refused: str) -> None:
+        """`offer` for a record already in its binary form (an engine's `record_raw(telemetry.offered)`)."""
         if self._held:
             self._gate.release()
             self._held = False
@@ -126,7 +133,7 @@ class Telemetry:
         if len(self._dq) >= self._maxlen:
             self.dropped += 1
             return
-        self._dq.append((seq, pack_raw(seq, record), record.refused))
+        self._dq.append((seq, raw, refused))
         if len(self._dq) >= WAKE_BATCH and not self._wake.is_set():
             self._wake.set()
 
@@ -196,6 +203,7 @@ class Telemetry:
             "last": {"seq": c["seq"], "t": c["t"], "state": state_json(c)["state"],
                      "faults": health_json(c, "", {}, False)["fault_names"], "refused": self._latest_refused},
             "telemetry": self.counters(), "json_rate_hz": self.tcfg.json_rate_hz, "binary": self.tcfg.binary,
+            "runtime": {k: (v() if callable(v) else v) for k, v in self.runtime.items()},
             "keys": {"state": self.keys.state, "estimate": self.keys.estimate, "health": self.keys.health,
                      "raw": self.keys.raw, "goal": self.keys.goal},
         }  # fmt: skip

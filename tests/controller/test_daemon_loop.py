@@ -1,0 +1,94 @@
+"""The daemon's loop (controller.daemon.Daemon.cycle) on both engines: the command goes out before the rest of
+the cycle runs, and an enabled loop leaves no cyclic garbage, so the garbage collector can stay off in it
+(controller.realtime.LoopGC) without memory growing."""
+
+from __future__ import annotations
+
+import gc
+from pathlib import Path
+
+import can
+import pytest
+
+from controller.daemon import Daemon
+from controller.engine import make_engine
+from controller.safety import State
+from hil.bench.cli import load_scenario
+from hil.bench.run import effective_configs
+from hil.codec import Codec
+from hil.contract import default_contract
+from hil.frames import pack, unpack
+from plant_emulator.core import PlantCore
+from plant_emulator.process import CONSUMES, PLANT_NODES
+
+ENABLED_AT = 0.5  # s (the scenario's enable)
+
+
+class Bus:
+    """Records what the daemon sends, and when (in calls to the engine)."""
+
+    def __init__(self) -> None:
+        self.sent: list[can.Message] = []
+
+    def send(self, msg: can.Message) -> None:
+        self.sent.append(msg)
+
+    def shutdown(self) -> None:
+        pass
+
+
+@pytest.fixture(scope="module", params=["compiled", "python"])
+def stream(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> tuple[object, list[bytes]]:
+    """1.5 s of the plant's frames in lockstep with the engine under test closing the loop (enabled from 0.5 s;
+    the move starts at 1.0 s): replayed into a fresh engine of the same kind, the same run again."""
+    scn = load_scenario("7-jt-limited-kalman-model-errors.toml").model_copy(update={"security": False})
+    plant_cfg, ctrl_cfg = effective_configs(scn, tmp_path_factory.mktemp("loop"), "virtual:unused")
+    plant = PlantCore(plant_cfg.model_copy(update={"truth": plant_cfg.truth.model_copy(update={"path": None})}))
+    pcod = Codec(PLANT_NODES, consume=CONSUMES, require_auth=False)
+    ctrl_cfg = ctrl_cfg.model_copy(update={"engine": request.param})
+    eng = make_engine(ctrl_cfg)
+    blobs = []
+    for k in range(1500):
+        blobs.append(pack([pcod.encode(o.name, o.values) for o in plant.sample(lockstep=True)]))
+        for m in unpack(eng.step(blobs[-1], k * 1e-3)):
+            plant.receive(pcod.decode(m))
+        plant.advance()
+    assert eng.state == State.ENABLED
+    return ctrl_cfg, blobs
+
+
+def test_the_enabled_loop_makes_no_cyclic_garbage(stream: tuple[object, list[bytes]], tmp_path: Path) -> None:
+    cfg, blobs = stream
+    cfg = cfg.model_copy(update={"daemon": cfg.daemon.model_copy(update={"record": tmp_path / "c.npz"})})
+    bus = Bus()
+    d = Daemon(cfg, bus, make_engine(cfg))  # type: ignore[arg-type]
+    for k, blob in enumerate(blobs[:700]):  # up to and through the enable
+        d.engine.receive(blob)
+        d.cycle(k * 1e-3)
+    assert d.engine.state == State.ENABLED
+    gc.collect()
+    gc.disable()
+    try:
+        for k in range(700, len(blobs)):  # 0.8 s enabled, the move under way: as the daemon's loop runs it
+            d.engine.receive(blobs[k])
+            d.cycle(k * 1e-3)
+        found = gc.collect()
+    finally:
+        gc.enable()
+    assert d.engine.state == State.ENABLED
+    assert found == 0, f"{found} objects of cyclic garbage in 800 enabled cycles of the {d.engine.name} engine"
+
+
+def test_the_command_goes_out_before_the_status(stream: tuple[object, list[bytes]]) -> None:
+    """In a cycle with a status due, VALVE_CMD is sent first; every cycle sends exactly one VALVE_CMD."""
+    cfg, blobs = stream
+    bus = Bus()
+    d = Daemon(cfg, bus, make_engine(cfg))  # type: ignore[arg-type]
+    valve = default_contract().info["VALVE_CMD"].frame_id
+    for k, blob in enumerate(blobs[:50]):
+        n0 = len(bus.sent)
+        d.engine.receive(blob)
+        d.cycle(k * 1e-3)
+        ids = [m.arbitration_id for m in bus.sent[n0:]]
+        assert ids[0] == valve and ids.count(valve) == 1, ids
+        assert len(ids) == (2 if k % 10 == 0 else 1), (k, ids)  # CTRL_STATUS every 10 ms
