@@ -69,7 +69,8 @@ bench-guest: setup
 	@mkdir -p results/bench
 	$(VCAN_GUEST) --timeout $(GUEST_TIMEOUT) --rwdir $(CURDIR)/results/bench -- env PYTHONDONTWRITEBYTECODE=1 \
 		MPLCONFIGDIR=/tmp/mpl $(BIN)/python benchmarks/hil_loop.py --only latency --bus socketcan:vcan0 \
-		--label emulated --realtime-s 10 --no-telemetry --out $(CURDIR)/results/bench/hil_loop-vcan-emulated.json
+		--label emulated --realtime-s 10 --no-telemetry --engines compiled,python \
+		--out $(CURDIR)/results/bench/hil_loop-vcan-emulated.json
 
 clean:
 	rm -rf $(VENV) build .pytest_cache .hypothesis .mypy_cache .ruff_cache

@@ -2,7 +2,12 @@
 real-time factor and the cost of telemetry, measured on two real processes over a real bus.
 
     python benchmarks/hil_loop.py [--bus udp_multicast:239.74.171.1:43990] [--realtime-s 60] [--out DIR]
+                                  [--engines compiled,python]
     python benchmarks/hil_loop.py --only latency --bus socketcan:vcan0 --label emulated   # in the guest
+
+JSON keys for automation: realtime.missed_pct, realtime.latency_us.p99 (telemetry off), realtime.telemetry_on.
+missed_pct, realtime.telemetry_on.latency_us.p99 (telemetry on, a live subscriber: the bench's own), all for
+the first engine of --engines (compiled by default); the others under engines.<name>.
 
 Everything is measured from outside the processes under test where it can be: the bench's own bus
 listener timestamps every frame as it arrives (the CAN log of the run), so latency is the time from a
@@ -68,7 +73,12 @@ def loop_latency(ts: np.ndarray, ids: np.ndarray, period: float = 1e-3) -> tuple
 
 
 def scenario(
-    name: str, clock: str, duration: float, telemetry: bool, deployable: bool = False
+    name: str,
+    clock: str,
+    duration: float,
+    telemetry: bool,
+    deployable: bool = False,
+    engine: str = "compiled",
 ) -> ScenarioConfig:
     """The paper's move; `deployable`: limited sensing through the Kalman filter on the deployable frames only
     (no bench-only frames: the schedule of a vehicle), as the real-time figures are meant for the vehicle."""
@@ -76,6 +86,7 @@ def scenario(
     if deployable:
         base["plant"]["sensors"]["bench_frames"] = False
     base.update(name=name, clock=clock, duration=duration, telemetry=telemetry)
+    base["controller"]["engine"] = engine
     base["expect"].update(final_state=None, max_rejected=False, max_error_mm=False, steady_state_mm=False,
                           settling_s=False)  # fmt: skip
     if duration < base["move"]["at"] + 3.0:
@@ -88,10 +99,31 @@ def controller_compute(out: Path) -> np.ndarray:
         return np.array(z["compute_us"]) if "compute_us" in z.files else np.zeros(0)
 
 
-def realtime_run(bus: str, seconds: float, telemetry: bool, work: Path) -> dict[str, Any]:
-    out = work / f"rt-{'tel' if telemetry else 'notel'}"
-    r = run_scenario(scenario(f"bench-rt-{int(telemetry)}", "realtime", seconds, telemetry, True), out, bus=bus,
-                     progress=False, plots=False)  # fmt: skip
+def realtime_run(
+    bus: str, seconds: float, telemetry: bool, work: Path, engine: str = "compiled"
+) -> dict[str, Any]:
+    """A real-time run of the deployable schedule; with telemetry, a live subscriber to every key (a process of
+    its own, benchmarks/telemetry.py's) receives everything the daemon publishes."""
+    out = work / f"rt-{engine}-{'tel' if telemetry else 'notel'}"
+    scn = scenario(f"bench-rt-{int(telemetry)}", "realtime", seconds, telemetry, True, engine)
+    child, received = None, None
+    if telemetry:
+        from telemetry import free_port, start_subscriber  # benchmarks/telemetry.py
+
+        endpoint, vehicle = f"tcp/127.0.0.1:{free_port()}", f"bench-rt-{engine}"
+        d = scn.as_dict()
+        d["controller"]["telemetry"] |= {"vehicle": vehicle, "zenoh": {"connect": [endpoint]}}
+        scn = ScenarioConfig.model_validate(d)
+        child = start_subscriber(endpoint, vehicle, 0.0)
+    try:
+        r = run_scenario(scn, out, bus=bus, progress=False, plots=False)
+    finally:
+        if child is not None:
+            assert child.stdin is not None and child.stdout is not None
+            child.stdin.close()
+            line = child.stdout.readline()
+            received = json.loads(line)["received"] if line else None
+            child.wait(30)
     ts, ids = read_log(out / "can.blf")
     lat, cycles, missed = loop_latency(ts, ids)
     meta = json.loads((out / "metrics.json").read_text())["info"]
@@ -104,6 +136,9 @@ def realtime_run(bus: str, seconds: float, telemetry: bool, work: Path) -> dict[
         "encoder_frames": cycles,
         "missed_cycles": missed,
         "missed_fraction": missed / cycles if cycles else None,
+        "missed_pct": 100.0 * missed / cycles if cycles else None,
+        "engine": engine,
+        "subscriber_received": received,
         "controller_compute_us": pct(cu),
         "controller_over_1ms": int(np.sum(cu > 1000.0)),
         "plant_overruns": meta.get("plant_overruns"),
@@ -133,7 +168,10 @@ def table(doc: dict[str, Any]) -> str:
     rows = [f"Measured {doc['machine']['date']} on {doc['machine']['cpu']} ({doc['machine']['cores']} cores), "
             f"Python {doc['machine']['python']}, bus {doc['bus']} ({doc['label']}).", "",
             "| measure | value | target |", "|---|---|---|"]  # fmt: skip
-    for tag, rt in (("telemetry off", doc.get("realtime")), ("telemetry on", doc.get("realtime_telemetry"))):
+    runs = []
+    for name, eng in doc.get("engines", {}).items():
+        runs += [(f"{name}, telemetry off", eng), (f"{name}, telemetry on", eng.get("telemetry_on"))]
+    for tag, rt in runs:
         if not rt:
             continue
         lat = rt["latency_us"]
@@ -147,8 +185,11 @@ def table(doc: dict[str, Any]) -> str:
         if cu:
             rows.append(f"| controller cycle compute p50 / p99 in real time ({tag}) | {cu['p50']:.0f} / "
                         f"{cu['p99']:.0f} µs | |")  # fmt: skip
-    if doc.get("realtime") and doc.get("realtime_telemetry"):
-        a, b = doc["realtime"]["controller_compute_us"], doc["realtime_telemetry"]["controller_compute_us"]
+    if doc.get("realtime") and doc["realtime"].get("telemetry_on"):
+        a, b = (
+            doc["realtime"]["controller_compute_us"],
+            doc["realtime"]["telemetry_on"]["controller_compute_us"],
+        )
         if a and b:
             rows.append(
                 f"| full-rate telemetry: cycle p99 with / without | {b['p99'] / a['p99']:.2f} | ≤ 1.10 |"
@@ -171,6 +212,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", choices=("latency", "lockstep", "all"), default="all")
     ap.add_argument("--no-telemetry", action="store_true", help="skip the run with telemetry on")
     ap.add_argument(
+        "--engines", default="compiled", help="controller engines, comma-separated (the first: realtime.*)"
+    )
+    ap.add_argument(
         "--out", default="results/bench/hil_loop.json", help="JSON path (the .md table beside it)"
     )
     a = ap.parse_args(argv)
@@ -183,11 +227,21 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         if a.only in ("latency", "all"):
-            print(f"real-time run, {a.realtime_s:.0f} s, telemetry off ...", file=sys.stderr)
-            doc["realtime"] = realtime_run(a.bus, a.realtime_s, False, work)
-            if not a.no_telemetry:
-                print(f"real-time run, {a.realtime_s:.0f} s, telemetry on ...", file=sys.stderr)
-                doc["realtime_telemetry"] = realtime_run(a.bus, a.realtime_s, True, work)
+            doc["engines"] = {}
+            for engine in a.engines.split(","):
+                print(
+                    f"real-time run, {engine} engine, {a.realtime_s:.0f} s, telemetry off ...",
+                    file=sys.stderr,
+                )
+                rt = realtime_run(a.bus, a.realtime_s, False, work, engine)
+                if not a.no_telemetry:
+                    print(
+                        f"real-time run, {engine} engine, {a.realtime_s:.0f} s, telemetry on ...",
+                        file=sys.stderr,
+                    )
+                    rt["telemetry_on"] = realtime_run(a.bus, a.realtime_s, True, work, engine)
+                doc["engines"][engine] = rt
+            doc["realtime"] = doc["engines"][a.engines.split(",")[0]]
         if a.only in ("lockstep", "all"):
             print("lockstep run (3-jt-ideal, 6 s) ...", file=sys.stderr)
             doc["lockstep"] = lockstep_factor(a.bus, work)

@@ -2,7 +2,9 @@
 
 Runs each script of this folder as its own process (so one's imports and threads cannot colour another's
 figures), each writing its JSON into results/bench/, and collects their markdown tables with the date and
-the machine into results/bench/summary.md. Run it on a quiet machine: these are wall-clock measurements.
+the machine into results/bench/summary.md, and their JSON documents side by side in results/bench/summary.json
+(keys for automation such as core.compiled.p99_us and realtime.missed_pct at its top level). Run it on a quiet
+machine: these are wall-clock measurements.
 
     python benchmarks/run_all.py [--quick] [--out results/bench] [--only core,plant,...]
 """
@@ -10,6 +12,7 @@ the machine into results/bench/summary.md. Run it on a quiet machine: these are 
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
 import time
@@ -46,6 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     chosen = [s for s in SUITE if not a.only or s in a.only.split(",")]
     sections = [f"# Benchmarks\n\nMeasured {machine_line()}.\n"]
     failed = []
+    merged: dict[str, object] = {"machine": machine()}
     for name in chosen:
         script, args, quick = SUITE[name]
         path = HERE / script
@@ -62,8 +66,14 @@ def main(argv: list[str] | None = None) -> int:
             sections.append(f"## {name}\n\nfailed (exit {p.returncode}):\n\n```\n{p.stderr[-2000:]}\n```\n")
             continue
         sections.append(f"## {name}\n\n{p.stdout.strip()}\n\n({script}, {wall:.0f} s)\n")
+        result = json.loads((out / f"{name}.json").read_text())
+        for key in ("core", "realtime"):  # the issue's keys at the top level; each script's whole doc by name
+            if key in result:
+                merged[key] = result[key]
+        merged[name] = result
     doc = "\n".join(sections)
     (out / "summary.md").write_text(doc)
+    (out / "summary.json").write_text(json.dumps(merged, indent=2))
     print(doc)
     return 1 if failed else 0
 

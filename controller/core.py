@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.estimator import Health, VehicleEstimator
 from controller import goals
+from controller.estimator import Health, VehicleEstimator
 from controller.goals import Goal, Verdict, apply_enable, apply_goal, check_target
 from controller.joint_observer import JointObserver
 from controller.laws import (
@@ -420,7 +420,9 @@ class ControllerCore:
     def target_blocker(self, target_V: Array) -> str | None:
         return check_target(self, target_V)
 
-    def start_line(self, target_V: Array, now: float, duration: float, profile: Profile, move_id: int) -> None:
+    def start_line(
+        self, target_V: Array, now: float, duration: float, profile: Profile, move_id: int
+    ) -> None:
         goals.start_line(self, target_V, now, duration, profile, move_id)
 
     def remote_disable(self) -> None:

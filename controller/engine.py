@@ -75,7 +75,9 @@ class ControllerEngine(Protocol):
     def refused(self) -> str: ...  # why the last enable request was refused ("": it was not)
     @property
     def rejected_total(self) -> int: ...
+
     overruns: int
+
     def latest(self, name: str) -> dict[str, float] | None: ...
     def codec_stats(self) -> Counter[tuple[str, str]]: ...  # (message or 0x..id, reason) -> count
     def request_goal(self, goal: Goal, now: float) -> Verdict: ...
@@ -96,7 +98,9 @@ def make_engine(
     return CompiledEngine(cfg, keys, trip_store, require_auth)
 
 
-def engine_from_security(cfg: ControllerConfig, state_file: str = "controller_freshness.json") -> ControllerEngine:
+def engine_from_security(
+    cfg: ControllerConfig, state_file: str = "controller_freshness.json"
+) -> ControllerEngine:
     """The daemon's engine: keys and trip counters from `[security]` (hil.codec.security_parts)."""
     keys, store, require_auth = security_parts(cfg.security, state_file)
     return make_engine(cfg, keys, store, require_auth)
@@ -226,7 +230,9 @@ class PythonEngine(_Common):
     def target_blocker(self, target_V: Array) -> str | None:
         return self.core.target_blocker(target_V)
 
-    def start_line(self, target_V: Array, now: float, duration: float, profile: Profile, move_id: int) -> None:
+    def start_line(
+        self, target_V: Array, now: float, duration: float, profile: Profile, move_id: int
+    ) -> None:
         self.core.start_line(target_V, now, duration, profile, move_id)
 
     def remote_disable(self) -> None:
@@ -285,14 +291,14 @@ class CompiledEngine(_Common):
 
     def __init__(self, cfg: ControllerConfig, keys: Mapping[str, bytes] | None, trip_store: TripStore | None,
                  require_auth: bool) -> None:  # fmt: skip
-        from controller import _native
+        from controller._native import Engine
 
         self.cfg = cfg
         contract = default_contract()
         self.consumed = frozenset(contract.receives("CTRL"))
         mm = CachedModel(cfg.model)
         store = trip_store or TripStore(None)
-        self.core = _native.Engine(native_config(cfg), mm.model.saveToString(), vehicle_body_gravity(mm),
+        self.core = Engine(native_config(cfg), mm.model.saveToString(), vehicle_body_gravity(mm),
                                    sorted(self.consumed), dict(keys or {}), require_auth, 4, store.get,
                                    store.set)  # fmt: skip
         self._index = {m.name: k for k, m in enumerate(contract.db.messages)}
@@ -337,7 +343,9 @@ class CompiledEngine(_Common):
         from hil.telemetry.schema import unpack_raw
 
         c = unpack_raw(self.core.record_raw(0))
-        vec = {k: np.array(c[k]) for k in ("q", "qd", "x_des", "x_e", "torque", "cmd", "est_delta", "est_sigma")}
+        vec = {
+            k: np.array(c[k]) for k in ("q", "qd", "x_des", "x_e", "torque", "cmd", "est_delta", "est_sigma")
+        }
         return CycleRecord(t=c["t"], state=c["state"], law=c["law"], sensing=c["sensing"], move_id=c["move_id"],
                            move_active=c["move_active"], faults=c["faults"], estimator=c["estimator"],
                            active=c["active"], nis_incl=c["nis_incl"], nis_usnd=c["nis_usnd"],
@@ -347,7 +355,11 @@ class CompiledEngine(_Common):
         return bytes(self.core.record_raw(seq))
 
     def status(self) -> dict[str, float]:
-        return {k: v for k, v in zip(self._status_signals, self.core.status(), strict=True) if k not in ("CRC", "COUNTER")}
+        return {
+            k: v
+            for k, v in zip(self._status_signals, self.core.status(), strict=True)
+            if k not in ("CRC", "COUNTER")
+        }
 
     @property
     def state(self) -> State:
@@ -392,7 +404,9 @@ class CompiledEngine(_Common):
     def target_blocker(self, target_V: Array) -> str | None:
         return self.core.target_blocker(np.asarray(target_V, dtype=float)) or None
 
-    def start_line(self, target_V: Array, now: float, duration: float, profile: Profile, move_id: int) -> None:
+    def start_line(
+        self, target_V: Array, now: float, duration: float, profile: Profile, move_id: int
+    ) -> None:
         self.core.start_line(np.asarray(target_V, dtype=float), now, duration, PROFILES[profile], move_id)
 
     def remote_disable(self) -> None:

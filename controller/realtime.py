@@ -29,8 +29,12 @@ def apply(cfg: RealtimeConfig) -> dict[str, Any]:
         except (OSError, ValueError) as exc:
             warnings.append(f"CPU affinity {list(cfg.cpu_affinity)} not applied: {exc}")
     cpus = sorted(os.sched_getaffinity(0))
-    report["cpu_affinity"] = {"requested": list(cfg.cpu_affinity) if cfg.cpu_affinity else None, "cpus": cpus,
-                              "applied": bool(cfg.cpu_affinity) and cpus == sorted(set(cfg.cpu_affinity))}  # fmt: skip
+    wanted = sorted(set(cfg.cpu_affinity)) if cfg.cpu_affinity else None
+    report["cpu_affinity"] = {
+        "requested": wanted,
+        "cpus": cpus,
+        "applied": wanted is not None and cpus == wanted,
+    }
     if cfg.sched_fifo_priority is not None:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.sched_fifo_priority))

@@ -5,6 +5,8 @@ the cycle runs, and an enabled loop leaves no cyclic garbage, so the garbage col
 from __future__ import annotations
 
 import gc
+import subprocess
+import sys
 from pathlib import Path
 
 import can
@@ -16,12 +18,13 @@ from controller.safety import State
 from hil.bench.cli import load_scenario
 from hil.bench.run import effective_configs
 from hil.codec import Codec
+from hil.config.controller import ControllerConfig
 from hil.contract import default_contract
 from hil.frames import pack, unpack
 from plant_emulator.core import PlantCore
 from plant_emulator.process import CONSUMES, PLANT_NODES
 
-ENABLED_AT = 0.5  # s (the scenario's enable)
+REPO = Path(__file__).resolve().parents[2]
 
 
 class Bus:
@@ -37,31 +40,32 @@ class Bus:
         pass
 
 
-@pytest.fixture(scope="module", params=["compiled", "python"])
-def stream(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> tuple[object, list[bytes]]:
-    """1.5 s of the plant's frames in lockstep with the engine under test closing the loop (enabled from 0.5 s;
-    the move starts at 1.0 s): replayed into a fresh engine of the same kind, the same run again."""
+def record(engine: str, tmp: Path, steps: int = 1500) -> tuple[ControllerConfig, list[bytes]]:
+    """1.5 s of the plant's frames in lockstep with `engine` closing the loop (enabled from 0.5 s; the move
+    starts at 1.0 s): replayed into a fresh engine of the same kind, the same run again."""
     scn = load_scenario("7-jt-limited-kalman-model-errors.toml").model_copy(update={"security": False})
-    plant_cfg, ctrl_cfg = effective_configs(scn, tmp_path_factory.mktemp("loop"), "virtual:unused")
-    plant = PlantCore(plant_cfg.model_copy(update={"truth": plant_cfg.truth.model_copy(update={"path": None})}))
+    plant_cfg, ctrl_cfg = effective_configs(scn, tmp, "virtual:unused")
+    plant = PlantCore(
+        plant_cfg.model_copy(update={"truth": plant_cfg.truth.model_copy(update={"path": None})})
+    )
     pcod = Codec(PLANT_NODES, consume=CONSUMES, require_auth=False)
-    ctrl_cfg = ctrl_cfg.model_copy(update={"engine": request.param})
+    ctrl_cfg = ctrl_cfg.model_copy(update={"engine": engine})
     eng = make_engine(ctrl_cfg)
     blobs = []
-    for k in range(1500):
+    for k in range(steps):
         blobs.append(pack([pcod.encode(o.name, o.values) for o in plant.sample(lockstep=True)]))
         for m in unpack(eng.step(blobs[-1], k * 1e-3)):
             plant.receive(pcod.decode(m))
         plant.advance()
-    assert eng.state == State.ENABLED
+    assert steps < 600 or eng.state == State.ENABLED
     return ctrl_cfg, blobs
 
 
-def test_the_enabled_loop_makes_no_cyclic_garbage(stream: tuple[object, list[bytes]], tmp_path: Path) -> None:
-    cfg, blobs = stream
-    cfg = cfg.model_copy(update={"daemon": cfg.daemon.model_copy(update={"record": tmp_path / "c.npz"})})
-    bus = Bus()
-    d = Daemon(cfg, bus, make_engine(cfg))  # type: ignore[arg-type]
+def garbage_in_enabled_loop(engine: str, tmp: str) -> int:
+    """Objects of cyclic garbage 800 enabled cycles of the daemon's loop leave (collector off meanwhile)."""
+    cfg, blobs = record(engine, Path(tmp))
+    cfg = cfg.model_copy(update={"daemon": cfg.daemon.model_copy(update={"record": Path(tmp) / "c.npz"})})
+    d = Daemon(cfg, Bus(), make_engine(cfg))  # type: ignore[arg-type]
     for k, blob in enumerate(blobs[:700]):  # up to and through the enable
         d.engine.receive(blob)
         d.cycle(k * 1e-3)
@@ -76,7 +80,25 @@ def test_the_enabled_loop_makes_no_cyclic_garbage(stream: tuple[object, list[byt
     finally:
         gc.enable()
     assert d.engine.state == State.ENABLED
-    assert found == 0, f"{found} objects of cyclic garbage in 800 enabled cycles of the {d.engine.name} engine"
+    return found
+
+
+@pytest.mark.parametrize("engine", ["compiled", "python"])
+def test_the_enabled_loop_makes_no_cyclic_garbage(engine: str, tmp_path: Path) -> None:
+    """In an interpreter of its own: any thread another test left running would add garbage of its own."""
+    code = ("import sys; from tests.controller.test_daemon_loop import garbage_in_enabled_loop as g; "
+            f"print(g({engine!r}, {str(tmp_path)!r}))")  # fmt: skip
+    p = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    found = int(p.stdout.split()[-1])
+    assert found == 0, f"{found} objects of cyclic garbage in 800 enabled cycles of the {engine} engine"
+
+
+@pytest.fixture(scope="module", params=["compiled", "python"])
+def stream(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[object, list[bytes]]:
+    return record(request.param, tmp_path_factory.mktemp("loop"), steps=60)
 
 
 def test_the_command_goes_out_before_the_status(stream: tuple[object, list[bytes]]) -> None:

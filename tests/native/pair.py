@@ -33,10 +33,9 @@ from hil.frames import pack, unpack
 from plant_emulator.core import PlantCore
 from plant_emulator.process import CONSUMES, PLANT_NODES
 
-
 # A pose sigma (m, rad) beyond this is a filter that has diverged: its covariance grows without bound and the two
 # engines' roundings with it, so such cycles' sigmas are not compared (the reference diverges so after a
-# controller restart mid-move: faults/controller-restart.toml, reported to the estimator's issue).
+# controller restart mid-move and after stuck encoders fault it: test_controller_native.DIVERGES).
 SIGMA_DIVERGED = 10.0
 
 
@@ -64,7 +63,9 @@ class Comparison:
     mismatches: list[str] = field(default_factory=list)  # discrete differences, with the cycle
     states: set[int] = field(default_factory=set)
     faults: int = 0  # every fault bit latched during the run
-    diverged: bool = False  # the reference's filter diverged (sigmas beyond SIGMA_DIVERGED): not compared there
+    diverged: bool = (
+        False  # the reference's filter diverged (sigmas beyond SIGMA_DIVERGED): not compared there
+    )
 
 
 def _compare(k: int, a: CycleRecord, b: CycleRecord, out: Comparison) -> None:
@@ -121,7 +122,9 @@ def run_pair(name: str, tmp: Path, duration: float | None = None,
             msgs = []
             for o in plant.sample(lockstep=True):
                 m = pcod.encode(o.name, o.values)
-                if o.corrupt_probability > 0.0 and rng.random() < o.corrupt_probability:  # as the plant's runner
+                if (
+                    o.corrupt_probability > 0.0 and rng.random() < o.corrupt_probability
+                ):  # as the plant's runner
                     data = bytearray(m.data)
                     bit = int(rng.integers(0, 8 * len(data)))
                     data[bit // 8] ^= 1 << (bit % 8)
@@ -136,7 +139,9 @@ def run_pair(name: str, tmp: Path, duration: float | None = None,
         sent_a, sent_b = a.step(blob, now), b.step(blob, now)
         _compare(k, a.record, b.record, out)
         if len(sent_a) != len(sent_b) and len(out.mismatches) < 10:
-            out.mismatches.append(f"cycle {k}: {len(sent_a) // 24} frames sent (python) vs {len(sent_b) // 24}")
+            out.mismatches.append(
+                f"cycle {k}: {len(sent_a) // 24} frames sent (python) vs {len(sent_b) // 24}"
+            )
         out.cycles += 1
         if plant_alive:
             for m in unpack(sent_a):
