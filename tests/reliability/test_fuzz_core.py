@@ -94,8 +94,6 @@ def _sender() -> object:
     if SENDER is None:
         from plant_emulator.process import PLANT_NODES
 
-        from hil.codec import Codec
-
         SENDER = Codec(PLANT_NODES, require_auth=False)
     return SENDER
 
@@ -133,7 +131,9 @@ def test_compiled_engine_never_crashes_and_keeps_its_promises(
                 data = bytearray(m.data)
                 data[(bit // 8) % len(data)] ^= 1 << (bit % 8)
                 m.data = data
-        ok = [m for m in msgs if wire.decode(m).__class__ is Frame]  # what the engine will accept (same checks)
+        ok = [
+            m for m in msgs if wire.decode(m).__class__ is Frame
+        ]  # what the engine will accept (same checks)
         for m in ok:
             f = next(x for x in frames if C.by_id[m.arbitration_id].name == x.name)
             if f.name == "OPERATOR_CMD":

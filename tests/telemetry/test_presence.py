@@ -50,8 +50,14 @@ def test_liveliness_token_goes_within_1s_of_sigkill(
     deadline = time.monotonic() + 30.0  # the runtime report is filled in just after the token appears
     while not status[0]["runtime"] and time.monotonic() < deadline:
         status = [json.loads(r.ok.payload.to_bytes()) for r in session.get(keys.status, timeout=10) if r.ok]
-    rt = status[0]["runtime"]  # what the process runs with: engine, scheduler, CPUs, memory lock, the loop's GC
-    assert rt["engine"] == "compiled" and rt["sched"]["policy"] == "SCHED_OTHER" and not rt["mlockall"]["applied"]
+    rt = status[0][
+        "runtime"
+    ]  # what the process runs with: engine, scheduler, CPUs, memory lock, the loop's GC
+    assert (
+        rt["engine"] == "compiled"
+        and rt["sched"]["policy"] == "SCHED_OTHER"
+        and not rt["mlockall"]["applied"]
+    )
     assert rt["cpu_affinity"]["cpus"] and rt["gc"]["automatic"] is False and rt["gc"]["frozen_objects"] > 0
     config = [json.loads(r.ok.payload.to_bytes()) for r in session.get(keys.config, timeout=10) if r.ok]
     assert config[0]["telemetry"]["vehicle"] == vehicle and config[0]["cycle"]["clock"] == "lockstep"
