@@ -68,11 +68,16 @@ function(mobman_module target package)
   nanobind_add_module(${target} NOMINSIZE NB_STATIC ${ARGN})
   target_link_libraries(${target} PRIVATE hil_native)
   # the wheels' libraries next to this module in site-packages: <pkg>/_native.so -> ../cmeel.prefix/lib
-  set_target_properties(${target} PROPERTIES OUTPUT_NAME _native INSTALL_RPATH "$ORIGIN/../cmeel.prefix/lib")
+  set_target_properties(${target} PROPERTIES OUTPUT_NAME _native INSTALL_RPATH "$ORIGIN/../cmeel.prefix/lib"
+    LIBRARY_OUTPUT_DIRECTORY "${CMAKE_CURRENT_BINARY_DIR}/${package}")  # every module is called _native
   install(TARGETS ${target} LIBRARY DESTINATION ${package})
 endfunction()
 
 mobman_module(hil_native_module hil hil/bindings.cpp)
+# the plant cycle: no FMA contraction, so its scalar arithmetic rounds as the Python reference's does
+mobman_module(plant_native_module plant_emulator
+  plant_emulator/bindings.cpp plant_emulator/core.cpp plant_emulator/dynamics.cpp plant_emulator/sensors.cpp)
+target_compile_options(plant_native_module PRIVATE -ffp-contract=off -Wall -Wextra)
 
 install(FILES "${DBC}" DESTINATION hil/_dbc)
 install(DIRECTORY "${CMAKE_CURRENT_SOURCE_DIR}/../config/" DESTINATION hil/_config)

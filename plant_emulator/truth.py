@@ -53,11 +53,16 @@ class TruthRecorder:
         return {k: (a[: self.n, 0] if a.shape[1] == 1 else a[: self.n]) for k, a in self._cols.items()}
 
     def save(self, path: str | Path, meta: dict[str, Any]) -> Path:
-        p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        arrays: dict[str, Any] = {"meta": np.array(json.dumps(meta)), **self.columns()}
-        np.savez_compressed(p, **arrays)
-        return p
+        return save_columns(path, self.columns(), meta)
+
+
+def save_columns(path: str | Path, columns: dict[str, NDArray[np.float64]], meta: dict[str, Any]) -> Path:
+    """The record as one compressed .npz (both engines' truth: plant_emulator.compiled.TruthView too)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    arrays: dict[str, Any] = {"meta": np.array(json.dumps(meta)), **columns}
+    np.savez_compressed(p, **arrays)
+    return p
 
 
 def load_truth(path: str | Path) -> tuple[dict[str, NDArray[np.float64]], dict[str, Any]]:

@@ -9,6 +9,7 @@
 #include <pinocchio/algorithm/joint-configuration.hpp>
 #include <pinocchio/algorithm/kinematics.hpp>
 #include <pinocchio/algorithm/rnea.hpp>
+#include <pinocchio/math.hpp>
 
 #include "hil/model/pin.hpp"
 
@@ -105,5 +106,12 @@ VecX PinModel::integrate(const VecX& q, const VecX& v) const {
   pinocchio::integrate(p_->model, CRef(q), CRef(v), o);
   return out;
 }
+
+void PinModel::integrate_to(const VecX& q, const VecX& v, VecX& out) const {
+  Eigen::Ref<VecX> o(out);
+  pinocchio::integrate(p_->model, CRef(q), CRef(v), o);
+}
+
+Vec3 PinModel::matrix_to_rpy(const Mat3& R) { return pinocchio::rpy::matrixToRpy(R); }
 
 }  // namespace hil

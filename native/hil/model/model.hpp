@@ -59,6 +59,10 @@ class PinModel {
   // The frame Jacobian in LOCAL_WORLD_ALIGNED axes (6 x nv), kinematics included.
   void frame_jacobian(const VecX& q, int frame, Mat6X& J);
   VecX integrate(const VecX& q, const VecX& v) const;  // q (+) v on the configuration manifold
+  // q (+) v into `out` (sized nq): no allocation, for the plant's RK4 (five per step)
+  void integrate_to(const VecX& q, const VecX& v, VecX& out) const;
+  // pinocchio::rpy::matrixToRpy: (roll, pitch, yaw) of R = Rz(yaw) Ry(pitch) Rx(roll), as pin.rpy.matrixToRpy
+  static Vec3 matrix_to_rpy(const Mat3& R);
 
  private:
   struct Impl;
