@@ -35,8 +35,8 @@ endforeach()
 find_library(PINOCCHIO_LIB pinocchio_default PATHS "${CMEEL_PREFIX}/lib" NO_DEFAULT_PATH REQUIRED)
 find_library(BOOST_SERIALIZATION_LIB boost_serialization PATHS "${CMEEL_PREFIX}/lib" NO_DEFAULT_PATH REQUIRED)
 find_package(OpenSSL)
-if(NOT OPENSSL_FOUND OR NOT EXISTS "${OPENSSL_INCLUDE_DIR}/openssl/hmac.h")
-  message(FATAL_ERROR "mobman-native: missing header openssl/hmac.h (apt-get install libssl-dev)")
+if(NOT OPENSSL_FOUND OR NOT EXISTS "${OPENSSL_INCLUDE_DIR}/openssl/evp.h")
+  message(FATAL_ERROR "mobman-native: missing header openssl/evp.h (apt-get install libssl-dev)")
 endif()
 
 # -- the DBC, compiled: cantools' C source generator plus the table of its messages ----------------------
@@ -51,7 +51,7 @@ add_custom_command(
 # -- the shared floor: codec and model (Pinocchio's algorithms in one translation unit, model.cpp) -------
 add_library(hil_native STATIC
   ${GEN}/mobile_manipulator.c ${GEN}/dbc_table.cpp
-  hil/e2e.cpp
+  hil/e2e.cpp hil/secoc.cpp hil/codec.cpp
   hil/model/model.cpp hil/model/model_io.cpp)
 target_include_directories(hil_native PUBLIC
   "${CMAKE_CURRENT_SOURCE_DIR}" "${GEN}" "${CMEEL_PREFIX}/include" "${CMEEL_PREFIX}/include/eigen3")
