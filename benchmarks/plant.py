@@ -1,25 +1,29 @@
-"""Plant emulator benchmark: step time and lockstep speed (a script, not a test: it measures this machine).
+"""Plant benchmark: both plant engines side by side, the lockstep speed and the bus's floor (a script, not a
+test: it measures this machine).
 
-    .venv/bin/python benchmarks/plant.py [--out results/bench/plant.json] [--steps 5000] [--process-steps 3000]
-                                         [--quick] [--profile plant.prof]
+    .venv/bin/python benchmarks/plant.py [--out results/bench/plant.json] [--steps 5000] [--repeats 3]
+                                         [--process-steps 3000] [--quick] [--no-two-process]
 
-Reports, as JSON (--out) and a markdown table on stdout:
-* `PlantDynamics.step` alone (RK4 + 4 Pinocchio ABA + suspension, valves open), p50/p99 per 1 ms step;
-* one full `PlantCore` cycle (frames due, a valve command received, valve unit, step, sensors, ground
-  truth), p50/p99, and the pure core loop's speed as a multiple of real time;
-* the lockstep emulator alone: `hil-plant run` as a process on a private udp_multicast group against a
-  minimal responder that answers each BENCH_SYNC with a VALVE_CMD (SecOC on, as in a bench run), as plant
-  time over wall time from the first to the last BENCH_SYNC.
-The issue's target is >= 20x real time. Figures depend on the machine and its load: compare runs made on
-the same machine, back to back.
+Reports, as JSON (--out; the keys the issue names are marked *) and a markdown table on stdout:
+* `step_us.{compiled,python}`*: one plant cycle with frames, as a runner calls it (`engine.cycle`: a SecOC
+  VALVE_CMD record in, its decode and checks, valve unit, RK4 step, sensors, truth row, the next step's ~9
+  frames encoded out), p50/p99 per call, `--repeats` rounds interleaving the two engines;
+* `codec_us_per_frame.compiled`*: the compiled codec's encode + decode of one frame (hil._native.bench_codec);
+* `dynamics_step`: the reference's `PlantDynamics.step` alone;
+* `rtf.inprocess`*: plant time / wall time of the in-process lockstep loop (compiled plant, the controller
+  core that exists: see `rtf.inprocess_engines`), the paper's move with ideal sensing;
+* `rtf.plant_process.{compiled,python}`: `hil-plant run` as a process in lockstep on a private udp_multicast
+  group against a minimal responder (one SecOC VALVE_CMD per BENCH_SYNC);
+* `rtf.two_process`*: plant and controller processes in lockstep over udp_multicast (`hil bench run` of the
+  paper's jt-ideal case: benchmarks/hil_loop.py's measurement), with the engines it ran;
+* `floor.bus_roundtrip_us`*: a frame to another process and back on python-can's udp_multicast, p50/p99.
+Figures depend on the machine and its load: compare runs made on the same machine, back to back.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import select
 import subprocess
 import sys
@@ -27,52 +31,57 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import tomli_w
 
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.append(str(REPO))  # appended: PYTHONPATH=DIR benchmarks an older copy of plant_emulator in DIR
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+for p in (str(REPO), str(HERE)):
+    if p not in sys.path:
+        sys.path.append(p)  # appended: PYTHONPATH=DIR benchmarks an older copy of plant_emulator in DIR
 
+from _report import machine, write  # noqa: E402
+
+from hil import frames  # noqa: E402
 from hil.bus import open_bus  # noqa: E402
 from hil.codec import Codec, Frame  # noqa: E402
 from hil.config.plant import PlantConfig  # noqa: E402
 from hil.contract import default_contract  # noqa: E402
 from hil.secoc import generate_keys, load_keys  # noqa: E402
-from plant_emulator.core import PlantCore  # noqa: E402
 from plant_emulator.dynamics import PlantDynamics  # noqa: E402
+from plant_emulator.engine import PlantEngine, make_engine  # noqa: E402
 
 DT = 0.001
-TARGET_RTF = 20.0
+TARGET = {"step_us.compiled.p99": 30.0, "codec_us_per_frame.compiled": 2.0, "rtf.inprocess": 50.0,
+          "rtf.two_process": 5.0}  # fmt: skip
 
 
-def _stats(ns: list[int]) -> dict[str, float]:
-    us = np.array(ns, dtype=float) / 1e3
-    return {
-        "p50_us": float(np.percentile(us, 50)),
-        "p99_us": float(np.percentile(us, 99)),
-        "mean_us": float(np.mean(us)),
-        "n": len(ns),
-    }
+def _stats(ns: list[int] | np.ndarray) -> dict[str, float]:
+    us = np.asarray(ns, dtype=float) / 1e3
+    return {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
+            "mean": float(np.mean(us)), "max": float(np.max(us)), "n": len(us)}  # fmt: skip
 
 
-def _timed(fn: Callable[[int], None], n: int, warmup: int = 200) -> tuple[list[int], float]:
-    for k in range(warmup):
-        fn(k)
+def _timed(fn: Callable[[int], object], n: int, start: int = 0) -> list[int]:
     clock = time.perf_counter_ns
     out = []
-    t0 = clock()
-    for k in range(n):
+    for k in range(start, start + n):
         a = clock()
-        fn(warmup + k)
+        fn(k)
         out.append(clock() - a)
-    return out, (clock() - t0) / 1e9
+    return out
+
+
+def _keys(tmp: Path) -> Path:
+    return generate_keys(tmp / "keys.toml", [n for n, i in default_contract().info.items() if i.secured])
 
 
 def _hold_pct() -> tuple[float, float]:
-    """Shoulder and elbow commands that carry the arm's weight at the start pose (DBC: percent of rated
-    torque, outside the deadband)."""
+    """Shoulder and elbow commands that carry the arm's weight at the start pose (percent of rated torque)."""
+    from plant_emulator.core import PlantCore
+
     core = PlantCore(PlantConfig())
     h, g = core.dyn.hyd, core.state.tau
     pct = np.sign(g) * (h.db + np.abs(g) / h.rated * (100.0 - h.db))
@@ -88,61 +97,124 @@ def _command(k: int) -> dict[str, float]:
     return {"ACTIVE": 1.0, "VALVE_J1": 2.0 * s, "VALVE_J2": HOLD[0] + 1.0 * s, "VALVE_J3": HOLD[1] - 1.0 * s}
 
 
-def bench_step(n: int) -> tuple[dict[str, float], float]:
+def bench_cycles(steps: int, repeats: int, python_steps: int, tmp: Path) -> dict[str, dict[str, Any]]:
+    """`engine.cycle` of both engines, SecOC on (the bench's configuration), interleaved by rounds."""
+    keys = _keys(tmp)
+    cfg = PlantConfig.model_validate({"security": {"mode": "secoc", "key_file": str(keys)}})
+    ns: dict[str, list[int]] = {"compiled": [], "python": []}
+    p99s: dict[str, list[float]] = {"compiled": [], "python": []}
+    for _ in range(repeats):
+        for kind, n in (("compiled", steps), ("python", python_steps)):
+            engine = make_engine(cfg.model_copy(update={"engine": kind}))
+            ctrl = Codec("CTRL", keys=load_keys(keys))
+            warm = 200
+            rx = [frames.pack([ctrl.encode("VALVE_CMD", _command(k))]) for k in range(warm + n)]
+            engine.sample(lockstep=True)
+            for k in range(warm):
+                engine.cycle(rx[k], True)
+            got = _timed(lambda k, e=engine, rx=rx: e.cycle(rx[k], True), n, warm)  # type: ignore[misc]
+            ns[kind] += got
+            p99s[kind].append(_stats(got)["p99"])
+    return {kind: _stats(ns[kind]) | {"p99_per_round": p99s[kind]} for kind in ns}
+
+
+def bench_codec(n: int) -> dict[str, Any]:
+    """The compiled codec alone, encode + decode per frame (secured VALVE_CMD, plain JOINT_ENCODERS)."""
+    from hil._native import bench_codec as native_bench
+    from hil.codec_compiled import CompiledCodec
+
+    with tempfile.TemporaryDirectory() as tmp:
+        keys = load_keys(_keys(Path(tmp)))
+    tx, rx = CompiledCodec("CTRL", keys=keys), CompiledCodec("VALVE", keys=keys)
+    enc_tx, enc_rx = CompiledCodec("ENC"), CompiledCodec("CTRL")
+    secured = _stats(np.array(native_bench(tx._c, rx._c, "VALVE_CMD", _command(0), n)))
+    plain = _stats(
+        np.array(native_bench(enc_tx._c, enc_rx._c, "JOINT_ENCODERS", {"Q1": 0.1, "Q2": 0.2, "Q3": -0.3}, n))
+    )
+    return {"compiled": secured["p50"], "secured_valve_cmd_us": secured, "plain_joint_encoders_us": plain,
+            "note": "p50 of the secured VALVE_CMD (the dearer frame), hil._native.bench_codec"}  # fmt: skip
+
+
+def bench_dynamics(n: int) -> dict[str, float]:
     cfg = PlantConfig()
-    core = PlantCore(cfg)  # for the start pose and the valve characteristic
     dyn = PlantDynamics(cfg)
-    st = dyn.equilibrium(core.q_m0)
+    from plant_emulator.core import initial_joints
+
+    st = dyn.equilibrium(initial_joints(cfg, dyn))
     st.q[2] += 0.010
     dyn.set_locked(st, False)
     demands = [dyn.hyd.demand(np.array([_command(k)[f"VALVE_J{j}"] for j in (1, 2, 3)])) for k in range(500)]
-    ns, wall = _timed(lambda k: (dyn.step(st, demands[k % 500]), None)[1], n)
-    return _stats(ns), n * DT / wall
+    return _stats(_timed(lambda k: dyn.step(st, demands[k % 500]), n))
 
 
-def bench_core(n: int) -> tuple[dict[str, float], float]:
-    core = PlantCore(PlantConfig())
-    frames = [Frame("VALVE_CMD", _command(k), 0.0) for k in range(1000)]
+def _controller_engine() -> tuple[str, Callable[[Any], Any]]:
+    """HOOK for the compiled controller (issue 13): the controller core the in-process loop runs and its
+    engine's name. Today `controller.core.ControllerCore` (Python) unless ControllerConfig names an engine
+    and the controller package offers `make_engine` (then that engine, with the same step API)."""
+    from hil.config.controller import ControllerConfig
 
-    def cycle(k: int) -> None:
-        core.sample(lockstep=True)
-        core.receive(frames[k % 1000])
-        core.advance()
+    kind = str(getattr(ControllerConfig(), "engine", "python"))
+    try:
+        from controller.engine import make_engine as make_ctrl  # type: ignore[import-not-found]
 
-    ns, wall = _timed(cycle, n)
-    return _stats(ns), n * DT / wall
+        return kind, make_ctrl
+    except ImportError:
+        from controller.core import ControllerCore
+
+        return "python", ControllerCore
 
 
-def bench_process(steps: int, port: int, profile: Path | None = None) -> dict[str, float | int | str]:
-    """hil-plant in lockstep against a responder that only answers BENCH_SYNC."""
+def bench_inprocess(steps: int, tmp: Path) -> dict[str, Any]:
+    """The in-process lockstep loop (plant engine <-> controller through their codecs), plant time / wall."""
+    from hil.bench.cli import load_scenario
+    from hil.bench.run import effective_configs
+    from hil.codec import Rejection
+    from hil.codec_compiled import CompiledCodec
+
+    scn = load_scenario("3-jt-ideal.toml")
+    plant_cfg, ctrl_cfg = effective_configs(scn, tmp / "inprocess", "virtual:unused")
+    kind, make_ctrl = _controller_engine()
+    plant: PlantEngine = make_engine(plant_cfg, secure=False)
+    ctrl, ccod = make_ctrl(ctrl_cfg), CompiledCodec("CTRL", require_auth=False)
+    steps = min(steps, round(scn.duration / DT))
+    t0 = time.perf_counter()
+    rx = b""
+    for k in range(steps):
+        tx = plant.cycle(rx, True) if k else plant.sample(True)
+        got, bad = [], []
+        for m in frames.unpack(tx):
+            item = ccod.decode(m)
+            (bad if isinstance(item, Rejection) else got).append(item)
+        cyc = ctrl.step(got, k * DT, bad)
+        msgs = [ccod.encode("VALVE_CMD", cyc.valve)]
+        if cyc.status is not None:
+            msgs.append(ccod.encode("CTRL_STATUS", cyc.status))
+        rx = frames.pack(msgs)
+    wall = time.perf_counter() - t0
+    return {"rtf": steps * DT / wall, "steps": steps, "engines": {"plant": plant.kind, "controller": kind,
+            "codecs": "compiled (controller side: hil.codec_compiled)"}}  # fmt: skip
+
+
+def bench_plant_process(steps: int, port: int, kind: str) -> dict[str, Any]:
+    """`hil-plant run` (engine `kind`) in lockstep against a responder that only answers BENCH_SYNC."""
+    from hil.codec_compiled import CompiledCodec
+
     spec = f"udp_multicast:239.74.163.250:{port}"
     contract = default_contract()
     with tempfile.TemporaryDirectory() as tmp:
-        keys = generate_keys(Path(tmp) / "keys.toml", [n for n, i in contract.info.items() if i.secured])
-        cfg = {
-            "bus": spec,
-            "security": {"mode": "secoc", "key_file": str(keys)},
-            "clock": {"mode": "lockstep", "duration": steps * DT, "start_timeout": 120.0},
-        }
+        keys = _keys(Path(tmp))
+        cfg = {"engine": kind, "bus": spec, "security": {"mode": "secoc", "key_file": str(keys)},
+               "clock": {"mode": "lockstep", "duration": steps * DT, "start_timeout": 120.0}}  # fmt: skip
         (Path(tmp) / "plant.toml").write_text(tomli_w.dumps(cfg))
-        codec = Codec("CTRL", keys=load_keys(keys))
+        codec = CompiledCodec(
+            "CTRL", keys=load_keys(keys)
+        )  # the responder costs the plant as little as it can
         status = {s.name: 0.0 for s in contract.by_name["CTRL_STATUS"].signals} | {"STATE": 1.0}
         with open_bus(spec, receive=["BENCH_SYNC"]) as bus:
-            prof = ["-m", "cProfile", "-o", str(profile.resolve())] if profile is not None else []
             proc = subprocess.Popen(
-                [
-                    sys.executable,
-                    *prof,
-                    "-m",
-                    "plant_emulator.process",
-                    "run",
-                    "--config",
-                    str(Path(tmp) / "plant.toml"),
-                ],
-                cwd=tmp,  # not the checkout: the plant is the one this interpreter imports (PYTHONPATH first)
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.PIPE,
-            )
+                [sys.executable, "-m", "plant_emulator.process", "run", "--config", str(Path(tmp) / "plant.toml")],
+                cwd=tmp, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+            )  # fmt: skip
             assert proc.stderr is not None
             buf = b""
             while b"plant on" not in buf:  # the plant's bus is open (its log line), no sleep
@@ -159,21 +231,20 @@ def bench_process(steps: int, port: int, profile: Path | None = None) -> dict[st
                 m = bus.recv(timeout=30.0)
                 if m is None:
                     proc.kill()
-                    err = buf + proc.stderr.read()
-                    raise RuntimeError(f"plant silent after step {k}: {err.decode(errors='replace')[-2000:]}")
+                    raise RuntimeError(
+                        f"plant silent after step {k}: {(buf + proc.stderr.read()).decode()[-2000:]}"
+                    )
                 f = codec.decode(m)
                 if not isinstance(f, Frame):
                     continue
                 k = int(f.values["STEP"])
-                now = time.perf_counter()
-                t_first = now if t_first is None else t_first
-                t_last = now
+                t_last = time.perf_counter()
+                t_first = t_last if t_first is None else t_first
                 bus.send(codec.encode("VALVE_CMD", _command(k)))
             proc.wait(timeout=60.0)
     assert t_first is not None and t_last is not None
     wall = t_last - t_first
     return {
-        "bus": "udp_multicast (loopback)",
         "steps": steps,
         "wall_s": wall,
         "step_us": wall / (steps - 1) * 1e6,
@@ -181,121 +252,140 @@ def bench_process(steps: int, port: int, profile: Path | None = None) -> dict[st
     }
 
 
-def library_floor(n: int, port: int) -> dict[str, object]:
-    """What the libraries the lockstep emulator must call cost alone, per step: cantools' encode of every
-    frame it sends (strict, as the codec calls it) and python-can's send of it on a udp_multicast group
-    with nobody else on it, cantools' decode of the one VALVE_CMD it receives, and Pinocchio's four ABA
-    and five integrate calls of an RK4 step. Frames per step: counted from PlantCore's lockstep schedule.
-    At each call's p50: a lower bound of any emulator step in this stack, before its own work."""
-    import can
-    import pinocchio as pin
+ECHO = """
+import can, sys
+grp_in, grp_out, port = sys.argv[1], sys.argv[2], int(sys.argv[3])
+with can.Bus(interface="udp_multicast", channel=grp_in, port=port) as rx, \\
+        can.Bus(interface="udp_multicast", channel=grp_out, port=port + 1) as tx:
+    print("ready", flush=True)
+    while (m := rx.recv(10.0)) is not None and m.arbitration_id != 0x7FF:
+        tx.send(m)
+"""
 
-    contract = default_contract()
-    core = PlantCore(PlantConfig())
-    sent = 0
-    for _ in range(1000):
-        sent += len(core.sample(lockstep=True))
-        core.advance()
-    frames = sent / 1000
-    enc = contract.by_name["JOINT_ENCODERS"]
-    values = {s.name: 0 for s in enc.signals}
-    vc = contract.by_name["VALVE_CMD"]
-    vc_data = vc.encode({s.name: 0 for s in vc.signals}, strict=True)
-    msg = can.Message(arbitration_id=enc.frame_id, data=enc.encode(values, strict=True), is_extended_id=False)
-    dyn = PlantDynamics(PlantConfig())
-    st = dyn.equilibrium(core.q_m0)
-    model, data = dyn.model, dyn.data
-    q, v, tau = st.q.copy(), np.zeros(model.nv), np.zeros(model.nv)
-    fext = [pin.Force.Zero() for _ in range(model.njoints)]
-    with can.Bus(interface="udp_multicast", channel="239.74.163.251", port=port + 1) as bus:
-        calls = {
-            "cantools encode (strict), per frame": _timed(lambda k: enc.encode(values, strict=True), n)[0],
-            "python-can send (udp_multicast), per frame": _timed(lambda k: bus.send(msg), n)[0],
-            "cantools decode VALVE_CMD": _timed(lambda k: vc.decode(vc_data, decode_choices=False), n)[0],
-            "pin.aba": _timed(lambda k: pin.aba(model, data, q, v, tau, fext), n)[0],
-            "pin.integrate": _timed(lambda k: pin.integrate(model, q, v), n)[0],
-        }
-    p50 = {name: _stats(ns) for name, ns in calls.items()}
-    per_frame = p50["cantools encode (strict), per frame"]["p50_us"] + p50[
-        "python-can send (udp_multicast), per frame"]["p50_us"]  # fmt: skip
-    per_step = (frames * per_frame + p50["cantools decode VALVE_CMD"]["p50_us"]
-                + 4 * p50["pin.aba"]["p50_us"] + 5 * p50["pin.integrate"]["p50_us"])  # fmt: skip
-    return {
-        "frames_per_step": frames,
-        "calls": p50,
-        "per_step_us": per_step,
-        "rtf_ceiling": DT * 1e6 / per_step,
+
+def bench_bus_roundtrip(n: int, port: int) -> dict[str, Any]:
+    """The bus's floor: python-can udp_multicast, a frame to an echoing process and back (a group and a port
+    each way: Linux hands a socket every joined group's datagrams on its port, so neither side may share one)."""
+    import can
+
+    a, b = "239.74.163.252", "239.74.163.253"
+    child = subprocess.Popen([sys.executable, "-c", ECHO, a, b, str(port)], stdout=subprocess.PIPE, text=True)
+    assert child.stdout is not None
+    try:
+        child.stdout.readline()
+        with can.Bus(interface="udp_multicast", channel=a, port=port) as tx, \
+                can.Bus(interface="udp_multicast", channel=b, port=port + 1) as rx:  # fmt: skip
+            msg = can.Message(arbitration_id=0x30, data=bytes(8), is_extended_id=False)
+            for _ in range(50):  # until the echo's groups are joined: probes, no sleep
+                tx.send(msg)
+                if rx.recv(0.2) is not None:
+                    break
+            while rx.recv(0.05) is not None:
+                pass
+
+            def trip(_: int) -> None:
+                tx.send(msg)
+                if rx.recv(1.0) is None:
+                    raise RuntimeError("the echo process stopped answering")
+
+            ns = _timed(trip, n)
+            tx.send(can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False))
+    finally:
+        try:
+            child.wait(timeout=15.0)
+        except subprocess.TimeoutExpired:
+            child.kill()
+    return _stats(ns) | {"bus": "python-can udp_multicast, loopback, process to process and back"}
+
+
+def two_process(port: int, tmp: Path) -> dict[str, Any]:
+    """Plant and controller processes in lockstep: benchmarks/hil_loop.py's measurement of `hil bench run`."""
+    from hil_loop import lockstep_factor
+
+    from hil.config.controller import ControllerConfig
+
+    r = lockstep_factor(f"udp_multicast:239.74.163.254:{port}", tmp)
+    r["engines"] = {
+        "plant": PlantConfig().engine,
+        "controller": str(getattr(ControllerConfig(), "engine", "python")),
     }
+    return r
+
+
+def table(doc: dict[str, Any]) -> str:
+    st, rtf = doc["step_us"], doc["rtf"]
+    lines = [f"plant benchmark; load {doc['machine']['load_1min']:.2f} on {doc['machine']['cores']} cores",
+             "", "| what | p50 [us] | p99 [us] | target |", "|---|---:|---:|---|"]  # fmt: skip
+    for kind in ("compiled", "python"):
+        lines.append(f"| plant cycle with frames, {kind} engine (`engine.cycle`) | {st[kind]['p50']:.1f} "
+                     f"| {st[kind]['p99']:.1f} | {'p99 <= 30 us' if kind == 'compiled' else 'reference'} |")  # fmt: skip
+    lines.append(f"| `PlantDynamics.step` (Python reference) | {doc['dynamics_step']['p50']:.1f} | "
+                 f"{doc['dynamics_step']['p99']:.1f} | - |")  # fmt: skip
+    c = doc["codec_us_per_frame"]
+    lines.append(f"| compiled codec, encode + decode (secured VALVE_CMD) | {c['secured_valve_cmd_us']['p50']:.2f} | "
+                 f"{c['secured_valve_cmd_us']['p99']:.2f} | <= 2 us |")  # fmt: skip
+    f = doc["floor"]["bus_roundtrip"]
+    lines.append(f"| bus round trip, udp_multicast (the floor) | {f['p50']:.1f} | {f['p99']:.1f} | - |")
+    lines += ["", "| lockstep | x real time | engines |", "|---|---:|---|"]
+    lines.append(f"| in process | {rtf['inprocess']:.1f} | {rtf['inprocess_engines']} |")
+    for kind, r in rtf["plant_process"].items():
+        lines.append(
+            f"| `hil-plant run` + minimal responder, udp_multicast | {r['rtf']:.2f} | plant: {kind} |"
+        )
+    if rtf["two_process"] is not None:
+        lines.append(f"| plant + controller processes, udp_multicast | {rtf['two_process']:.2f} | "
+                     f"{rtf['two_process_detail']['engines']} |")  # fmt: skip
+    lines.append(
+        f"\nspeed-up of the compiled plant cycle at p50: {st['python']['p50'] / st['compiled']['p50']:.0f}x"
+    )
+    return "\n".join(lines)
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=REPO / "results" / "bench" / "plant.json")
-    p.add_argument("--steps", type=int, default=5000, help="timed steps of the pure benchmarks")
-    p.add_argument("--process-steps", type=int, default=3000, help="lockstep steps of the process (0: skip)")
+    p.add_argument("--steps", type=int, default=5000, help="timed compiled steps per round")
+    p.add_argument("--python-steps", type=int, default=1000, help="timed Python-engine steps per round")
+    p.add_argument("--repeats", type=int, default=3, help="rounds, the two engines interleaved")
     p.add_argument(
-        "--port",
-        type=int,
-        default=44100,
-        help="udp_multicast port of the process benchmark (outside the tests' range)",
+        "--process-steps", type=int, default=3000, help="lockstep steps of the plant process (0: skip)"
     )
-    p.add_argument("--quick", action="store_true", help="1000 timed steps, 500 lockstep steps (a smoke test)")
-    p.add_argument("--profile", type=Path, help="run the plant process under cProfile, stats to this file")
+    p.add_argument("--port", type=int, default=44100, help="udp_multicast port (outside the tests' range)")
+    p.add_argument("--no-two-process", action="store_true", help="skip the plant + controller process run")
+    p.add_argument("--quick", action="store_true", help="short runs (a smoke test)")
     args = p.parse_args()
     if args.quick:
-        args.steps, args.process_steps = min(args.steps, 1000), min(args.process_steps, 500)
-
-    step, step_rtf = bench_step(args.steps)
-    core, core_rtf = bench_core(args.steps)
-    proc = bench_process(args.process_steps, args.port, args.profile) if args.process_steps > 1 else None
-    floor = library_floor(min(args.steps, 3000), args.port)
+        args.steps, args.python_steps, args.repeats = 1000, 200, 1
+        args.process_steps, args.no_two_process = min(args.process_steps, 500), True
     import plant_emulator
 
-    doc = {
+    with tempfile.TemporaryDirectory() as tmpdir:
+        tmp = Path(tmpdir)
+        steps = bench_cycles(args.steps, args.repeats, args.python_steps, tmp)
+        inproc = bench_inprocess(args.steps, tmp)
+        procs = {kind: bench_plant_process(args.process_steps, args.port, kind)
+                 for kind in ("compiled", "python") if args.process_steps > 1}  # fmt: skip
+        two = None if args.no_two_process else two_process(args.port + 2, tmp)
+    doc: dict[str, Any] = {
         "plant_emulator": str(Path(plant_emulator.__file__).parent),
-        "machine": {
-            "python": platform.python_version(),
-            "cpu": platform.processor() or platform.machine(),
-            "cores": os.cpu_count(),
-            "load_1min": os.getloadavg()[0],
+        "machine": machine() | {"load_1min": os.getloadavg()[0]},
+        "indicative": "wall-clock figures of a shared machine: compare runs made back to back",
+        "targets": TARGET,
+        "step_us": steps,
+        "codec_us_per_frame": bench_codec(20000 if not args.quick else 2000),
+        "dynamics_step": bench_dynamics(min(args.steps, 2000)),
+        "rtf": {
+            "inprocess": inproc["rtf"],
+            "inprocess_engines": inproc["engines"],
+            "plant_process": procs,
+            "two_process": None if two is None else two["realtime_factor_stepping"],
+            "two_process_detail": two,
         },
-        "dt_s": DT,
-        "target_rtf": TARGET_RTF,
-        "dynamics_step": step | {"rtf_p50": DT * 1e6 / step["p50_us"], "loop_rtf": step_rtf},
-        "core_cycle": core | {"rtf_p50": DT * 1e6 / core["p50_us"], "loop_rtf": core_rtf},
-        "lockstep_process": proc,
-        "library_floor": floor,
+        "floor": {},
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(doc, indent=2) + "\n")
-
-    rows = [
-        ("`PlantDynamics.step` (RK4, 4x ABA)", step, step_rtf),
-        ("`PlantCore` cycle (frames, valves, step, sensors, truth)", core, core_rtf),
-    ]
-    print(f"plant benchmark, {args.steps} steps; load {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
-    print()
-    print("| what | p50 [us] | p99 [us] | x real time at p50 | x real time, whole loop |")
-    print("|---|---:|---:|---:|---:|")
-    for name, st, rtf in rows:
-        print(
-            f"| {name} | {st['p50_us']:.1f} | {st['p99_us']:.1f} | {DT * 1e6 / st['p50_us']:.1f} | {rtf:.1f} |"
-        )
-    if proc is not None:
-        print(
-            f"| lockstep `hil-plant run` + minimal responder, udp_multicast, {proc['steps']} steps "
-            f"| {proc['step_us']:.0f} (mean) | - | - | {proc['rtf']:.2f} |"
-        )
-    print()
-    print(f"target >= {TARGET_RTF:.0f}x real time; JSON: {args.out}")
-    print()
-    print("| library call alone | p50 [us] | p99 [us] |\n|---|---:|---:|")
-    for name, c in floor["calls"].items():  # type: ignore[attr-defined]
-        print(f"| {name} | {c['p50_us']:.1f} | {c['p99_us']:.1f} |")
-    print(
-        f"\nLibraries alone per lockstep step ({floor['frames_per_step']:.2f} frames sent, 1 received, RK4): "
-        f"{floor['per_step_us']:.0f} us at p50, a ceiling of {floor['rtf_ceiling']:.1f}x real time"
-    )
+    rt = bench_bus_roundtrip(2000 if not args.quick else 300, args.port + 4)
+    doc["floor"] = {"bus_roundtrip_us": rt["p50"], "bus_roundtrip": rt}
+    write(args.out, doc, table(doc))
     return 0
 
 

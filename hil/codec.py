@@ -337,6 +337,13 @@ def codec_from_security(
     """The codec a program builds from its `[security]` section: keys loaded (a key file others may read is
     a ConfigError, exit 2), trip counters persisted as `state_dir/state_file`, authentication required
     exactly when SecOC is on. One place, so the controller and the emulator cannot drift apart."""
+    keys, store, require_auth = security_parts(sec, state_file)
+    return Codec(node, keys=keys, trip_store=store, require_auth=require_auth, consume=consume)
+
+
+def security_parts(sec: SecurityConfig, state_file: str) -> tuple[dict[str, bytes], TripStore, bool]:
+    """What `codec_from_security` builds a codec from (keys, trip store, require_auth), for the compiled
+    engines that build their codec inside C++ (a second codec on the same store would start new trips)."""
     from pathlib import Path
 
     from hil.config.base import ConfigError
@@ -350,4 +357,4 @@ def codec_from_security(
         except KeyFileError as exc:
             raise ConfigError(str(exc)) from None
     store = TripStore(Path(sec.state_dir) / state_file if sec.state_dir else None)
-    return Codec(node, keys=keys, trip_store=store, require_auth=sec.mode == "secoc", consume=consume)
+    return keys, store, sec.mode == "secoc"

@@ -76,7 +76,8 @@ endfunction()
 mobman_module(hil_native_module hil hil/bindings.cpp)
 # the plant cycle: no FMA contraction, so its scalar arithmetic rounds as the Python reference's does
 mobman_module(plant_native_module plant_emulator
-  plant_emulator/bindings.cpp plant_emulator/core.cpp plant_emulator/dynamics.cpp plant_emulator/sensors.cpp)
+  plant_emulator/bindings.cpp plant_emulator/engine.cpp plant_emulator/core.cpp plant_emulator/dynamics.cpp
+  plant_emulator/sensors.cpp)
 target_compile_options(plant_native_module PRIVATE -ffp-contract=off -Wall -Wextra)
 
 install(FILES "${DBC}" DESTINATION hil/_dbc)

@@ -10,27 +10,36 @@ reference's (`SeedSequence(seed).spawn(4)`), drawn here in blocks and consumed i
 from __future__ import annotations
 
 import typing
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+import plant_emulator._native as _native
 from hil.config.plant import FaultKind, FaultTarget, PlantConfig, SensorsConfig
 from hil.contract import ESTOP_RELEASE_S
-from plant_emulator import _native
+from hil.secoc import TripStore
 from plant_emulator.core import initial_joints
 from plant_emulator.dynamics import PlantDynamics
 from plant_emulator.operator import LAWS, SENSING
 from plant_emulator.truth import CHUNK, COLUMNS, save_columns
 
+if TYPE_CHECKING:
+    from plant_emulator.engine import Truth
+
 Array = NDArray[np.float64]
 KINDS = typing.get_args(FaultKind)  # the order of native/plant_emulator/params.hpp FaultKind
 TARGETS = typing.get_args(FaultTarget)
-assert sum(COLUMNS.values()) == _native.TRUTH_WIDTH, "plant_emulator.truth.COLUMNS and native truth.hpp differ"
+assert sum(COLUMNS.values()) == _native.TRUTH_WIDTH, (
+    "plant_emulator.truth.COLUMNS and native truth.hpp differ"
+)
 
 
-def _sensor(cfg: Any, bias: list[float], position: tuple[float, ...] = (0.0, 0.0, 0.0)) -> _native.SensorParams:
+def _sensor(
+    cfg: Any, bias: list[float], position: tuple[float, ...] = (0.0, 0.0, 0.0)
+) -> _native.SensorParams:
     s = _native.SensorParams()
     s.rate_hz, s.noise, s.bias, s.latency_steps = cfg.rate_hz, cfg.noise, bias, cfg.latency_steps
     s.position = list(position)
@@ -81,7 +90,12 @@ def native_params(cfg: PlantConfig, dyn: PlantDynamics, q_m0: Array) -> _native.
         events = []
         for e in cfg.operator.events:
             ev = _native.OperatorEvent()
-            ev.t, ev.enable, ev.fault_reset, ev.estop = e.t, _tri(e.enable), _tri(e.fault_reset), _tri(e.estop)
+            ev.t, ev.enable, ev.fault_reset, ev.estop = (
+                e.t,
+                _tri(e.enable),
+                _tri(e.fault_reset),
+                _tri(e.estop),
+            )
             ev.law = LAWS[e.law] if e.law is not None else -1
             ev.sensing = SENSING[e.sensing] if e.sensing is not None else -1
             ev.move_id = -1 if e.move_id is None else e.move_id
@@ -141,3 +155,71 @@ class TruthView:
 
     def save(self, path: str | Path, meta: dict[str, Any]) -> Path:
         return save_columns(path, self.columns(), meta)
+
+
+class CompiledEngine:
+    """The compiled engine (plant_emulator.engine's API): the codec and the whole cycle in C++.
+
+    The hot methods are the C++ object's own (no Python frame between the runner and the cycle)."""
+
+    kind = "compiled"
+
+    def __init__(
+        self, cfg: PlantConfig, keys: dict[str, bytes], store: TripStore, require_auth: bool
+    ) -> None:
+        from plant_emulator.engine import CONSUMES, PLANT_NODES
+
+        dyn = PlantDynamics(cfg)
+        self.q_m0 = initial_joints(cfg, dyn)
+        self._meta = {"dt": cfg.dt, "q_m0": self.q_m0.tolist(), "shoulder_V": dyn.mm.shoulder_V().tolist(),
+                      "config": cfg.model_dump(mode="json")}  # fmt: skip
+        params = native_params(cfg, dyn, self.q_m0)
+        self._e = _native.PlantEngine(
+            params, streams(cfg, generators(cfg)), list(PLANT_NODES), sorted(CONSUMES), keys, require_auth, 4,
+            "+".join(PLANT_NODES), store.get, store.set,
+        )  # fmt: skip
+        self.dt = cfg.dt
+        self.truth: Truth = TruthView(self._e)
+        self.sample: Callable[[bool], bytes] = self._e.sample
+        self.receive: Callable[[bytes], int] = self._e.receive
+        self.cycle: Callable[[bytes, bool], bytes] = self._e.cycle
+        self.advance: Callable[[], None] = self._e.advance
+        self.lockstep_timeout: Callable[[], None] = self._e.lockstep_timeout
+
+    @property
+    def step_index(self) -> int:
+        return int(self._e.step_index)
+
+    @property
+    def t(self) -> float:
+        return float(self._e.t)
+
+    @property
+    def overruns(self) -> int:
+        return int(self._e.overruns)
+
+    @overruns.setter
+    def overruns(self, n: int) -> None:
+        self._e.overruns = n
+
+    @property
+    def lockstep_timeouts(self) -> int:
+        return int(self._e.lockstep_timeouts)
+
+    def meta(self) -> dict[str, object]:
+        """As plant_emulator.core.PlantCore.meta."""
+        e = self._e
+        return self._meta | {"steps": self.step_index, "lockstep_timeouts": self.lockstep_timeouts,
+                             "valve_rejected": int(e.valve_rejected), "overruns": self.overruns}  # fmt: skip
+
+    def codec_stats(self) -> dict[tuple[str, str], int]:
+        return dict(self._e.codec_stats())
+
+    def rejected_by_reason(self) -> dict[str, int]:
+        from plant_emulator.engine import by_reason
+
+        return by_reason(self.codec_stats())
+
+    def auth_state(self) -> dict[str, dict[str, int | bool]]:
+        state: dict[str, dict[str, int | bool]] = self._e.codec_auth_state()
+        return state

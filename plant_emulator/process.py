@@ -23,33 +23,34 @@ from typing import Any
 import can
 import numpy as np
 
+from hil import frames
 from hil.bus import BusSpecError, open_bus
-from hil.codec import Codec, Frame, codec_from_security
 from hil.config.base import exit_on_config_error, load_toml
 from hil.config.plant import PlantConfig
-from plant_emulator.core import PlantCore
+from plant_emulator.engine import (
+    CONSUMES,
+    CTRL_STATUS_BIT,
+    PLANT_NODES,
+    VALVE_CMD_BIT,
+    PlantEngine,
+    make_engine,
+)
 
 log = logging.getLogger("hil-plant")
-PLANT_NODES = ("ENC", "INCL", "USND", "VALVE", "OPER", "BENCH")
-CONSUMES = ("VALVE_CMD", "ESTOP", "CTRL_STATUS")
+__all__ = ["CONSUMES", "PLANT_NODES", "Runner", "main"]
 EXIT_NO_CONTROLLER = 3
 
 
 MAX_CATCHUP_S = 0.050  # s of lag the real-time runner makes up by stepping back to back
 
 
-def make_codec(cfg: PlantConfig) -> Codec:
-    return codec_from_security(cfg.security, PLANT_NODES, "plant_freshness.json", consume=CONSUMES)
-
-
 class Runner:
-    """Owns the bus and the clock around a `PlantCore`."""
+    """Owns the bus and the clock around a plant engine (plant_emulator.engine: compiled or the reference)."""
 
-    def __init__(self, cfg: PlantConfig, bus: can.BusABC, codec: Codec) -> None:
+    def __init__(self, cfg: PlantConfig, bus: can.BusABC, engine: PlantEngine) -> None:
         self.cfg = cfg
-        self.core = PlantCore(cfg)
+        self.engine = engine
         self.bus = bus
-        self.codec = codec
         self.running = True
         self.sent = 0
         self.truth_pub: Any = None  # hil.telemetry.truth.TruthPublisher when [truth] zenoh = true (bench)
@@ -58,35 +59,24 @@ class Runner:
         self.running = False
 
     def _send(self) -> None:
-        lockstep = self.cfg.clock.mode == "lockstep"
-        rng = self.core._rng_wire
-        for o in self.core.sample(lockstep):
-            msg = self.codec.encode(o.name, o.values)
-            if o.corrupt_probability > 0.0 and rng.random() < o.corrupt_probability:
-                data = bytearray(msg.data)
-                bit = int(rng.integers(0, 8 * len(data)))
-                data[bit // 8] ^= 1 << (bit % 8)
-                msg.data = data
+        for msg in frames.unpack(self.engine.sample(self.cfg.clock.mode == "lockstep")):
             self.bus.send(msg)
             self.sent += 1
 
-    def _handle(self, msg: can.Message) -> Frame | None:
-        item = self.codec.decode(msg)
-        self.core.receive(item)
-        return item if isinstance(item, Frame) else None
+    def _handle(self, msg: can.Message) -> int:
+        """The bits (plant_emulator.engine) of the messages this frame delivered, valid: 0 or one bit."""
+        return self.engine.receive(frames.pack((msg,)))
 
     def _done(self) -> bool:
         d = self.cfg.clock.duration
-        return not self.running or (d is not None and self.core.t >= d - 1e-9)
+        return not self.running or (d is not None and self.engine.t >= d - 1e-9)
 
     def wait_for_controller(self) -> bool:
         deadline = time.monotonic() + self.cfg.clock.start_timeout
         while self.running and (remaining := deadline - time.monotonic()) > 0:
             msg = self.bus.recv(timeout=min(remaining, 0.1))
-            if msg is not None:
-                f = self._handle(msg)
-                if f is not None and f.name == "CTRL_STATUS":
-                    return True
+            if msg is not None and self._handle(msg) & CTRL_STATUS_BIT:
+                return True
         return False
 
     def run_lockstep(self) -> int:
@@ -105,16 +95,15 @@ class Runner:
                 remaining = deadline - time.monotonic()
                 msg = self.bus.recv(timeout=max(remaining, 0.0)) if remaining > 0 else None
                 if msg is None:
-                    self.core.lockstep_timeout()
+                    self.engine.lockstep_timeout()
                     timeout = self.cfg.clock.lockstep_absent_timeout
                     break
-                f = self._handle(msg)
-                if f is not None and f.name == "VALVE_CMD":
+                if self._handle(msg) & VALVE_CMD_BIT:
                     timeout = self.cfg.clock.lockstep_timeout
                     break
-            self.core.advance()
+            self.engine.advance()
             if self.truth_pub is not None:
-                self.truth_pub.offer(self.core.truth, self.core.t)
+                self.truth_pub.offer(self.engine.truth, self.engine.t)
         return 0
 
     def run_realtime(self) -> int:
@@ -124,7 +113,7 @@ class Runner:
             log.error("no controller on %s within %.0f s (no CTRL_STATUS seen)", self.cfg.bus,
                       self.cfg.clock.start_timeout)  # fmt: skip
             return EXIT_NO_CONTROLLER
-        dt = self.core.dt
+        dt = self.engine.dt
         t_next = time.monotonic()
         while not self._done():
             self._send()
@@ -136,16 +125,16 @@ class Runner:
             # a late step still takes what has arrived, so commands are never left queued behind
             while (msg := self.bus.recv(timeout=0.0)) is not None:
                 self._handle(msg)
-            self.core.advance()
+            self.engine.advance()
             if self.truth_pub is not None:
-                self.truth_pub.offer(self.core.truth, self.core.t)
+                self.truth_pub.offer(self.engine.truth, self.engine.t)
             t_next = deadline
             lag = time.monotonic() - t_next
             if lag > dt:
                 # a whole period late: count it, then catch up (the next steps run back to back) so plant
                 # time keeps to the wall clock and the valve watchdog's 20 ms stay 20 ms of real time;
                 # only a stall longer than MAX_CATCHUP_S re-anchors the clock (time is lost, and counted)
-                self.core.overruns += 1
+                self.engine.overruns += 1
                 if lag > MAX_CATCHUP_S:
                     t_next = time.monotonic()
         return 0
@@ -164,22 +153,21 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.truth:
         updates["truth"] = cfg.truth.model_copy(update={"path": Path(args.truth)})
     cfg = PlantConfig.model_validate({**cfg.model_dump(), **updates})
-    codec = make_codec(cfg)
+    engine = make_engine(cfg)
     try:
         bus = open_bus(cfg.bus, receive=CONSUMES)
     except BusSpecError as exc:
         print(f"hil-plant: {exc}", file=sys.stderr)
         return 2
-    runner = Runner(cfg, bus, codec)
+    runner = Runner(cfg, bus, engine)
     if cfg.truth.zenoh:
         from hil.telemetry.truth import TruthPublisher
 
         runner.truth_pub = TruthPublisher(cfg.telemetry)
     signal.signal(signal.SIGTERM, runner.stop)
     signal.signal(signal.SIGINT, runner.stop)
-    log.info(
-        "plant on %s, %s clock, start pose q_m0=%s", cfg.bus, cfg.clock.mode, np.round(runner.core.q_m0, 4)
-    )
+    log.info("plant on %s, %s clock, %s engine, start pose q_m0=%s", cfg.bus, cfg.clock.mode, engine.kind,
+             np.round(engine.q_m0, 4))  # fmt: skip
     try:
         rc = runner.run_lockstep() if cfg.clock.mode == "lockstep" else runner.run_realtime()
     finally:
@@ -187,21 +175,23 @@ def cmd_run(args: argparse.Namespace) -> int:
         if runner.truth_pub is not None:
             runner.truth_pub.close()
         if cfg.truth.path is not None:
-            meta = runner.core.meta() | {
-                "codec_rejected": codec.rejected_by_reason(),
+            meta = engine.meta() | {
+                "engine": engine.kind,
+                "codec_rejected": engine.rejected_by_reason(),
                 "frames_sent": runner.sent,
             }
-            runner.core.truth.save(cfg.truth.path, meta)
+            engine.truth.save(cfg.truth.path, meta)
     log.info(
         "plant stopped at t=%.3f s after %d steps (%d lockstep timeouts)",
-        runner.core.t,
-        runner.core.step_index,
-        runner.core.lockstep_timeouts,
+        engine.t,
+        engine.step_index,
+        engine.lockstep_timeouts,
     )
-    if runner.codec.stats:  # what the valve unit and the sensors' codec refused, by message and reason
-        log.info("frames rejected: %s", dict(sorted(runner.codec.stats.items())))
-    if runner.codec.auth_state():
-        log.info("SecOC receivers: %s", runner.codec.auth_state())
+    stats = engine.codec_stats()
+    if stats:  # what the valve unit and the sensors' codec refused, by message and reason
+        log.info("frames rejected: %s", dict(sorted(stats.items())))
+    if engine.auth_state():
+        log.info("SecOC receivers: %s", engine.auth_state())
     return rc
 
 

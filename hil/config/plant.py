@@ -142,6 +142,9 @@ class TruthConfig(ConfigModel):
 
 
 class PlantConfig(ConfigModel):
+    # the plant's cycle: the C++ extension (plant_emulator.compiled) or the Python reference (plant_emulator.core);
+    # the same frames either way (tests/native/test_plant_engines.py)
+    engine: Literal["compiled", "python"] = "compiled"
     bus: str = DEFAULT_BUS
     model: ModelConfig = ModelConfig()
     suspension: SuspensionConfig = SuspensionConfig()

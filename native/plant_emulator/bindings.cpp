@@ -1,4 +1,4 @@
-// plant_emulator._native: the compiled plant cycle (PlantCore in C++) for plant_emulator/compiled.py.
+// plant_emulator._native: the compiled plant engine (codec + PlantCore in C++) for plant_emulator/compiled.py.
 //
 // Only this package's own types are bound here (each module links its own copy of hil_native). Random numbers
 // come from the Python side's numpy Generators in blocks, topped up here before a step's sampling, so the cycle
@@ -6,15 +6,20 @@
 #include <nanobind/eigen/dense.h>
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
+#include <nanobind/stl/function.h>
+#include <nanobind/stl/map.h>
+#include <nanobind/stl/pair.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/vector.h>
 
+#include <algorithm>
 #include <cstring>
 #include <stdexcept>
 #include <string>
 #include <vector>
 
-#include "plant_emulator/core.hpp"
+#include "hil/secoc.hpp"
+#include "plant_emulator/engine.hpp"
 
 namespace nb = nanobind;
 using namespace nb::literals;
@@ -23,91 +28,105 @@ namespace {
 
 constexpr size_t DRAW_BLOCK = 1024;  // random numbers per top-up
 constexpr size_t DRAW_LOW = 64;      // top up below this many (a step draws at most 3 normals, 2 uniforms a frame)
-
-// hil.codec.Reason's values, in the order of hil::Reason
-const char* const REASONS[] = {"",
-                               "bad_frame_type",
-                               "unknown_id",
-                               "not_consumed",
-                               "wrong_dlc",
-                               "bad_crc",
-                               "bad_mac",
-                               "unsynced",
-                               "auth_locked",
-                               "no_key",
-                               "counter_repeated",
-                               "counter_jump",
-                               "out_of_range",
-                               "decode_error"};
-static_assert(sizeof(REASONS) / sizeof(REASONS[0]) == static_cast<size_t>(hil::Reason::N_REASONS));
-
-hil::Reason reason_of(const std::string& name) {
-  for (size_t i = 1; i < static_cast<size_t>(hil::Reason::N_REASONS); ++i)
-    if (name == REASONS[i]) return static_cast<hil::Reason>(i);
-  throw nb::value_error(("no rejection reason " + name).c_str());
-}
+constexpr size_t RX_CHUNK = 64;      // received records copied out of the bytes object at a time
 
 using Rows = nb::ndarray<nb::numpy, double, nb::ndim<2>>;
 
-// The core with its random streams: numpy Generators (None where a stream is never drawn from).
-class NativeCore {
+hil::CodecConfig codec_config(const std::vector<std::string>& nodes, const std::vector<std::string>& consumed,
+                              const std::map<std::string, nb::bytes>& keys, bool require_auth,
+                              int max_counter_delta, const std::string& node_label) {
+  // as hil._native.Codec's constructor (hil.codec_compiled.CompiledCodec)
+  hil::CodecConfig cfg;
+  for (const auto& n : nodes) {
+    int i = 0;
+    while (i < dbc::N_NODES && n != dbc::NODE_NAMES[i]) ++i;
+    if (i == dbc::N_NODES) throw nb::value_error(("no node " + n + " in the DBC").c_str());
+    cfg.sender_nodes |= 1u << i;
+  }
+  for (const auto& c : consumed) {
+    const int k = dbc::index_of_name(c.c_str());
+    if (k < 0) throw nb::value_error(("no message " + c + " in the DBC").c_str());
+    cfg.consumed |= 1u << k;
+  }
+  for (const auto& [name, key] : keys) cfg.keys[name] = std::string(key.c_str(), key.size());
+  cfg.require_auth = require_auth;
+  cfg.max_counter_delta = max_counter_delta;
+  cfg.node_label = node_label;
+  return cfg;
+}
+
+std::map<std::string, uint64_t> by_name(const std::array<uint64_t, dbc::N_MESSAGES>& counts) {
+  std::map<std::string, uint64_t> out;
+  for (int k = 0; k < dbc::N_MESSAGES; ++k)
+    if (counts[k]) out[dbc::MESSAGES[k].name] = counts[k];
+  return out;
+}
+
+// The engine with its random streams: numpy Generators (None where a stream is never drawn from).
+class Engine {
  public:
-  NativeCore(const plant::PlantParams& p, const std::vector<nb::object>& generators) : core(p) {
+  Engine(const plant::PlantParams& p, const std::vector<nb::object>& generators, hil::CodecConfig codec,
+         hil::TripStore store)
+      : e(p, std::move(codec), std::move(store)) {
     if (generators.size() != plant::N_STREAMS) throw nb::value_error("one generator (or None) per stream");
     for (int s = 0; s < plant::N_STREAMS; ++s) gens_[s] = generators[static_cast<size_t>(s)];
   }
 
-  // Before a step's sampling: refill every stream that runs low (Python, about once per 300 steps).
-  void top_up() {
-    for (int s = 0; s < plant::N_STREAMS; ++s) {
-      if (gens_[s].is_none() || core.draws[s].left() >= DRAW_LOW) continue;
-      nb::object block = gens_[s].attr(s == plant::RNG_WIRE ? "random" : "standard_normal")(DRAW_BLOCK);
-      auto a = nb::cast<nb::ndarray<const double, nb::ndim<1>, nb::c_contig>>(block);
-      core.draws[s].top_up(a.data(), a.shape(0));
-    }
-  }
-  void check() const {
-    for (const plant::Draws& d : core.draws)
-      if (d.exhausted) throw std::runtime_error("plant: a random stream ran dry (no Generator given for it)");
-  }
-
-  // The frames due now as (message index, physical values in DBC signal order, corrupt probability).
-  nb::list sample_values(bool lockstep) {
+  nb::bytes sample(bool lockstep) {
     top_up();
-    const int n = core.sample(lockstep, out_);
+    const int n = e.sample(lockstep, out_);
     check();
-    nb::list res;
-    for (int i = 0; i < n; ++i) {
-      const plant::Outgoing& o = out_[i];
-      nb::list vals;
-      for (int j = 0; j < dbc::MESSAGES[o.msg].n_signals; ++j) vals.append(o.values[static_cast<size_t>(j)]);
-      res.append(nb::make_tuple(o.msg, vals, o.corrupt_probability));
-    }
-    return res;
+    return nb::bytes(reinterpret_cast<const char*>(out_), static_cast<size_t>(n) * sizeof(hil::RawFrame));
   }
-  void receive_values(int msg, const std::vector<double>& values) {
-    if (msg < 0 || msg >= dbc::N_MESSAGES || static_cast<int>(values.size()) != dbc::MESSAGES[msg].n_signals)
-      throw nb::value_error("receive_values: a message index and one value per signal");
-    hil::Values v{};
-    std::memcpy(v.data(), values.data(), values.size() * sizeof(double));
-    core.receive_frame(msg, v);
+  uint32_t receive(const nb::bytes& frames) {
+    const size_t size = frames.size();
+    if (size % sizeof(hil::RawFrame) != 0) throw nb::value_error("receive: not a whole number of frame records");
+    const char* data = frames.c_str();
+    uint32_t accepted = 0;
+    for (size_t done = 0, total = size / sizeof(hil::RawFrame); done < total;) {
+      const size_t k = std::min(RX_CHUNK, total - done);
+      std::memcpy(in_, data + done * sizeof(hil::RawFrame), k * sizeof(hil::RawFrame));
+      accepted |= e.receive(in_, static_cast<int>(k));
+      done += k;
+    }
+    return accepted;
+  }
+  nb::bytes cycle(const nb::bytes& frames, bool lockstep) {
+    receive(frames);
+    e.core.advance();
+    return sample(lockstep);
   }
   // The rows recorded since the last call, (n, TRUTH_WIDTH); the core forgets them (keeping its storage).
   Rows take_truth() {
-    const std::vector<double>& rows = core.truth.pending();
+    const std::vector<double>& rows = e.core.truth.pending();
     auto* data = new double[rows.size()];
     std::memcpy(data, rows.data(), rows.size() * sizeof(double));
     nb::capsule owner(data, [](void* p) noexcept { delete[] static_cast<double*>(p); });
     const size_t shape[2] = {rows.size() / plant::TRUTH_WIDTH, plant::TRUTH_WIDTH};
-    core.truth.clear_pending();
+    e.core.truth.clear_pending();
     return Rows(data, 2, shape, owner);
   }
 
-  plant::PlantCore core;
+  plant::PlantEngine e;
 
  private:
+  // Before a step's sampling: refill every stream that runs low (Python, about once per 300 steps).
+  void top_up() {
+    for (int s = 0; s < plant::N_STREAMS; ++s) {
+      if (gens_[s].is_none() || e.core.draws[s].left() >= DRAW_LOW) continue;
+      nb::object block = gens_[s].attr(s == plant::RNG_WIRE ? "random" : "standard_normal")(DRAW_BLOCK);
+      auto a = nb::cast<nb::ndarray<const double, nb::ndim<1>, nb::c_contig>>(block);
+      e.core.draws[s].top_up(a.data(), a.shape(0));
+    }
+  }
+  void check() const {
+    for (const plant::Draws& d : e.core.draws)
+      if (d.exhausted) throw std::runtime_error("plant: a random stream ran dry (no Generator given for it)");
+  }
+
   nb::object gens_[plant::N_STREAMS];
-  plant::Outgoing out_[plant::MAX_OUT];
+  hil::RawFrame out_[plant::MAX_OUT];
+  hil::RawFrame in_[RX_CHUNK];
 };
 
 }  // namespace
@@ -183,28 +202,52 @@ NB_MODULE(_native, m) {
       .def_rw("auth_window", &plant::PlantParams::auth_window)
       .def_rw("estop_release_s", &plant::PlantParams::estop_release_s);
 
-  nb::class_<NativeCore>(m, "PlantCore")
-      .def(nb::init<const plant::PlantParams&, const std::vector<nb::object>&>(), "params"_a, "generators"_a)
-      .def("sample_values", &NativeCore::sample_values, "lockstep"_a)
-      .def("receive_values", &NativeCore::receive_values, "msg"_a, "values"_a)
+  nb::class_<Engine>(m, "PlantEngine")
       .def(
-          "receive_rejection",
-          [](NativeCore& c, int msg, const std::string& reason) { c.core.receive_rejection(msg, reason_of(reason)); },
-          "msg"_a, "reason"_a, "A rejection of message `msg` (-1: an id not in the DBC) for `reason` (hil.codec.Reason)")
-      .def("lockstep_timeout", [](NativeCore& c) { c.core.lockstep_timeout(); })
-      .def("advance", [](NativeCore& c) { c.core.advance(); })
-      .def("take_truth", &NativeCore::take_truth)
-      .def_prop_ro("step_index", [](const NativeCore& c) { return c.core.step_index; })
-      .def_prop_ro("t", [](const NativeCore& c) { return c.core.t(); })
-      .def_prop_ro("truth_n", [](const NativeCore& c) { return c.core.truth.n(); })
-      .def_prop_ro("lockstep_timeouts", [](const NativeCore& c) { return c.core.lockstep_timeouts; })
+          "__init__",
+          [](Engine* self, const plant::PlantParams& p, const std::vector<nb::object>& generators,
+             const std::vector<std::string>& nodes, const std::vector<std::string>& consumed,
+             const std::map<std::string, nb::bytes>& keys, bool require_auth, int max_counter_delta,
+             const std::string& node_label, hil::TripGet trip_get, hil::TripSet trip_set) {
+            new (self) Engine(p, generators,
+                              codec_config(nodes, consumed, keys, require_auth, max_counter_delta, node_label),
+                              hil::TripStore{std::move(trip_get), std::move(trip_set)});
+          },
+          "params"_a, "generators"_a, "nodes"_a, "consumed"_a, "keys"_a, "require_auth"_a, "max_counter_delta"_a,
+          "node_label"_a, "trip_get"_a, "trip_set"_a)
+      .def("sample", &Engine::sample, "lockstep"_a,
+           "The frames due now as hil.frames records (encoded, MAC'd, corrupted under a corrupt fault).")
+      .def("receive", &Engine::receive, "frames"_a,
+           "Received hil.frames records through the plant's codec to the valve unit; returns the bits "
+           "(1 << message index) of the messages accepted.")
+      .def("cycle", &Engine::cycle, "frames"_a, "lockstep"_a, "receive(frames), advance(), sample(lockstep).")
+      .def("lockstep_timeout", [](Engine& c) { c.e.core.lockstep_timeout(); })
+      .def("advance", [](Engine& c) { c.e.core.advance(); })
+      .def("take_truth", &Engine::take_truth)
+      .def_prop_ro("step_index", [](const Engine& c) { return c.e.core.step_index; })
+      .def_prop_ro("t", [](const Engine& c) { return c.e.core.t(); })
+      .def_prop_ro("truth_n", [](const Engine& c) { return c.e.core.truth.n(); })
+      .def_prop_ro("lockstep_timeouts", [](const Engine& c) { return c.e.core.lockstep_timeouts; })
       .def_prop_rw(
-          "overruns", [](const NativeCore& c) { return c.core.overruns; },
-          [](NativeCore& c, long n) { c.core.overruns = n; })
-      .def_prop_ro("valve_rejected", [](const NativeCore& c) { return c.core.valves.rejected; })
-      .def_prop_ro("ctrl_state", [](const NativeCore& c) { return c.core.ctrl_state; })
-      .def_prop_ro("q", [](const NativeCore& c) { return hil::VecX(c.core.state.q); })
-      .def_prop_ro("v", [](const NativeCore& c) { return hil::VecX(c.core.state.v); })
-      .def_prop_ro("tau", [](const NativeCore& c) { return hil::Vec3(c.core.state.tau); })
-      .def_prop_ro("locked", [](const NativeCore& c) { return c.core.state.locked; });
+          "overruns", [](const Engine& c) { return c.e.core.overruns; },
+          [](Engine& c, long n) { c.e.core.overruns = n; })
+      .def_prop_ro("valve_rejected", [](const Engine& c) { return c.e.core.valves.rejected; })
+      .def_prop_ro("ctrl_state", [](const Engine& c) { return c.e.core.ctrl_state; })
+      .def_prop_ro("q", [](const Engine& c) { return hil::VecX(c.e.core.state.q); })
+      .def_prop_ro("v", [](const Engine& c) { return hil::VecX(c.e.core.state.v); })
+      .def_prop_ro("tau", [](const Engine& c) { return hil::Vec3(c.e.core.state.tau); })
+      .def_prop_ro("locked", [](const Engine& c) { return c.e.core.state.locked; })
+      // the plant's codec, as hil.codec.Codec's counters
+      .def("codec_stats", [](const Engine& c) { return c.e.codec.stats(); })
+      .def("codec_accepted", [](const Engine& c) { return by_name(c.e.codec.accepted()); })
+      .def("codec_lost", [](const Engine& c) { return by_name(c.e.codec.lost()); })
+      .def("codec_auth_state", [](const Engine& c) {
+        nb::dict out;
+        for (const auto& [name, a] : c.e.codec.auth_state()) {
+          nb::dict d;
+          d["synced"] = a.synced, d["locked"] = a.locked, d["locks"] = a.locks, d["trip"] = a.trip;
+          out[name.c_str()] = d;
+        }
+        return out;
+      });
 }
