@@ -5,7 +5,8 @@ One step k of the plant:
              encoders last, then BENCH_SYNC in lockstep);
   receive()  each frame (or rejection) the valve unit got meanwhile;
   advance()  valve-unit decision (watchdog, e-stop, authentication), hydraulics, RK4 from t_k to t_k+1.
-The lockstep and real-time runners in plant_emulator.process call these in that order.
+The lockstep and real-time runners in plant_emulator.process call these in that order, through the engine API
+of plant_emulator.engine (this module is the reference engine's core; native/plant_emulator/core.cpp mirrors it).
 """
 
 from __future__ import annotations

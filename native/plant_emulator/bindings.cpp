@@ -98,11 +98,11 @@ class Engine {
   }
   // The rows recorded since the last call, (n, TRUTH_WIDTH); the core forgets them (keeping its storage).
   Rows take_truth() {
-    const std::vector<double>& rows = e.core.truth.pending();
-    auto* data = new double[rows.size()];
-    std::memcpy(data, rows.data(), rows.size() * sizeof(double));
+    const size_t n = e.core.truth.pending();
+    auto* data = new double[std::max<size_t>(n, 1) * plant::TRUTH_WIDTH];
+    e.core.truth.copy_pending(data);
     nb::capsule owner(data, [](void* p) noexcept { delete[] static_cast<double*>(p); });
-    const size_t shape[2] = {rows.size() / plant::TRUTH_WIDTH, plant::TRUTH_WIDTH};
+    const size_t shape[2] = {n, plant::TRUTH_WIDTH};
     e.core.truth.clear_pending();
     return Rows(data, 2, shape, owner);
   }

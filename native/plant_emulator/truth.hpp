@@ -1,8 +1,12 @@
 // Lossless ground truth of a plant run (mirrors plant_emulator/truth.py): one row of TRUTH_WIDTH doubles per
-// step, in the column order of plant_emulator.truth.COLUMNS. The Python side takes the rows away in blocks
-// (`take`), so memory holds only what it has not collected yet and the storage is reused.
+// step, in the column order of plant_emulator.truth.COLUMNS. Rows live in fixed chunks that never move (a
+// growing run allocates a chunk now and then and copies nothing); the Python side takes the rows away in
+// blocks (`copy_pending` + `clear_pending`), after which the chunks are reused.
 #pragma once
 
+#include <algorithm>
+#include <cstring>
+#include <memory>
 #include <vector>
 
 namespace plant {
@@ -10,21 +14,31 @@ namespace plant {
 // t 1, q 10, v 9, tau 3, joint_torque 3, cmd 3, valves_active, watchdog, estop, auth_fault, ee 3, ee_vel 3,
 // rpy 3, veh_vel 3, veh_rate 3, ctrl_state, lockstep_timeout (plant_emulator/compiled.py checks the sum)
 constexpr int TRUTH_WIDTH = 50;
+constexpr size_t TRUTH_CHUNK_ROWS = 4096;
 
 class TruthRecorder {
  public:
-  TruthRecorder() { rows_.reserve(4096 * TRUTH_WIDTH); }
+  TruthRecorder() { chunks_.push_back(std::make_unique<double[]>(TRUTH_CHUNK_ROWS * TRUTH_WIDTH)); }
   double* append() {  // the next row, to be filled in place
-    rows_.resize(rows_.size() + TRUTH_WIDTH);
+    const size_t chunk = pending_ / TRUTH_CHUNK_ROWS, row = pending_ % TRUTH_CHUNK_ROWS;
+    if (chunk == chunks_.size()) chunks_.push_back(std::make_unique<double[]>(TRUTH_CHUNK_ROWS * TRUTH_WIDTH));
+    ++pending_;
     ++n_;
-    return rows_.data() + rows_.size() - TRUTH_WIDTH;
+    return chunks_[chunk].get() + row * TRUTH_WIDTH;
   }
   long n() const { return n_; }  // rows recorded since the start
-  const std::vector<double>& pending() const { return rows_; }  // rows not yet taken
-  void clear_pending() { rows_.clear(); }  // keeps the capacity
+  size_t pending() const { return pending_; }  // rows not yet taken
+  void copy_pending(double* out) const {  // pending() rows, TRUTH_WIDTH each
+    for (size_t done = 0, c = 0; done < pending_; done += TRUTH_CHUNK_ROWS, ++c) {
+      const size_t rows = std::min(TRUTH_CHUNK_ROWS, pending_ - done);
+      std::memcpy(out + done * TRUTH_WIDTH, chunks_[c].get(), rows * TRUTH_WIDTH * sizeof(double));
+    }
+  }
+  void clear_pending() { pending_ = 0; }  // keeps the chunks
 
  private:
-  std::vector<double> rows_;
+  std::vector<std::unique_ptr<double[]>> chunks_;
+  size_t pending_ = 0;
   long n_ = 0;
 };
 
