@@ -2,12 +2,13 @@
 test: it measures this machine).
 
     .venv/bin/python benchmarks/plant.py [--out results/bench/plant.json] [--steps 5000] [--repeats 3]
-                                         [--process-steps 3000] [--quick] [--no-two-process]
+                                         [--process-steps 3000] [--quick] [--no-two-process] [--profile F]
 
 Reports, as JSON (--out; the keys the issue names are marked *) and a markdown table on stdout:
 * `step_us.{compiled,python}`*: one plant cycle with frames, as a runner calls it (`engine.cycle`: a SecOC
   VALVE_CMD record in, its decode and checks, valve unit, RK4 step, sensors, truth row, the next step's ~9
-  frames encoded out), p50/p99 per call, `--repeats` rounds interleaving the two engines;
+  frames encoded out), p50/p99 of wall time per call, `--repeats` rounds interleaving the two engines, and
+  `.cpu`: the thread's CPU time per call (what preemption on a shared machine does not inflate);
 * `codec_us_per_frame.compiled`*: the compiled codec's encode + decode of one frame (hil._native.bench_codec);
 * `dynamics_step`: the reference's `PlantDynamics.step` alone;
 * `rtf.inprocess`*: plant time / wall time of the in-process lockstep loop (compiled plant, the controller
@@ -64,13 +65,18 @@ def _stats(ns: list[int] | np.ndarray) -> dict[str, float]:
             "mean": float(np.mean(us)), "max": float(np.max(us)), "n": len(us)}  # fmt: skip
 
 
-def _timed(fn: Callable[[int], object], n: int, start: int = 0) -> list[int]:
-    clock = time.perf_counter_ns
+def _timed(fn: Callable[[int], object], n: int, start: int = 0, cpu: list[int] | None = None) -> list[int]:
+    """Wall time per call (ns); with `cpu`, also this thread's CPU time per call (a shared machine's
+    preemption shows in the first, not in the second)."""
+    clock, tclock = time.perf_counter_ns, time.thread_time_ns
     out = []
     for k in range(start, start + n):
+        c = tclock() if cpu is not None else 0
         a = clock()
         fn(k)
         out.append(clock() - a)
+        if cpu is not None:
+            cpu.append(tclock() - c)
     return out
 
 
@@ -102,6 +108,7 @@ def bench_cycles(steps: int, repeats: int, python_steps: int, tmp: Path) -> dict
     keys = _keys(tmp)
     cfg = PlantConfig.model_validate({"security": {"mode": "secoc", "key_file": str(keys)}})
     ns: dict[str, list[int]] = {"compiled": [], "python": []}
+    cpu: dict[str, list[int]] = {"compiled": [], "python": []}
     p99s: dict[str, list[float]] = {"compiled": [], "python": []}
     for _ in range(repeats):
         for kind, n in (("compiled", steps), ("python", python_steps)):
@@ -112,10 +119,10 @@ def bench_cycles(steps: int, repeats: int, python_steps: int, tmp: Path) -> dict
             engine.sample(lockstep=True)
             for k in range(warm):
                 engine.cycle(rx[k], True)
-            got = _timed(lambda k, e=engine, rx=rx: e.cycle(rx[k], True), n, warm)  # type: ignore[misc]
+            got = _timed(lambda k, e=engine, rx=rx: e.cycle(rx[k], True), n, warm, cpu[kind])  # type: ignore[misc]
             ns[kind] += got
             p99s[kind].append(_stats(got)["p99"])
-    return {kind: _stats(ns[kind]) | {"p99_per_round": p99s[kind]} for kind in ns}
+    return {kind: _stats(ns[kind]) | {"p99_per_round": p99s[kind], "cpu": _stats(cpu[kind])} for kind in ns}
 
 
 def bench_codec(n: int) -> dict[str, Any]:
@@ -195,7 +202,7 @@ def bench_inprocess(steps: int, tmp: Path) -> dict[str, Any]:
             "codecs": "compiled (controller side: hil.codec_compiled)"}}  # fmt: skip
 
 
-def bench_plant_process(steps: int, port: int, kind: str) -> dict[str, Any]:
+def bench_plant_process(steps: int, port: int, kind: str, profile: Path | None = None) -> dict[str, Any]:
     """`hil-plant run` (engine `kind`) in lockstep against a responder that only answers BENCH_SYNC."""
     from hil.codec_compiled import CompiledCodec
 
@@ -211,8 +218,9 @@ def bench_plant_process(steps: int, port: int, kind: str) -> dict[str, Any]:
         )  # the responder costs the plant as little as it can
         status = {s.name: 0.0 for s in contract.by_name["CTRL_STATUS"].signals} | {"STATE": 1.0}
         with open_bus(spec, receive=["BENCH_SYNC"]) as bus:
+            prof = ["-m", "cProfile", "-o", str(profile.resolve())] if profile is not None else []
             proc = subprocess.Popen(
-                [sys.executable, "-m", "plant_emulator.process", "run", "--config", str(Path(tmp) / "plant.toml")],
+                [sys.executable, *prof, "-m", "plant_emulator.process", "run", "--config", str(Path(tmp) / "plant.toml")],
                 cwd=tmp, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
             )  # fmt: skip
             assert proc.stderr is not None
@@ -319,6 +327,8 @@ def table(doc: dict[str, Any]) -> str:
     for kind in ("compiled", "python"):
         lines.append(f"| plant cycle with frames, {kind} engine (`engine.cycle`) | {st[kind]['p50']:.1f} "
                      f"| {st[kind]['p99']:.1f} | {'p99 <= 30 us' if kind == 'compiled' else 'reference'} |")  # fmt: skip
+        lines.append(f"| ... its thread CPU time per call | {st[kind]['cpu']['p50']:.1f} | {st[kind]['cpu']['p99']:.1f} "
+                     "| |")  # fmt: skip
     lines.append(f"| `PlantDynamics.step` (Python reference) | {doc['dynamics_step']['p50']:.1f} | "
                  f"{doc['dynamics_step']['p99']:.1f} | - |")  # fmt: skip
     c = doc["codec_us_per_frame"]
@@ -353,6 +363,9 @@ def main() -> int:
     p.add_argument("--port", type=int, default=44100, help="udp_multicast port (outside the tests' range)")
     p.add_argument("--no-two-process", action="store_true", help="skip the plant + controller process run")
     p.add_argument("--quick", action="store_true", help="short runs (a smoke test)")
+    p.add_argument(
+        "--profile", type=Path, help="run the compiled plant process under cProfile, stats to this file"
+    )
     args = p.parse_args()
     if args.quick:
         args.steps, args.python_steps, args.repeats = 1000, 200, 1
@@ -363,7 +376,7 @@ def main() -> int:
         tmp = Path(tmpdir)
         steps = bench_cycles(args.steps, args.repeats, args.python_steps, tmp)
         inproc = bench_inprocess(args.steps, tmp)
-        procs = {kind: bench_plant_process(args.process_steps, args.port, kind)
+        procs = {kind: bench_plant_process(args.process_steps, args.port, kind, args.profile if kind == "compiled" else None)
                  for kind in ("compiled", "python") if args.process_steps > 1}  # fmt: skip
         two = None if args.no_two_process else two_process(args.port + 2, tmp)
     doc: dict[str, Any] = {

@@ -45,6 +45,7 @@ class TwinRun:
     plant_cfg: PlantConfig
     truth: tuple[dict[str, np.ndarray], dict[str, np.ndarray]]
     engines: tuple[PlantEngine, PlantEngine]
+    duration_steps: int = 0  # the scenario's duration in steps (a killed plant stops before)
     tx: list[bytes] = field(default_factory=list)  # what the plants sent, per step
     rx: list[bytes | None] = field(default_factory=list)  # what they received (None: the step timed out)
     states: list[int] = field(default_factory=list)  # the controller's state, per step it ran
@@ -77,8 +78,8 @@ def run_twin(scn: ScenarioConfig, tmp: Path) -> TwinRun:
     ev = {e.kind: round(e.t / dt) for e in scn.events}
     kill = ev.get("kill_controller", ev.get("restart_controller", steps))
     back = ev["restart_controller"] + RESTART_GAP_STEPS if "restart_controller" in ev else steps
+    out = TwinRun(plant_cfg, truth=({}, {}), engines=(ref, comp), duration_steps=steps)
     steps = min(steps, ev.get("kill_plant", steps))
-    out = TwinRun(plant_cfg, truth=({}, {}), engines=(ref, comp))
     for k in range(steps):
         tx = ref.sample(lockstep=True)
         assert comp.sample(lockstep=True) == tx, f"{scn.name}: the plants' frames differ at step {k}"
@@ -161,7 +162,7 @@ EVENT_SIGNS = {
     "controller-kill": lambda r: r.truth[0]["watchdog"].max() == 1.0,
     "controller-restart": lambda r: r.truth[0]["watchdog"].max() == 1.0 and r.states[-1] == 1,  # READY
     "estop": lambda r: r.truth[0]["estop"].max() == 1.0,
-    "plant-kill": lambda r: len(r.tx) < round(3.6 / r.plant_cfg.dt),
+    "plant-kill": lambda r: 0 < len(r.tx) < r.duration_steps,
 }
 
 
