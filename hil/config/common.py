@@ -42,4 +42,7 @@ class TelemetryConfig(ConfigModel):
     json_rate_hz: RateHz = 50.0  # decimated, human-readable samples
     binary: bool = True  # compact samples at the full loop rate
     queue: Annotated[int, Field(ge=1, le=100000)] = 256  # bounded hand-off from the loop; full -> dropped
+    # s of samples each publisher keeps (per key, at its rate) for late joiners and lost-sample recovery
+    # (zenoh.ext cache; hil.telemetry.reliable); 0: no cache, misses are still detected and counted
+    history_s: Annotated[float, Field(ge=0.0, le=60.0)] = 2.0
     zenoh: ZenohConfig = ZenohConfig()

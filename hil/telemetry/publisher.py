@@ -7,12 +7,16 @@ Why it never blocks control:
 * everything Zenoh does happens on the publisher thread or in Zenoh's own threads; publications use
   congestion control DROP at their own priority (DATA_LOW, below anything else on the link), so a
   subscriber that stalls or vanishes costs dropped samples, never a blocked put;
+* the publishers are zenoh.ext advanced publishers (hil.telemetry.reliable): sequence numbers, a cache of
+  the last `history_s` seconds and heartbeats let a subscriber fetch what it missed or joined late for,
+  and count what it could not get; the cache is filled in `put`, on the publisher thread;
 * JSON is made on the publisher thread and decimated to `json_rate_hz` of controller time;
 * the publisher works only between cycles: the loop holds a gate from `begin_cycle` to `offer`, and the
   publisher passes the gate before each sample, so while a cycle computes the thread is parked on a lock
   (GIL released) instead of competing for the GIL and forcing the loop to drop it every switch interval.
 One priority for every telemetry sample also keeps them in order on a link: the final health sample
-(`final: true`, sent at close) arrives after every sample before it, so a recorder knows it has them all.
+(`final: true`, sent at close) arrives after every sample before it and carries how many of each key were
+published, so a recorder knows what it must have; the caches stay up LINGER_S after it for the last gaps.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from hil.config.common import TelemetryConfig
 from hil.config.controller import ControllerConfig
 from hil.telemetry.keys import Keys
 from hil.telemetry.operator import OperatorServer
+from hil.telemetry.reliable import LINGER_S, declare_publisher
 from hil.telemetry.schema import (
     JSON_ENCODINGS,
     RAW_ENCODING,
@@ -49,7 +54,7 @@ from hil.telemetry.schema import (
 from hil.telemetry.session import open_session, release
 
 log = logging.getLogger("hil-controller.telemetry")
-PRIORITY = zenoh.Priority.DATA_LOW
+JSON_NAMES = ("state", "estimate", "health")
 _T = struct.Struct("<d")  # t at offset 8 of the binary record: decimation without a full decode
 # The publisher thread wakes once per WAKE_BATCH samples (or FLUSH_PERIOD). Before the gate it had to batch
 # 16: a thread woken per sample fought the loop's next cycle for the GIL and doubled its p99. With the gate
@@ -67,7 +72,7 @@ class Telemetry:
     """Publishes what `offer` hands over; owns the session, the token and the queryables."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, tcfg: TelemetryConfig, config_json: str,
-                 goals: GoalInbox | None = None) -> None:  # fmt: skip
+                 goals: GoalInbox | None = None, loop_hz: float = 1000.0) -> None:  # fmt: skip
         self.session, self.keys, self.tcfg = session, keys, tcfg
         self._config_json = config_json
         self._dq: deque[tuple[int, bytes, str]] = deque()
@@ -79,20 +84,21 @@ class Telemetry:
         self.offered = 0  # written by the loop thread only
         self.dropped = 0  # idem: samples the full hand-off refused
         self.last_offer = -1e9  # time.monotonic() of the last offer
-        self.published_raw = self.published_json = self.errors = 0  # publisher thread only
+        self.published_raw = self.errors = 0  # publisher thread only
+        self.published = dict.fromkeys(JSON_NAMES, 0)  # idem, per JSON key
         self._period = 1.0 / tcfg.json_rate_hz
         self._next_json = -1e300
         self._latest: dict[str, Any] = unpack_raw(pack_raw(0, CycleRecord()))
         self._latest_refused = ""
         self._started = time.time()
-        opts: dict[str, Any] = {"congestion_control": zenoh.CongestionControl.DROP, "priority": PRIORITY,
-                                "express": False}  # fmt: skip
         self._raw = (
-            session.declare_publisher(keys.raw, encoding=RAW_ENCODING, **opts) if tcfg.binary else None
+            declare_publisher(session, keys.raw, RAW_ENCODING, loop_hz, tcfg.history_s)
+            if tcfg.binary
+            else None
         )
         self._json = {
-            name: session.declare_publisher(key, encoding=JSON_ENCODINGS[name], **opts)
-            for name, key in zip(("state", "estimate", "health"), keys.json_topics, strict=True)
+            name: declare_publisher(session, key, JSON_ENCODINGS[name], tcfg.json_rate_hz, tcfg.history_s)
+            for name, key in zip(JSON_NAMES, keys.json_topics, strict=True)
         }
         self._status_q = session.declare_queryable(keys.status, self._on_status, complete=True)
         self._config_q = session.declare_queryable(keys.config, self._on_config, complete=True)
@@ -151,7 +157,7 @@ class Telemetry:
             if self._stop:
                 return
 
-    def _put(self, pub: zenoh.Publisher, payload: bytes | str) -> bool:
+    def _put(self, pub: Any, payload: bytes | str) -> bool:
         try:
             pub.put(payload)
             return True
@@ -180,11 +186,14 @@ class Telemetry:
             with self._gate:
                 pass
             if self._put(self._json[name], json.dumps(make())):
-                self.published_json += 1
+                self.published[name] += 1
 
     def counters(self) -> dict[str, int]:
+        """Published counts per key (a subscriber's expected totals: a key's samples are numbered from 0)."""
+        p = self.published
         return {"offered": self.offered, "dropped": self.dropped, "published_raw": self.published_raw,
-                "published_json": self.published_json, "errors": self.errors}  # fmt: skip
+                "published_json": sum(p.values()), **{f"published_{k}": n for k, n in p.items()},
+                "errors": self.errors}  # fmt: skip
 
     # -- queryables (Zenoh's threads: read snapshots only) ---------------------------------------------
     def status(self) -> dict[str, Any]:
@@ -196,6 +205,7 @@ class Telemetry:
             "last": {"seq": c["seq"], "t": c["t"], "state": state_json(c)["state"],
                      "faults": health_json(c, "", {}, False)["fault_names"], "refused": self._latest_refused},
             "telemetry": self.counters(), "json_rate_hz": self.tcfg.json_rate_hz, "binary": self.tcfg.binary,
+            "history_s": self.tcfg.history_s,
             "keys": {"state": self.keys.state, "estimate": self.keys.estimate, "health": self.keys.health,
                      "raw": self.keys.raw, "goal": self.keys.goal},
         }  # fmt: skip
@@ -216,7 +226,10 @@ class Telemetry:
         self._wake.set()
         self._thread.join(timeout=5.0)
         final = health_json(self._latest, self._latest_refused, self.counters(), final=True)
-        self._put(self._json["health"], json.dumps(final))
+        if self._put(self._json["health"], json.dumps(final)):
+            self.published["health"] += 1
+            if self.tcfg.history_s > 0:  # a subscriber still recovering its last gaps needs the caches
+                time.sleep(LINGER_S)
         if self._operator is not None:
             self._operator.close()
         release(self._status_q, self._config_q, self._token, *self._json.values(), self._raw, self.session)
@@ -229,7 +242,7 @@ def start_publisher(
     """Open the session and start publishing; raises ConfigError (exit 2) if Zenoh cannot start."""
     session = open_session(tcfg.zenoh, "daemon")
     keys = Keys(tcfg.prefix, tcfg.vehicle)
-    tel = Telemetry(session, keys, tcfg, cfg.model_dump_json(), goals)
+    tel = Telemetry(session, keys, tcfg, cfg.model_dump_json(), goals, loop_hz=1.0 / cfg.cycle.dt)
     log.info("telemetry on %s/%s/** (zid %s), JSON at %g Hz, binary %s", keys.prefix, keys.vehicle,
              session.zid(), tcfg.json_rate_hz, "on" if tcfg.binary else "off")  # fmt: skip
     return tel

@@ -3,6 +3,8 @@
 
 Published straight from the plant's loop: at 50 Hz one put (congestion control DROP, priority DATA_LOW)
 costs the plant a few tens of microseconds per sample and never blocks, so no hand-off thread is needed.
+Like the controller's keys it is a zenoh.ext advanced publisher (hil.telemetry.reliable: numbered samples,
+`history_s` of cache, heartbeats), so `hil telemetry record` gets it whole too.
 The values are the rows of the plant's own truth record (truth.npz) at those steps.
 """
 
@@ -15,6 +17,7 @@ import zenoh
 
 from hil.config.common import TelemetryConfig
 from hil.telemetry.keys import Keys
+from hil.telemetry.reliable import declare_publisher
 from hil.telemetry.schema import JSON_ENCODINGS, SCHEMA_VERSION
 from hil.telemetry.session import open_session, release
 
@@ -25,10 +28,8 @@ class TruthPublisher:
     def __init__(self, tcfg: TelemetryConfig) -> None:
         self.keys = Keys(tcfg.prefix, tcfg.vehicle)
         self.session = open_session(tcfg.zenoh, "tool")
-        self._pub = self.session.declare_publisher(
-            self.keys.truth, encoding=JSON_ENCODINGS["truth"], congestion_control=zenoh.CongestionControl.DROP,
-            priority=zenoh.Priority.DATA_LOW,
-        )  # fmt: skip
+        self._pub = declare_publisher(self.session, self.keys.truth, JSON_ENCODINGS["truth"], tcfg.json_rate_hz,
+                                      tcfg.history_s)  # fmt: skip
         self._period = 1.0 / tcfg.json_rate_hz
         self._next = -1e300
         self.published = 0
