@@ -3,6 +3,10 @@
 Every command joins the network the same way: by default it connects to the local daemon's loopback
 endpoint (hil.telemetry.session.DAEMON_ENDPOINT); `--connect`/`--listen` pick others (a zenohd router for
 a fleet), `--zenoh-config` a full zenoh JSON5 file (the operator's credentials for the ACL example).
+Tools may start before the daemon: echo, record and plot wait for it (Ctrl-C ends the wait), status,
+config and goal for their --timeout; a daemon that refuses the session (credentials) is an error at once.
+echo, record and plot follow the keys with zenoh.ext (hil.telemetry.reliable): the recent history first,
+then live, and every sample they did not get is counted and reported.
 """
 
 from __future__ import annotations
@@ -18,16 +22,40 @@ import zenoh
 
 from hil.config.common import ZenohConfig
 from hil.telemetry.keys import Keys
-from hil.telemetry.session import open_session, release
+from hil.telemetry.reliable import Follower
+from hil.telemetry.session import Interrupted, release, wait_session
 
 
-def _session(args: argparse.Namespace) -> tuple[zenoh.Session, Keys]:
+def _note(text: str) -> None:
+    print(f"# {text}", file=sys.stderr, flush=True)
+
+
+def _session(args: argparse.Namespace, stop: threading.Event | None = None,
+             deadline: float | None = None) -> tuple[zenoh.Session, Keys]:  # fmt: skip
+    """The tool's session; waits for the daemon (forever, or `deadline` s), see the module docstring."""
     fields: dict[str, Any] = {"connect": tuple(args.connect or ()), "listen": tuple(args.listen or ())}
     if args.zenoh_config:
         fields["config_file"] = args.zenoh_config
     if args.mode:
         fields["mode"] = args.mode
-    return open_session(ZenohConfig(**fields), "tool"), Keys(args.prefix, args.vehicle)
+    session = wait_session(ZenohConfig(**fields), deadline_s=deadline, stop=stop, say=_note)
+    return session, Keys(args.prefix, args.vehicle)
+
+
+def _report(follower: Follower) -> None:
+    for key, c in follower.report().items():
+        if key in follower.following:
+            _note(
+                f"{key}: received {c['received']}, missed {c['missed']}, before history {c['before_history']}"
+            )
+
+
+def _on_miss(key: str, n: int) -> None:
+    _note(f"{key}: {n} samples lost on the way and no longer in the publisher's cache")
+
+
+def _on_join(key: str, sn: int) -> None:
+    _note(f"{key}: joined at its sample {sn}; the {sn} before it are older than the publisher's history")
 
 
 def _stop_event() -> threading.Event:
@@ -59,10 +87,13 @@ def _line(key: str, doc: dict[str, Any]) -> str:
 def cmd_echo(args: argparse.Namespace) -> int:
     from hil.telemetry.schema import unpack_raw
 
-    session, keys = _session(args)
     stop, n, lock = _stop_event(), [0], threading.Lock()
+    try:
+        session, keys = _session(args, stop)
+    except Interrupted:
+        return 0
 
-    def on_sample(sample: zenoh.Sample) -> None:
+    def on_sample(_: str, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         data = sample.payload.to_bytes()
         doc = unpack_raw(data) if key.endswith("/controller/raw") else json.loads(data)
@@ -72,43 +103,55 @@ def cmd_echo(args: argparse.Namespace) -> int:
             if args.count and n[0] >= args.count:
                 stop.set()
 
-    subs = [session.declare_subscriber(k, on_sample) for k in keys.json_topics]
-    if args.raw:
-        subs.append(session.declare_subscriber(keys.raw, on_sample))
-    print(f"# {keys.prefix}/{keys.vehicle}: {', '.join(k.rsplit('/', 1)[-1] for k in keys.json_topics)}"
-          f"{' + raw' if args.raw else ''} (Ctrl-C ends)", file=sys.stderr, flush=True)  # fmt: skip
+    follower = Follower(session, (*keys.json_topics, *((keys.raw,) if args.raw else ())), on_sample,
+                        on_miss=_on_miss, on_join=_on_join)  # fmt: skip
+    _note(f"{keys.prefix}/{keys.vehicle}: {', '.join(k.rsplit('/', 1)[-1] for k in keys.json_topics)}"
+          f"{' + raw' if args.raw else ''} (Ctrl-C ends)")  # fmt: skip
     stop.wait()
-    release(*subs, session)
+    follower.close()
+    _report(follower)
+    release(session)
     return 0
 
 
 def cmd_record(args: argparse.Namespace) -> int:
+    """Exit 0; with --until-final 1 when some announced samples could not be recovered (the summary line
+    says how many of which key, and why: missed, before_history or not_seen)."""
     from hil.telemetry.record import McapRecorder
 
-    session, keys = _session(args)
     stop = _stop_event()
+    print(f"recording to {args.out}", flush=True)
+    try:
+        session, keys = _session(args, stop)
+    except Interrupted:
+        return 0
     rec = McapRecorder(session, keys, args.out, raw=not args.no_raw)
-    print(f"recording {keys.prefix}/{keys.vehicle}/controller/* to {args.out}", flush=True)
+    print(f"recording {keys.prefix}/{keys.vehicle}/{{controller/*,plant/truth}} to {args.out}", flush=True)
     if args.until_final:
 
         def until_final() -> None:
             rec.final.wait()
+            rec.settle()
             stop.set()
 
         threading.Thread(target=until_final, daemon=True).start()
     stop.wait(args.duration)
+    complete = rec.complete()
     counts = rec.close()
     release(session)
-    print(
-        json.dumps({"out": str(args.out), "messages": counts, "final_seen": rec.final.is_set()}), flush=True
-    )
-    return 0
+    summary = {"out": str(args.out), "messages": counts, "final_seen": rec.final.is_set(),
+               "complete": complete, "samples": rec.report()}  # fmt: skip
+    print(json.dumps(summary), flush=True)
+    return 1 if args.until_final and not complete else 0
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from hil.telemetry.plot import run_plot
 
-    session, keys = _session(args)
+    try:
+        session, keys = _session(args, _stop_event())
+    except Interrupted:
+        return 0
     run_plot(session, keys, window=args.window)
     release(session)
     return 0
@@ -124,7 +167,7 @@ def cmd_goal(args: argparse.Namespace) -> int:
         body = {"move": int(args.move) if args.move.isdigit() else args.move}
     else:
         body = {"enable": args.enable}
-    session, keys = _session(args)
+    session, keys = _session(args, deadline=args.timeout)
     verdict = send_request(session, keys, body, timeout=args.timeout)
     release(session)
     print(json.dumps(verdict))
@@ -132,7 +175,7 @@ def cmd_goal(args: argparse.Namespace) -> int:
 
 
 def cmd_query(args: argparse.Namespace) -> int:
-    session, keys = _session(args)
+    session, keys = _session(args, deadline=args.timeout)
     key = keys.status if args.telemetry_command == "status" else keys.config
     found = False
     for reply in session.get(key, timeout=args.timeout):
@@ -165,7 +208,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     r = ts.add_parser("record", help="record every channel to an MCAP file (JSON-schema channels, Foxglove)")
     r.add_argument("out")
     r.add_argument("--no-raw", action="store_true", help="leave out the full-rate cycle record")
-    r.add_argument("--until-final", action="store_true", help="stop at the daemon's final health sample")
+    r.add_argument("--until-final", action="store_true",
+                   help="stop once the daemon's final health sample and everything it announces are in "
+                        "(exit 1 if some could not be recovered)")  # fmt: skip
     r.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     r.set_defaults(fn=cmd_record)
     p = ts.add_parser("plot", help="live plot of the end-effector error (matplotlib)")

@@ -135,5 +135,8 @@ def send_request(
         except ValueError:
             out = {"accepted": False, "reason": data.decode(errors="replace")}
         return out
-    return {"accepted": False, "reason": f"no reply on {keys.goal} (no controller there, or access denied)",
-            "move_id": 0, "t": None}  # fmt: skip
+    # which of the two: a controller that answers its status but not the goal is refusing this identity
+    up = any(r.ok is not None for r in session.get(keys.status, timeout=min(timeout, 2.0)))
+    why = ("the controller is up (its status answers): access control refused this identity the goal "
+           "queryable" if up else "no controller answered")  # fmt: skip
+    return {"accepted": False, "reason": f"no reply on {keys.goal}: {why}", "move_id": 0, "t": None}

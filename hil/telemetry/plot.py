@@ -1,8 +1,9 @@
 """`hil telemetry plot`: a live plot of the end-effector error |x_des - x_e| from controller/state.
 
 The subscriber callback only appends to a bounded deque; the matplotlib animation (GUI thread) redraws
-from it, so a slow display never holds a Zenoh thread. Imported only by that command: nothing else
-needs matplotlib's interactive backends.
+from it, so a slow display never holds a Zenoh thread. It follows the key with zenoh.ext (history: the
+plot starts with the daemon's last seconds). Imported only by that command: nothing else needs
+matplotlib's interactive backends.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import Any
 import zenoh
 
 from hil.telemetry.keys import Keys
-from hil.telemetry.session import release
+from hil.telemetry.reliable import Follower
 
 
 class ErrorSeries:
@@ -42,7 +43,7 @@ def run_plot(session: zenoh.Session, keys: Keys, window: float = 10.0) -> None:
     from matplotlib.animation import FuncAnimation
 
     series = ErrorSeries()
-    sub = session.declare_subscriber(keys.state, series.on_sample)
+    follower = Follower(session, (keys.state,), lambda _, s: series.on_sample(s))
     fig, ax = plt.subplots(figsize=(8, 4))
     (line,) = ax.plot([], [], lw=1.2)
     ax.set_xlabel("controller time (s)")
@@ -63,4 +64,4 @@ def run_plot(session: zenoh.Session, keys: Keys, window: float = 10.0) -> None:
         plt.show()
     finally:
         del anim
-        release(sub)
+        follower.close()

@@ -1,14 +1,22 @@
 """`hil telemetry record out.mcap`: every telemetry sample of one vehicle into an MCAP file Foxglove opens.
 
-Each key expression is one channel with message encoding "json" and a JSON-Schema schema (schema.SCHEMAS);
-the binary cycle record is decoded to JSON on the way in, so every channel reads without our code. Samples
-are written from the subscriber callbacks under a lock (the Writer is not thread-safe); `--until-final`
-stops at the daemon's final health sample, after which nothing of that session is in flight.
+Each key expression (controller state, estimate, health, raw and the bench's plant/truth) is one channel
+with message encoding "json" and a JSON-Schema schema (schema.SCHEMAS); the binary cycle record is decoded
+to JSON on the way in, so every channel reads without our code. A message's publish time is the sample's
+own time `t` (controller time, plant time for plant/truth; lockstep: plant time from 0), its log time the
+wall clock at reception, its sequence the publisher's sample number. Samples are written from the
+subscriber callbacks under a lock (the Writer is not thread-safe).
+
+The samples come through a Follower (hil.telemetry.reliable): a recorder started before the daemon, or
+after it within the daemon's `history_s`, gets every sample from the first, and one that loses samples on
+the way gets them again from the daemon's cache or counts them. `--until-final` stops at the daemon's final
+health sample once every sample it announces has arrived or is known lost (`settle`), and says which.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import threading
 import time
 from pathlib import Path
@@ -18,53 +26,106 @@ import zenoh
 from mcap.writer import Writer
 
 from hil.telemetry.keys import Keys
+from hil.telemetry.reliable import Follower, KeyCounts
 from hil.telemetry.schema import SCHEMAS, unpack_raw
-from hil.telemetry.session import release
+
+SETTLE_S = 5.0  # s (wall) after the final sample for the last gaps to be recovered or declared lost
 
 
 class McapRecorder:
     def __init__(self, session: zenoh.Session, keys: Keys, path: str | Path, raw: bool = True) -> None:
         self.path = Path(path)
+        self.keys = keys
         self._fh: IO[bytes] = self.path.open("wb")
         self._w = Writer(self._fh)
         self._w.start(profile="", library="mobman-hil")
         self._lock = threading.Lock()
         self.counts: dict[str, int] = {}
         self.final = threading.Event()
+        self.final_doc: dict[str, Any] | None = None
         self._closed = False
-        topics = {"state": keys.state, "estimate": keys.estimate, "health": keys.health}
-        if raw:
-            topics["raw"] = keys.raw
+        self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        for name, key in topics.items():
-            sid = self._w.register_schema(name=SCHEMAS[name]["title"], encoding="jsonschema",
-                                          data=json.dumps(SCHEMAS[name]).encode())  # fmt: skip
-            self._channels[key] = self._w.register_channel(topic=key, message_encoding="json", schema_id=sid)
-            self.counts[key] = 0
-        self._subs = [session.declare_subscriber(key, self._on_sample) for key in topics.values()]
-        self._raw_key = keys.raw
-        self._health_key = keys.health
+        self.topics = [keys.state, keys.estimate, keys.health, *((keys.raw,) if raw else ()), keys.truth]
+        self.follower = Follower(session, self.topics, self._on_sample)
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
+    def _channel(self, key: str) -> int:
+        """The channel of a concrete key (created on its first sample: a wildcard vehicle has many)."""
+        if key not in self._channels:
+            name = key.rsplit("/", 1)[-1]
+            if name not in self._schemas:
+                self._schemas[name] = self._w.register_schema(
+                    name=SCHEMAS[name]["title"],
+                    encoding="jsonschema",
+                    data=json.dumps(SCHEMAS[name]).encode(),
+                )
+            self._channels[key] = self._w.register_channel(
+                topic=key, message_encoding="json", schema_id=self._schemas[name]
+            )
+            self.counts[key] = 0
+        return self._channels[key]
+
+    def _on_sample(self, topic: str, sample: zenoh.Sample) -> None:
+        now = time.time_ns()
         key = str(sample.key_expr)
         data = sample.payload.to_bytes()
-        doc: dict[str, Any] | None = None
-        if key == self._raw_key:
-            data = json.dumps(unpack_raw(data)).encode()
-        elif key == self._health_key:
+        if key.endswith("/controller/raw"):
+            doc = unpack_raw(data)
+            data = json.dumps(doc).encode()
+        else:
             doc = json.loads(data)
-        now = time.time_ns()
+        t = float(doc.get("t", 0.0))
+        si = sample.source_info
         with self._lock:
-            if self._closed or key not in self._channels:
+            if self._closed:
                 return
-            self._w.add_message(self._channels[key], log_time=now, data=data, publish_time=now,
-                                sequence=self.counts[key])  # fmt: skip
+            seq = int(si.source_sn) if si is not None else self.counts.get(key, 0)
+            self._w.add_message(self._channel(key), log_time=now, data=data, sequence=seq & 0xFFFFFFFF,
+                                publish_time=round(t * 1e9) if math.isfinite(t) and t > 0 else 0)  # fmt: skip
             self.counts[key] += 1
-        if doc is not None and doc.get("final"):
+        if topic == self.keys.health and doc.get("final"):
+            self.final_doc = doc
             self.final.set()
 
+    def expected(self) -> dict[str, int]:
+        """What the final health sample says was published per controller key (empty before it)."""
+        if self.final_doc is None:
+            return {}
+        c = self.final_doc["telemetry"]
+        exp = {self.keys.state: c["published_state"], self.keys.estimate: c["published_estimate"],
+               self.keys.health: c["published_health"] + 1}  # fmt: skip  # + the final one itself
+        if self.keys.raw in self.topics:
+            exp[self.keys.raw] = c["published_raw"]
+        return exp
+
+    def settle(self, timeout: float = SETTLE_S) -> bool:
+        """After the final sample: wait until every announced sample has arrived or is known lost."""
+        exp = self.expected()
+
+        def done(counts: dict[str, KeyCounts]) -> bool:
+            return all(counts[k].accounted >= n for k, n in exp.items())
+
+        return bool(exp) and self.follower.wait(done, timeout)
+
+    def report(self) -> dict[str, dict[str, int]]:
+        """Per key: received, missed, before_history (hil.telemetry.reliable) and, once the final sample
+        told the totals, `not_seen`: announced samples that neither arrived nor were reported lost (the
+        daemon left before a heartbeat revealed them)."""
+        out = self.follower.report()
+        for k, n in self.expected().items():
+            r = out[k]
+            r["expected"] = n
+            r["not_seen"] = max(0, n - r["received"] - r["missed"] - r["before_history"])
+        return out
+
+    def complete(self) -> bool:
+        """Every sample the final health sample announced is in the file."""
+        rep = self.report()
+        exp = self.expected()
+        return bool(exp) and all(rep[k]["received"] == n for k, n in exp.items())
+
     def close(self) -> dict[str, int]:
-        release(*self._subs)
+        self.follower.close()
         with self._lock:
             self._closed = True
             self._w.finish()  # type: ignore[no-untyped-call]

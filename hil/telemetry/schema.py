@@ -140,6 +140,15 @@ RAW_PROPS = {
 }  # fmt: skip
 
 
+TRUTH_PROPS = {
+    "v": _COMMON["v"], "step": {"type": "integer", "description": "row of the plant's truth.npz"},
+    "t": _num("s, plant time of the row"), "ee": _vec(3, "m, inertial"), "ee_vel": _vec(3, "m/s, inertial"),
+    "rpy": _vec(3, "rad, vehicle roll, pitch, yaw"), "veh_vel": _vec(3, "m/s, inertial"),
+    "veh_rate": _vec(3, "rad/s, inertial"), "q_m": _vec(3, "rad"), "cmd": _vec(3, "percent, last valid command"),
+    "valves_active": _num("1 when the valve unit follows commands"), "ctrl_state": _num("last CTRL_STATUS.STATE, -1 before any"),
+}  # fmt: skip
+
+
 def json_schema(title: str, props: dict[str, Any]) -> dict[str, Any]:
     return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": title, "type": "object",
             "properties": props}  # fmt: skip
@@ -150,4 +159,5 @@ SCHEMAS = {
     "estimate": json_schema(f"mobman.estimate.v{SCHEMA_VERSION}", ESTIMATE_PROPS),
     "health": json_schema(f"mobman.health.v{SCHEMA_VERSION}", HEALTH_PROPS),
     "raw": json_schema(f"mobman.cycle.v{SCHEMA_VERSION}", RAW_PROPS),
+    "truth": json_schema(f"mobman.truth.v{SCHEMA_VERSION}", TRUTH_PROPS),
 }

@@ -20,7 +20,7 @@ from hil.config.base import ConfigError
 from hil.config.common import ZenohConfig
 from hil.telemetry.keys import Keys
 from hil.telemetry.operator import send_request
-from hil.telemetry.session import open_session, release
+from hil.telemetry.session import open_session, release, wait_session
 from tests.telemetry.conftest import REPO, Collector, LogWatch, write_controller_toml
 
 Spawn = Callable[..., Popen[str]]
@@ -75,7 +75,7 @@ def test_acl_only_the_operator_may_call_the_goal_queryable(
         tmp_path / "c.toml", udp_spec, vehicle, {"config_file": acl, "listen": [endpoint]}
     )
     daemon = spawn("-m", "controller.daemon", "--config", str(toml))
-    watch = LogWatch(daemon, "telemetry on")
+    watch = LogWatch(daemon, "controller READY")  # logged once its SIGTERM handler is in place
     assert watch.ready.wait(120) and daemon.poll() is None, watch.text()
 
     operator, viewer = _client("zenoh-operator.json5", endpoint), _client("zenoh-viewer.json5", endpoint)
@@ -94,8 +94,14 @@ def test_acl_only_the_operator_may_call_the_goal_queryable(
     assert not v["accepted"] and "not cycling" in v["reason"], v  # the daemon itself answered
     v = send_request(viewer, keys, {"target": [1.0, 0.0, 0.3]}, timeout=3.0)
     assert not v["accepted"] and v["reason"].startswith("no reply"), v  # access control: never reached it
+    assert "access control refused" in v["reason"], v  # and the tool says so: its status query is answered
     with pytest.raises(ConfigError):  # no credentials: the daemon does not even accept the link
         open_session(ZenohConfig(mode="client", connect=(endpoint,)), "tool")
+    for mode in ("client", "peer"):  # a tool that waits for the daemon says it is refused, at once
+        t0 = time.monotonic()
+        with pytest.raises(ConfigError, match="refused this .* session: authentication"):
+            wait_session(ZenohConfig(mode=mode, connect=(endpoint,)), deadline_s=60.0)
+        assert time.monotonic() - t0 < 10.0
     release(operator, viewer)
     daemon.send_signal(signal.SIGTERM)
     assert daemon.wait(30) == 0, watch.text()
