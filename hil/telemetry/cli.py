@@ -45,9 +45,8 @@ def _session(args: argparse.Namespace, stop: threading.Event | None = None,
 def _report(follower: Follower) -> None:
     for key, c in follower.report().items():
         if key in follower.following:
-            _note(
-                f"{key}: received {c['received']}, missed {c['missed']}, before history {c['before_history']}"
-            )
+            _note(f"{key}: received {c['received']}, lost {c['lost']} (missed {c['missed']}, "
+                  f"before the first one received {c['before_first']})")  # fmt: skip
 
 
 def _on_miss(key: str, n: int) -> None:
@@ -55,7 +54,8 @@ def _on_miss(key: str, n: int) -> None:
 
 
 def _on_join(key: str, sn: int) -> None:
-    _note(f"{key}: joined at its sample {sn}; the {sn} before it are older than the publisher's history")
+    _note(f"{key}: first sample received is its number {sn}: the {sn} before it are not coming (older "
+          f"than the publisher's history)")  # fmt: skip
 
 
 def _stop_event() -> threading.Event:
@@ -116,7 +116,7 @@ def cmd_echo(args: argparse.Namespace) -> int:
 
 def cmd_record(args: argparse.Namespace) -> int:
     """Exit 0; with --until-final 1 when some announced samples could not be recovered (the summary line
-    says how many of which key, and why: missed, before_history or not_seen)."""
+    says how many of which key, and why: missed, before_first or not_seen)."""
     from hil.telemetry.record import McapRecorder
 
     stop = _stop_event()

@@ -108,14 +108,14 @@ class McapRecorder:
         return bool(exp) and self.follower.wait(done, timeout)
 
     def report(self) -> dict[str, dict[str, int]]:
-        """Per key: received, missed, before_history (hil.telemetry.reliable) and, once the final sample
+        """Per key: received, missed, before_first (hil.telemetry.reliable) and, once the final sample
         told the totals, `not_seen`: announced samples that neither arrived nor were reported lost (the
         daemon left before a heartbeat revealed them)."""
         out = self.follower.report()
         for k, n in self.expected().items():
             r = out[k]
             r["expected"] = n
-            r["not_seen"] = max(0, n - r["received"] - r["missed"] - r["before_history"])
+            r["not_seen"] = max(0, n - r["received"] - r["missed"] - r["before_first"])
         return out
 
     def complete(self) -> bool:

@@ -20,10 +20,12 @@ Counts, per subscribed key:
 * `received`;
 * `missed`: zenoh.ext's Miss notifications, gaps in a publisher's sequence that recovery from its cache
   could not fill (the cache no longer held them, or the replies were dropped too);
-* `before_history`: the first sequence number this subscriber got from each publisher, i.e. what that
-  publisher sent before the oldest sample its cache held when the subscriber matched it (or before it
-  was matched at all, for a publisher that appeared later).
-Up to the last sample seen of each publisher, received + missed + before_history is what it sent.
+* `before_first`: the first sequence number this subscriber got from each publisher, i.e. what that
+  publisher sent before the first sample this subscriber got: older than its cache when the subscriber
+  matched it, sent before a publisher that appeared later was matched, or (on a link so congested that
+  the history replies were dropped too) in the cache but not delivered; zenoh.ext does not count these;
+* `lost` = missed + before_first: every sample the subscriber did not get.
+Up to the last sample seen of each publisher, received + lost is what it sent.
 """
 
 from __future__ import annotations
@@ -83,17 +85,18 @@ class KeyCounts:
 
     received: int = 0
     missed: int = 0
-    before_history: int = 0
+    before_first: int = 0
     # per publisher (zid, eid): [first, last] sequence number delivered
     sources: dict[tuple[str, int], list[int]] = field(default_factory=dict)
 
     @property
     def accounted(self) -> int:
         """Samples known of: got, or known to be lost."""
-        return self.received + self.missed + self.before_history
+        return self.received + self.missed + self.before_first
 
     def as_dict(self) -> dict[str, int]:
-        return {"received": self.received, "missed": self.missed, "before_history": self.before_history}
+        return {"received": self.received, "missed": self.missed, "before_first": self.before_first,
+                "lost": self.missed + self.before_first}  # fmt: skip
 
 
 SampleCallback = Callable[[str, zenoh.Sample], None]
@@ -146,7 +149,7 @@ class Follower:
                 span = c.sources.get(src)
                 if span is None:
                     c.sources[src] = [sn, sn]
-                    c.before_history += sn
+                    c.before_first += sn
                     joined = sn
                 else:
                     span[1] = sn

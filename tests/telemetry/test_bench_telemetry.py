@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from subprocess import Popen
@@ -49,41 +50,65 @@ def decimated(t: np.ndarray, rate: float) -> np.ndarray:
     return np.array(out)
 
 
-def test_recorder_in_another_process_gets_every_cycle_as_the_controller_recorded_it(
+def test_a_recorder_started_2s_before_the_daemon_holds_every_sample_of_the_run(
     tmp_path: Path, udp_spec: str, endpoint: str, vehicle: str, spawn: Spawn
 ) -> None:
-    scn = with_telemetry(load_scenario("ci-vcan-short.toml"), vehicle, {"connect": [endpoint]})
+    """`hil telemetry record --until-final` connects to a daemon that is not up yet (the usual order on a
+    vehicle); 2 s later the bench run starts the daemon (listening) and the plant (its truth publisher
+    connects to the daemon). The MCAP holds every cycle bit for bit as the controller recorded it, every
+    decimated JSON sample, every plant/truth sample until the final one, each stamped with its own time."""
+    base = load_scenario("ci-vcan-short.toml")
+    d = with_telemetry(base, vehicle, {"listen": [endpoint]}).model_dump(mode="json")
+    d["plant"]["truth"]["zenoh"] = True
+    d["plant"]["telemetry"] |= {"vehicle": vehicle, "zenoh": {"connect": [endpoint]}}
+    scn = ScenarioConfig.model_validate(d)
     out_mcap = tmp_path / "run.mcap"
-    rec = spawn("-m", "hil.cli", "telemetry", "record", str(out_mcap), "--listen", endpoint,
+    t_start = time.time_ns()
+    rec = spawn("-m", "hil.cli", "telemetry", "record", str(out_mcap), "--connect", endpoint,
                 "--vehicle", vehicle, "--until-final")  # fmt: skip
-    watch = LogWatch(rec, "recording")
+    watch = LogWatch(rec, "waiting for")
     assert watch.ready.wait(120) and rec.poll() is None, watch.text()
+    time.sleep(2.0)  # not synchronisation: the scenario under test is a recorder 2 s ahead of the daemon
 
     res = run_scenario(scn, tmp_path / "run", bus=udp_spec, progress=False, plots=False)
     assert res.rc != EXIT_INFRA, res.failures
-    assert rec.wait(120) == 0, watch.text()  # it stops on the daemon's final health sample
+    assert rec.wait(120) == 0, watch.text()  # it stops once the final health sample's totals are in
+    t_end = time.time_ns()
     summary = json.loads(watch.lines[-1])
-    assert summary["final_seen"]
+    assert summary["final_seen"] and summary["complete"], summary
 
     keys = Keys("mobman", vehicle)
     with (tmp_path / "run" / "controller.npz").open("rb") as fh, np.load(fh) as z:
         log = {k: z[k] for k in z.files}
+    with (tmp_path / "run" / "truth.npz").open("rb") as fh, np.load(fh) as z:
+        truth = {k: z[k] for k in z.files}
     n = len(log["t"])
     msgs: dict[str, list[dict[str, Any]]] = {}
+    stamps: dict[str, list[tuple[int, int, int]]] = {}
     with out_mcap.open("rb") as fh:
         reader = make_reader(fh)
         summ = reader.get_summary()
         assert summ is not None
         channels = {c.topic: c for c in summ.channels.values()}
-        assert set(channels) == {keys.state, keys.estimate, keys.health, keys.raw}
+        assert set(channels) == {keys.state, keys.estimate, keys.health, keys.raw, keys.truth}
         for c in channels.values():
             assert c.message_encoding == "json" and summ.schemas[c.schema_id].encoding == "jsonschema"
-        for _, channel, message in reader.iter_messages():
+        for _, channel, message in reader.iter_messages(log_time_order=False):
             msgs.setdefault(channel.topic, []).append(json.loads(message.data))
+            stamps.setdefault(channel.topic, []).append(
+                (message.publish_time, message.log_time, message.sequence)
+            )
         assert summ.statistics is not None
         counts = {channels_by_id.topic: k for channels_by_id, k in
                   ((summ.channels[i], k) for i, k in summ.statistics.channel_message_counts.items())}  # fmt: skip
     assert counts == {k: len(v) for k, v in msgs.items()}
+    for (
+        topic,
+        docs,
+    ) in msgs.items():  # publish time: the sample's own (controller or plant) time; log: reception
+        for doc, (publish, logged, _) in zip(docs, stamps[topic], strict=True):
+            assert publish == round(doc["t"] * 1e9) and t_start <= logged <= t_end, topic
+        assert [s[2] for s in stamps[topic]] == list(range(len(docs))), topic  # each publisher's numbers
 
     final = msgs[keys.health][-1]
     assert final["final"] and final["telemetry"]["offered"] == n
@@ -107,6 +132,16 @@ def test_recorder_in_another_process_gets_every_cycle_as_the_controller_recorded
         assert np.array_equal(m["q"], log["q"][m["seq"]]) and np.array_equal(m["cmd"], log["cmd"][m["seq"]])
     assert [m["seq"] for m in msgs[keys.estimate]] == picks.tolist()
     assert len(msgs[keys.health]) == len(picks) + 1  # and the final one
+    # the plant's truth from its first publication on (until the recorder stopped), rows of truth.npz
+    docs = msgs[keys.truth]
+    assert len(docs) > 50 and summary["samples"][keys.truth] == {"received": len(docs), "missed": 0,
+                                                                 "before_first": 0, "lost": 0}  # fmt: skip
+    period, dt = 1.0 / scn.plant.telemetry.json_rate_hz, scn.plant.dt
+    assert np.all(np.abs(np.diff([doc["t"] for doc in docs]) - period) <= dt + 1e-9)  # none left out
+    for doc in docs:
+        assert doc["t"] == truth["t"][doc["step"]] and np.array_equal(doc["ee"], truth["ee"][doc["step"]])
+    for k in (keys.state, keys.estimate, keys.health, keys.raw):
+        assert summary["samples"][k]["not_seen"] == 0 and summary["samples"][k]["missed"] == 0, k
 
 
 def test_goals_are_validated_and_a_valid_goal_moves_the_arm(

@@ -99,7 +99,7 @@ def test_acl_only_the_operator_may_call_the_goal_queryable(
         open_session(ZenohConfig(mode="client", connect=(endpoint,)), "tool")
     for mode in ("client", "peer"):  # a tool that waits for the daemon says it is refused, at once
         t0 = time.monotonic()
-        with pytest.raises(ConfigError, match="refused this .* session: authentication"):
+        with pytest.raises(ConfigError, match=r"refused this \w+ session: authentication"):
             wait_session(ZenohConfig(mode=mode, connect=(endpoint,)), deadline_s=60.0)
         assert time.monotonic() - t0 < 10.0
     release(operator, viewer)
