@@ -1,5 +1,6 @@
 """What telemetry costs the control loop, with no subscriber, a live one, and one blocking 5 s inside
-every callback; and the hand-off's own cost (`Telemetry.offer`) alone.
+every callback; what the publishers' cache (zenoh.ext, `history_s`) adds; the hand-off's own cost
+(`Telemetry.offer`) alone; and how late a tool started before the daemon joins (what the cache must hold).
 
     python benchmarks/telemetry.py [--out results/bench/telemetry.json] [--repeats 2] [--quick]
 
@@ -10,8 +11,13 @@ Two measurements, because a shared machine's load drifts more than telemetry cos
   waits as the daemon waits on its bus, which is when the publisher thread runs;
 * bench: two-process bench runs (`hil bench run` machinery), alternating the variants; `compute_us` of
   the daemon's own record. End to end, but at the mercy of the machine's load.
-Budgets (issue 6): a stalled subscriber raises the loop's p99 by <= 10 %, full-rate publishing costs
-<= 10 % of it (both against telemetry off). Wall-clock figures: on a quiet, ideally isolated core.
+* join gap: a tool waits for a daemon that is not up (hil.telemetry.session.wait_session, the tools' back-off);
+  the daemon appears after a random delay and publishes at 1 kHz at once; the first cycle a plain
+  subscriber of the tool gets is how many the tool would have lost without history, and a Follower
+  beside it shows the history filled them (`before_first` 0).
+Budgets (issues 6, 10, 18): a stalled subscriber raises the loop's p99 by <= 10 %, full-rate publishing to a
+live (zenoh.ext) subscriber with the cache on costs <= 10 % of it (both against telemetry off). Wall-clock
+figures: on a quiet, ideally isolated core.
 """
 
 from __future__ import annotations
@@ -33,6 +39,12 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 VARIANTS = ("off", "live", "stalled")
+INPROC_VARIANTS = (
+    "off",
+    "live",
+    "live_nocache",
+    "stalled",
+)  # live_nocache: history_s = 0 (no zenoh.ext cache)
 BLOCK_S = 5.0
 WARMUP_S = 1.0  # s of plant time left out of the interleaved statistics
 BUS_WAIT_S = 5e-4  # s between cycles: the daemon waits about this long in bus.recv for the plant (lockstep)
@@ -51,25 +63,28 @@ def bus_for(base: str, i: int) -> str:
 
 
 def subscriber(endpoint: str, vehicle: str, block: float) -> int:
-    """Child: listen on `endpoint`, subscribe to every telemetry key; each callback blocks `block` s."""
+    """Child: listen on `endpoint`, follow every telemetry key as the tools do (zenoh.ext history and
+    recovery, hil.telemetry.reliable.Follower); each callback blocks `block` s."""
     from hil.config.common import ZenohConfig
     from hil.telemetry.keys import Keys
+    from hil.telemetry.reliable import Follower
     from hil.telemetry.session import open_session, release
 
     keys = Keys("mobman", vehicle)
     session = open_session(ZenohConfig(listen=(endpoint,)), "tool")
     n = [0]
 
-    def cb(_: Any) -> None:
+    def cb(_: str, __: Any) -> None:
         n[0] += 1
         if block > 0:
             time.sleep(block)  # the point of the benchmark: a subscriber stuck in its callback
 
-    subs = [session.declare_subscriber(k, cb) for k in (*keys.json_topics, keys.raw)]
+    follower = Follower(session, (*keys.json_topics, keys.raw), cb)
     print("ready", flush=True)
     sys.stdin.read()  # until the parent closes our stdin
-    print(json.dumps({"received": n[0]}), flush=True)
-    release(*subs, session)
+    print(json.dumps({"received": n[0], "samples": follower.report()}), flush=True)
+    follower.close()
+    release(session)
     return 0
 
 
@@ -156,19 +171,19 @@ def interleaved(duration: float, block: int) -> dict[str, Any]:
         plant_cfg, ctrl_cfg = effective_configs(ScenarioConfig.model_validate(d), Path(tmp), "virtual:x")
     sinks: dict[str, Telemetry | None] = {"off": None}
     children = []
-    for variant, wait in (("live", 0.0), ("stalled", BLOCK_S)):
+    for variant, wait, history in (("live", 0.0, 2.0), ("live_nocache", 0.0, 0.0), ("stalled", BLOCK_S, 2.0)):
         ep, vehicle = f"tcp/127.0.0.1:{free_port()}", f"inproc-{variant}"
         children.append(start_subscriber(ep, vehicle, wait))
-        tcfg = TelemetryConfig(vehicle=vehicle, zenoh=ZenohConfig(connect=(ep,)))
+        tcfg = TelemetryConfig(vehicle=vehicle, history_s=history, zenoh=ZenohConfig(connect=(ep,)))
         sinks[variant] = Telemetry(open_session(tcfg.zenoh), Keys("mobman", vehicle), tcfg, "{}", None)
     plant, ctrl = PlantCore(plant_cfg), ControllerCore(ctrl_cfg)
     wire = Wire(plant)
     pcod, ccod = wire.pcod, wire.ccod
     steps = round(duration / plant_cfg.dt)
     warmup = round(WARMUP_S / plant_cfg.dt)  # start, enable at 0.2 s, the move of 0.3-0.9 s: not steady
-    times: dict[str, list[float]] = {v: [] for v in VARIANTS}
+    times: dict[str, list[float]] = {v: [] for v in INPROC_VARIANTS}
     for k in range(steps):
-        variant = VARIANTS[((k - warmup) // block) % len(VARIANTS)] if k >= warmup else "warmup"
+        variant = INPROC_VARIANTS[((k - warmup) // block) % len(INPROC_VARIANTS)] if k >= warmup else "warmup"
         frames, rejections = wire.to_controller()
         sink = sinks.get(variant)
         t0 = time.perf_counter()
@@ -236,11 +251,71 @@ def offer_cost(n: int) -> dict[str, float]:
             "max_us": float(ts.max() * 1e6), "received": got[0]}  # fmt: skip
 
 
+def join_gap(trials: int, seed: int = 18) -> dict[str, Any]:
+    """A tool that waits for the daemon (the tools' back-off, hil.telemetry.session.TOOL_RETRY) and a daemon
+    that appears after a random 0.3-2.5 s and publishes at 1 kHz at once: the first cycle a plain subscriber
+    of the tool gets is the number the tool would have lost without history. A Follower in the same session
+    gets them from the cache (`before_first` 0 while the gap is within history_s)."""
+    import random
+    import threading
+
+    from controller.core import CycleRecord
+    from hil.config.common import TelemetryConfig, ZenohConfig
+    from hil.telemetry.keys import Keys
+    from hil.telemetry.publisher import Telemetry
+    from hil.telemetry.reliable import Follower
+    from hil.telemetry.schema import unpack_raw
+    from hil.telemetry.session import open_session, release, wait_session
+
+    rng = random.Random(seed)
+    out: list[dict[str, Any]] = []
+    for i in range(trials):
+        ep, keys = f"tcp/127.0.0.1:{free_port()}", Keys("mobman", f"bench-join-{i}")
+        first: list[int] = []
+        ready = threading.Event()
+        holder: dict[str, Any] = {}
+
+        def tool(ep: str = ep, keys: Keys = keys, first: list[int] = first, ready: threading.Event = ready,
+                 holder: dict[str, Any] = holder) -> None:  # fmt: skip
+            s = wait_session(ZenohConfig(connect=(ep,)), deadline_s=30.0)
+            holder["t_connected"] = time.monotonic()
+            plain = s.declare_subscriber(keys.raw, lambda smp: first or first.append(
+                unpack_raw(smp.payload.to_bytes())["seq"]))  # fmt: skip
+            holder.update(session=s, plain=plain, follower=Follower(s, (keys.raw,), lambda *_: None))
+            ready.set()
+
+        th = threading.Thread(target=tool, daemon=True)
+        th.start()
+        time.sleep(rng.uniform(0.3, 2.5))  # the daemon starts some time after the tool began waiting
+        tcfg = TelemetryConfig(vehicle=keys.vehicle, queue=100000, zenoh=ZenohConfig(listen=(ep,)))
+        tel = Telemetry(open_session(tcfg.zenoh), keys, tcfg, "{}", None)
+        t_up, rec = time.monotonic(), CycleRecord()
+        for k in range(3000):  # 3 s at 1 kHz from the daemon's first instant
+            rec.t = k * 1e-3
+            tel.offer(rec)
+            time.sleep(max(0.0, t_up + (k + 1) * 1e-3 - time.monotonic()))
+        ready.wait(30)
+        f = holder["follower"]
+        raw_key = keys.raw
+        f.wait(lambda c: c[raw_key].accounted >= 3000, 10)  # noqa: B023 (used here, in this iteration)
+        rep = f.report()[raw_key]
+        out.append({"gap_cycles": first[0] if first else None, "connected_after_s": holder["t_connected"] - t_up,
+                    "follower": rep})  # fmt: skip
+        tel.close()
+        f.close()
+        release(holder["plain"], holder["session"])
+    gaps = [o["gap_cycles"] for o in out if o["gap_cycles"] is not None]
+    return {"trials": out, "max_gap_cycles": max(gaps) if gaps else None,
+            "median_gap_cycles": median(gaps) if gaps else None,
+            "follower_lost_total": sum(o["follower"]["lost"] for o in out)}  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="results/bench/telemetry.json")
     ap.add_argument("--repeats", type=int, default=2, help="bench runs per variant (two processes on a bus)")
-    ap.add_argument("--inproc-s", type=float, default=12.0, help="s of plant time of the interleaved run")
+    ap.add_argument("--inproc-s", type=float, default=16.0, help="s of plant time of the interleaved run")
+    ap.add_argument("--join-trials", type=int, default=8, help="tool-before-daemon trials (the join gap)")
     ap.add_argument("--inproc-repeats", type=int, default=3, help="interleaved runs (the figures: medians)")
     ap.add_argument("--block", type=int, default=200, help="cycles per variant block in the interleaved run")
     ap.add_argument("--duration", type=float, default=3.0, help="s of plant time per run")
@@ -259,7 +334,7 @@ def main(argv: list[str] | None = None) -> int:
     for r in range(1 if a.quick else a.inproc_repeats):
         inprocs.append(interleaved(4.0 if a.quick else a.inproc_s, a.block))
         print(
-            f"  interleaved {r + 1}: " + ", ".join(f"{v} p99 {inprocs[-1][v]['p99_us']:.0f} us" for v in VARIANTS),
+            f"  interleaved {r + 1}: " + ", ".join(f"{v} p99 {inprocs[-1][v]['p99_us']:.0f} us" for v in INPROC_VARIANTS),
             file=sys.stderr, flush=True,
         )  # fmt: skip
     inproc = inprocs[0]
@@ -284,13 +359,18 @@ def main(argv: list[str] | None = None) -> int:
     b99 = {v: median(x["p99_us"] for x in rs) if rs else float("nan") for v, rs in bench.items()}
     b50 = {v: median(x["p50_us"] for x in rs) if rs else float("nan") for v, rs in bench.items()}
     offer = offer_cost(2000 if a.quick else 20000)
-    i99 = {v: median(r[v]["p99_us"] for r in inprocs) for v in VARIANTS}
-    i50 = {v: median(r[v]["p50_us"] for r in inprocs) for v in VARIANTS}
+    join = join_gap(2 if a.quick else a.join_trials)
+    print(f"  join gap: max {join['max_gap_cycles']} cycles, follower lost {join['follower_lost_total']}",
+          file=sys.stderr, flush=True)  # fmt: skip
+    i99 = {v: median(r[v]["p99_us"] for r in inprocs) for v in INPROC_VARIANTS}
+    i50 = {v: median(r[v]["p50_us"] for r in inprocs) for v in INPROC_VARIANTS}
     # each run's own ratio (the variants of one run share its load), then the median over the runs
     stalled_rise = median(r["stalled"]["p99_us"] / r["off"]["p99_us"] - 1.0 for r in inprocs)
     publish_cost = median(r["live"]["p99_us"] / r["off"]["p99_us"] - 1.0 for r in inprocs)
+    nocache_cost = median(r["live_nocache"]["p99_us"] / r["off"]["p99_us"] - 1.0 for r in inprocs)
     doc = {
         "interleaved": inprocs, "stalled_vs_off_p99": stalled_rise, "live_vs_off_p99": publish_cost,
+        "live_nocache_vs_off_p99": nocache_cost, "join_gap": join,
         "offer": offer, "offer_p99_over_loop_p99": offer["p99_us"] / i99["off"],
         "bench": {"duration_s": duration, "repeats": repeats, "p99_us": b99, "p50_us": b50, "runs": runs,
                   "failed_runs": failed},
@@ -305,19 +385,26 @@ def main(argv: list[str] | None = None) -> int:
 
     print("| telemetry | loop p50 (us) | loop p99 (us) | p99 vs off | budget | bench p50 / p99 (us) |")
     print("|---|---:|---:|---:|---|---:|")
-    rows = (("off", "off", ""), ("live", "full rate, live subscriber", ok(publish_cost)),
+    rows = (("off", "off", ""), ("live", "full rate, live subscriber, cache on (history_s 2)", ok(publish_cost)),
+            ("live_nocache", "full rate, live subscriber, cache off (history_s 0)", ""),
             ("stalled", f"full rate, subscriber blocking {BLOCK_S:g} s per callback", ok(stalled_rise)))  # fmt: skip
     for v, label, verdict in rows:
-        rise = {"live": publish_cost, "stalled": stalled_rise}.get(v)
+        rise = {"live": publish_cost, "live_nocache": nocache_cost, "stalled": stalled_rise}.get(v)
+        bench_cell = f"{b50[v]:.0f} / {b99[v]:.0f}" if v in b50 else "—"
         print(f"| {label} | {i50[v]:.0f} | {i99[v]:.0f} | {f'{100 * rise:+.1f} %' if rise is not None else 'reference'} | "
-              f"{'<= 10 %: ' + verdict if verdict else ''} | {b50[v]:.0f} / {b99[v]:.0f} |")  # fmt: skip
+              f"{'<= 10 %: ' + verdict if verdict else ''} | {bench_cell} |")  # fmt: skip
     print(f"| `Telemetry.offer` alone | {offer['p50_us']:.1f} | {offer['p99_us']:.1f} | "
           f"{100 * doc['offer_p99_over_loop_p99']:.2f} % of loop p99 | | |")  # fmt: skip
     print(
         f"\nLoop p50/p99: medians over {len(inprocs)} in-process lockstep runs of {inproc['duration_s']:g} s plant "
         f"time (JT holding after the first {WARMUP_S:g} s), the variant switched every {a.block} cycles (the same run "
-        f"for all three; 'p99 vs off' is the median of each run's own ratio). Bench: median over {repeats} "
+        f"for all four; 'p99 vs off' is the median of each run's own ratio). Bench: median over {repeats} "
         f"two-process runs of {duration:g} s each (machine load shows there). JSON: {out}"
+    )
+    print(
+        f"Join gap (tool waiting before the daemon, {len(join['trials'])} trials): a plain subscriber's first cycle "
+        f"median {join['median_gap_cycles']}, max {join['max_gap_cycles']} (ms at 1 kHz); the Follower lost "
+        f"{join['follower_lost_total']} in all"
     )
     return 0
 
