@@ -98,6 +98,8 @@ def cmd_echo(args: argparse.Namespace) -> int:
         data = sample.payload.to_bytes()
         doc = unpack_raw(data) if key.endswith("/controller/raw") else json.loads(data)
         with lock:
+            if args.count and n[0] >= args.count:  # the history comes in a burst: print no more than asked
+                return
             print(json.dumps({"key": key, **doc}) if args.json else _line(key, doc), flush=True)
             n[0] += 1
             if args.count and n[0] >= args.count:
