@@ -137,8 +137,8 @@ class TruthView:
     def _sync(self) -> None:
         new = self._core.take_truth()
         k = len(new)
-        if self._n + k > len(self._rows):
-            grow = max(CHUNK, self._n + k - len(self._rows))
+        if self._n + k > len(self._rows):  # doubling: a long run copies its record a few times
+            grow = max(len(self._rows), self._n + k - len(self._rows))
             self._rows = np.concatenate((self._rows, np.zeros((grow, _native.TRUTH_WIDTH))))
         self._rows[self._n : self._n + k] = new
         self._n += k
