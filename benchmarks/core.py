@@ -6,7 +6,7 @@ not a test: it measures this machine).
 
 A realistic closed loop per engine: the shipped paper scenario (default: JT, limited sensing through the
 Kalman filter, model errors: the most expensive path) in lockstep in this process, the plant emulator's frames
-encoded by its codec into one raw-frame blob per step as on the bus. Timed: `engine.step(blob, now)`, i.e. the
+from its engine (plant_emulator.engine, compiled) as one raw-frame blob per step, as on the bus. Timed: `engine.step(blob, now)`, i.e. the
 compiled cycle as the daemon runs it (decode and check every frame, the core, encode and MAC the valve command
 and the status), in wall time (perf_counter_ns) and in thread CPU time (what the cycle costs, without the
 preemption a shared machine adds), with the garbage collector frozen and off as in the daemon's enabled loop;
@@ -38,9 +38,8 @@ from controller.engine import make_engine  # noqa: E402
 from hil.bench.cli import load_scenario  # noqa: E402
 from hil.bench.run import effective_configs  # noqa: E402
 from hil.codec import Codec, Frame  # noqa: E402
-from hil.frames import pack, unpack  # noqa: E402
-from plant_emulator.core import PlantCore  # noqa: E402
-from plant_emulator.process import CONSUMES, PLANT_NODES  # noqa: E402
+from hil.frames import unpack  # noqa: E402
+from plant_emulator.engine import make_engine as make_plant  # noqa: E402
 
 TARGET_CPU_P50_US, TARGET_CPU_P99_US = 20.0, 50.0
 DEFAULT_SCENARIO = "7-jt-limited-kalman-model-errors.toml"
@@ -57,8 +56,8 @@ def run(scenario: str, duration: float | None, engine: str) -> dict[str, Any]:
     scn = load_scenario(scenario).model_copy(update={"security": False})
     plant_cfg, ctrl_cfg = effective_configs(scn, Path("/nonexistent"), "virtual:bench-core")
     plant_cfg = plant_cfg.model_copy(update={"truth": plant_cfg.truth.model_copy(update={"path": None})})
-    plant = PlantCore(plant_cfg)
-    pcod = Codec(PLANT_NODES, consume=CONSUMES, require_auth=False)
+    plant = make_plant(plant_cfg, secure=False)  # the plant's engine (compiled unless the scenario says)
+    wire = Codec(None, require_auth=False)  # reads the commands' ACTIVE, outside the timed calls
     eng = make_engine(ctrl_cfg.model_copy(update={"engine": engine}))
     steps = round((duration or scn.duration) / plant_cfg.dt)
     wall, cpu, cmd_cpu = np.zeros(steps), np.zeros(steps), np.zeros(steps)
@@ -70,7 +69,7 @@ def run(scenario: str, duration: float | None, engine: str) -> dict[str, Any]:
     gc.disable()  # as the daemon's loop (controller.daemon): no collection inside a cycle
     try:
         for k in range(steps):
-            blob = pack([pcod.encode(o.name, o.values) for o in plant.sample(lockstep=True)])
+            blob = plant.sample(lockstep=True)
             blobs.append(blob)
             now = k * plant_cfg.dt
             if k % 2:  # the whole cycle
@@ -84,11 +83,9 @@ def run(scenario: str, duration: float | None, engine: str) -> dict[str, Any]:
                 cmd_cpu[k] = cpu_clock() - c0
                 out += eng.finish()
                 wall[k], cpu[k] = clock() - t0, cpu_clock() - c0
-            for m in unpack(out):
-                item = pcod.decode(m)
-                plant.receive(item)
-                if isinstance(item, Frame) and item.name == "VALVE_CMD":
-                    active[k] = item.values["ACTIVE"] == 1.0
+            plant.receive(out)
+            item = wire.decode(unpack(out)[0])
+            active[k] = isinstance(item, Frame) and item.name == "VALVE_CMD" and item.values["ACTIVE"] == 1.0
             plant.advance()
             if k % 2000 == 0:
                 gc.collect()  # the plant's garbage, between timed calls

@@ -331,10 +331,19 @@ def decode_values(contract: Contract, name: str, values: Mapping[str, float]) ->
     return _numeric(msg.decode(msg.encode(sig, strict=True), decode_choices=False, scaling=True))
 
 
+def codec_from_security(
+    sec: SecurityConfig, node: str | Sequence[str], state_file: str, consume: Iterable[str] | None = None
+) -> Codec:
+    """The codec a program builds from its `[security]` section: keys loaded (a key file others may read is
+    a ConfigError, exit 2), trip counters persisted as `state_dir/state_file`, authentication required
+    exactly when SecOC is on. One place, so the controller and the emulator cannot drift apart."""
+    keys, store, require_auth = security_parts(sec, state_file)
+    return Codec(node, keys=keys, trip_store=store, require_auth=require_auth, consume=consume)
+
+
 def security_parts(sec: SecurityConfig, state_file: str) -> tuple[dict[str, bytes], TripStore, bool]:
-    """What a program's `[security]` section gives its codec: the keys (a key file others may read is a
-    ConfigError, exit 2), the trip counters persisted as `state_dir/state_file`, and whether authentication is
-    required (exactly when SecOC is on). One place, so the controller and the emulator cannot drift apart."""
+    """What `codec_from_security` builds a codec from (keys, trip store, require_auth), for the compiled
+    engines that build their codec inside C++ (a second codec on the same store would start new trips)."""
     from pathlib import Path
 
     from hil.config.base import ConfigError
@@ -349,11 +358,3 @@ def security_parts(sec: SecurityConfig, state_file: str) -> tuple[dict[str, byte
             raise ConfigError(str(exc)) from None
     store = TripStore(Path(sec.state_dir) / state_file if sec.state_dir else None)
     return keys, store, sec.mode == "secoc"
-
-
-def codec_from_security(
-    sec: SecurityConfig, node: str | Sequence[str], state_file: str, consume: Iterable[str] | None = None
-) -> Codec:
-    """The codec a program builds from its `[security]` section (`security_parts`)."""
-    keys, store, require_auth = security_parts(sec, state_file)
-    return Codec(node, keys=keys, trip_store=store, require_auth=require_auth, consume=consume)

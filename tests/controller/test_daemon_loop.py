@@ -17,12 +17,9 @@ from controller.engine import make_engine
 from controller.safety import State
 from hil.bench.cli import load_scenario
 from hil.bench.run import effective_configs
-from hil.codec import Codec
 from hil.config.controller import ControllerConfig
 from hil.contract import default_contract
-from hil.frames import pack, unpack
-from plant_emulator.core import PlantCore
-from plant_emulator.process import CONSUMES, PLANT_NODES
+from plant_emulator.engine import make_engine as make_plant
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -45,17 +42,16 @@ def record(engine: str, tmp: Path, steps: int = 1500) -> tuple[ControllerConfig,
     starts at 1.0 s): replayed into a fresh engine of the same kind, the same run again."""
     scn = load_scenario("7-jt-limited-kalman-model-errors.toml").model_copy(update={"security": False})
     plant_cfg, ctrl_cfg = effective_configs(scn, tmp, "virtual:unused")
-    plant = PlantCore(
-        plant_cfg.model_copy(update={"truth": plant_cfg.truth.model_copy(update={"path": None})})
+    plant = make_plant(
+        plant_cfg.model_copy(update={"truth": plant_cfg.truth.model_copy(update={"path": None})}),
+        secure=False,
     )
-    pcod = Codec(PLANT_NODES, consume=CONSUMES, require_auth=False)
     ctrl_cfg = ctrl_cfg.model_copy(update={"engine": engine})
     eng = make_engine(ctrl_cfg)
     blobs = []
     for k in range(steps):
-        blobs.append(pack([pcod.encode(o.name, o.values) for o in plant.sample(lockstep=True)]))
-        for m in unpack(eng.step(blobs[-1], k * 1e-3)):
-            plant.receive(pcod.decode(m))
+        blobs.append(plant.sample(lockstep=True))
+        plant.receive(eng.step(blobs[-1], k * 1e-3))
         plant.advance()
     assert steps < 600 or eng.state == State.ENABLED
     return ctrl_cfg, blobs

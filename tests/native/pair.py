@@ -1,8 +1,7 @@
 """Both controller engines on one frame stream, cycle for cycle (tests/native/test_controller_native.py).
 
-The stream is the one a shipped scenario puts on the bus in lockstep: the plant emulator (with the scenario's
-faults, the wire corruption of its runner and the bench's events) closed around the reference engine, every
-frame encoded by the plant's codec. The compiled engine gets the same raw frames in the same cycles, so the
+The stream is the one a shipped scenario puts on the bus in lockstep: the plant emulator's engine (with the
+scenario's faults, its wire corruption and the bench's events) closed around the reference engine. The compiled engine gets the same raw frames in the same cycles, so the
 plant's response to one engine can never reach the other.
 
 Why the continuous state is aligned before each cycle: the controller's own feedback, with the frames fixed,
@@ -28,10 +27,7 @@ from controller.core import ControllerCore, CycleRecord
 from controller.engine import CompiledEngine, PythonEngine, make_engine
 from hil.bench.cli import load_scenario, scenario_dir
 from hil.bench.run import effective_configs
-from hil.codec import Codec
-from hil.frames import pack, unpack
-from plant_emulator.core import PlantCore
-from plant_emulator.process import CONSUMES, PLANT_NODES
+from plant_emulator.engine import make_engine as make_plant
 
 # A pose sigma (m, rad) beyond this is a filter that has diverged: its covariance grows without bound and the two
 # engines' roundings with it, so such cycles' sigmas are not compared (the reference diverges so after a
@@ -100,9 +96,7 @@ def run_pair(name: str, tmp: Path, duration: float | None = None,
     scn = load_scenario(shipped if shipped.exists() else name).model_copy(update={"security": False})
     plant_cfg, ctrl_cfg = effective_configs(scn, tmp, "virtual:unused")
     plant_cfg = plant_cfg.model_copy(update={"truth": plant_cfg.truth.model_copy(update={"path": None})})
-    plant = PlantCore(plant_cfg)
-    pcod = Codec(PLANT_NODES, consume=CONSUMES, require_auth=False)
-    rng = plant._rng_wire
+    plant = make_plant(plant_cfg, secure=False)  # (the plant's engine from its config: compiled by default)
     dt = plant_cfg.dt
     a, b = _pair(ctrl_cfg)
     events = sorted(scn.events, key=lambda e: e.t)
@@ -118,21 +112,9 @@ def run_pair(name: str, tmp: Path, duration: float | None = None,
                 a, b = _pair(ctrl_cfg)  # a new daemon: READY, fresh codec and filter
             if kind == "kill_plant":
                 plant_alive = False
-        if plant_alive:
-            msgs = []
-            for o in plant.sample(lockstep=True):
-                m = pcod.encode(o.name, o.values)
-                if (
-                    o.corrupt_probability > 0.0 and rng.random() < o.corrupt_probability
-                ):  # as the plant's runner
-                    data = bytearray(m.data)
-                    bit = int(rng.integers(0, 8 * len(data)))
-                    data[bit // 8] ^= 1 << (bit % 8)
-                    m.data = data
-                msgs.append(m)
-            blob = pack(msgs)
-        else:
-            blob = b""  # the daemon's fallback cycles: the inputs time out
+        # the plant's frames with the scenario's wire corruption; after a plant kill nothing (the daemon's
+        # fallback cycles: the inputs time out)
+        blob = plant.sample(lockstep=True) if plant_alive else b""
         if on_cycle is not None:
             on_cycle(k, blob)
         b.core.set_continuous(continuous_state(a.core))
@@ -144,7 +126,6 @@ def run_pair(name: str, tmp: Path, duration: float | None = None,
             )
         out.cycles += 1
         if plant_alive:
-            for m in unpack(sent_a):
-                plant.receive(pcod.decode(m))
+            plant.receive(sent_a)
             plant.advance()
     return out

@@ -62,6 +62,10 @@ class PinModel {
   // frame_jacobian), as the controller's CachedModel.kin reads r_e^V next to J_fb.
   Vec3 update_frame_translation(int frame);
   VecX integrate(const VecX& q, const VecX& v) const;  // q (+) v on the configuration manifold
+  // q (+) v into `out` (sized nq): no allocation, for the plant's RK4 (five per step)
+  void integrate_to(const VecX& q, const VecX& v, VecX& out) const;
+  // pinocchio::rpy::matrixToRpy: (roll, pitch, yaw) of R = Rz(yaw) Ry(pitch) Rx(roll), as pin.rpy.matrixToRpy
+  static Vec3 matrix_to_rpy(const Mat3& R);
 
  private:
   struct Impl;
