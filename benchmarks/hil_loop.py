@@ -35,6 +35,7 @@ from hil.config.scenario import ScenarioConfig
 from hil.contract import default_contract
 
 ID = {n: i.frame_id for n, i in default_contract().info.items()}
+RT_PRIORITY: int | None = None  # --rt-priority: the controller's SCHED_FIFO priority in the real-time runs
 
 
 def pct(x: np.ndarray, ps: tuple[float, ...] = (50, 99, 99.9)) -> dict[str, float]:
@@ -87,6 +88,8 @@ def scenario(
         base["plant"]["sensors"]["bench_frames"] = False
     base.update(name=name, clock=clock, duration=duration, telemetry=telemetry)
     base["controller"]["engine"] = engine
+    if RT_PRIORITY:  # the daemon's [daemon.realtime] as deployed (deploy/hil-controller.service)
+        base["controller"]["daemon"]["realtime"] = {"sched_fifo_priority": RT_PRIORITY, "mlockall": True}
     base["expect"].update(final_state=None, max_rejected=False, max_error_mm=False, steady_state_mm=False,
                           settling_s=False)  # fmt: skip
     if duration < base["move"]["at"] + 3.0:
@@ -211,6 +214,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--realtime-s", type=float, default=60.0)
     ap.add_argument("--only", choices=("latency", "lockstep", "all"), default="all")
     ap.add_argument("--no-telemetry", action="store_true", help="skip the run with telemetry on")
+    ap.add_argument("--rt-priority", type=int, default=None,
+                    help="the controller with SCHED_FIFO at this priority and mlockall, as deployed (CAP_SYS_NICE)")  # fmt: skip
     ap.add_argument(
         "--engines", default="compiled", help="controller engines, comma-separated (the first: realtime.*)"
     )
@@ -218,8 +223,15 @@ def main(argv: list[str] | None = None) -> int:
         "--out", default="results/bench/hil_loop.json", help="JSON path (the .md table beside it)"
     )
     a = ap.parse_args(argv)
+    global RT_PRIORITY
+    RT_PRIORITY = a.rt_priority
     out = Path(a.out)
-    doc: dict[str, Any] = {"machine": machine(), "bus": a.bus, "label": a.label}
+    doc: dict[str, Any] = {
+        "machine": machine(),
+        "bus": a.bus,
+        "label": a.label,
+        "controller_rt_priority": a.rt_priority,
+    }
     from hil.busload import schedule, totals
 
     dep, full = totals(schedule())

@@ -26,7 +26,12 @@ HERE = Path(__file__).resolve().parent
 SUITE: dict[str, tuple[str, list[str], list[str]]] = {
     "core": ("core.py", [], ["--quick"]),
     "plant": ("plant.py", [], ["--quick"]),
-    "hil_loop": ("hil_loop.py", ["--realtime-s", "60"], ["--realtime-s", "10"]),
+    # the controller as deployed: SCHED_FIFO 50 and mlockall (a warning, not an error, where not permitted)
+    "hil_loop": (
+        "hil_loop.py",
+        ["--realtime-s", "60", "--rt-priority", "50"],
+        ["--realtime-s", "10", "--rt-priority", "50"],
+    ),
     "telemetry": ("telemetry.py", ["--repeats", "1"], ["--quick"]),
     "watchdog": ("watchdog.py", ["--trials", "30"], ["--quick"]),
     "fuzz": ("fuzz.py", ["--frames", "100000", "--seeds", "2"], ["--quick"]),
