@@ -15,7 +15,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.estimator import Health, VehicleEstimator
-from controller.goals import Goal, Verdict, apply_enable, apply_goal, check_target
+from controller.feasibility import Feasibility
+from controller.goals import Goal, Verdict, apply_enable, apply_goal, check_move
 from controller.joint_observer import JointObserver
 from controller.laws import (
     F_e_des,
@@ -129,6 +130,7 @@ class ControllerCore:
         self._zero3 = np.zeros(3)
         self.record = CycleRecord()
         self._remote_disable = False  # a Zenoh disable (controller.goals), honoured in the next step
+        self.feasibility: Feasibility | None = None  # the move check's own model, built at the first move
 
     @property
     def qdd(self) -> Array:
@@ -376,11 +378,11 @@ class ControllerCore:
         """A move requested on the bus (OPERATOR_CMD): the same workspace rules as a Zenoh goal."""
         move = next((m for m in self.cfg.moves if m.id == self.req.move_id), None)
         if move is None or self.line is None:
-            self.safety.refused = f"move {self.req.move_id} is not configured"
+            self.safety.refused = f"move {self.req.move_id} refused: not configured"
             return
         target_V = self.shoulder_V + np.array(move.target)
-        if (why := check_target(self, target_V)) is not None:
-            self.safety.refused = f"move {move.id} ({move.name}): {why}"
+        if (why := check_move(self, target_V, move.duration, move.profile, now)) is not None:
+            self.safety.refused = f"move {move.id} ({move.name}) refused: {why}"
             return
         start, _, _ = self.line.at(now)
         self.line = Line(start, target_V, now, move.duration, move.profile)

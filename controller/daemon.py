@@ -145,8 +145,10 @@ class Daemon:
                 flags = [k for k in ("WATCHDOG_TRIPPED", "ESTOP_LATCHED", "AUTH_FAULT") if ps.get(k)]
                 faults += f" (valve unit: {', '.join(flags) or 'no flag now'})"
             log.info("state %s at t=%.3f s%s", State(rec.state).name, now, faults)
-        if rec.refused and rec.refused != self._refused:
-            log.warning("enable refused: %s", rec.refused)
+        if (
+            rec.refused and rec.refused != self._refused
+        ):  # "enable refused: ..." or "move N (...) refused: ..."
+            log.warning("%s", rec.refused)
         self._state, self._refused = rec.state, rec.refused
 
     def run_realtime(self) -> None:

@@ -9,7 +9,10 @@ ticket. A full inbox or a loop that does not cycle rejects at once instead of qu
 The rules, each in one place here:
 * a goal (target or named move) needs state ENABLED and no move running; its target must lie within the
   arm's reach from the shoulder (`MobileManipulator.reach`), have an inverse-kinematics solution, and keep the
-  joints `limits.joint_margin` inside their limits;
+  joints `limits.joint_margin` inside their limits; and the line there from the setpoint must be feasible
+  for the joints' rate and torque limits with the configured gains (controller.feasibility: the same check
+  as `hil config check`, here from where the arm is). A move on the bus (OPERATOR_CMD.MOVE_ID) is held to
+  the same rules (`check_move`);
 * enable needs state READY (no latched faults, no e-stop) and the console's ENABLE held: the console stays
   the dead-man switch, a remote enable only replaces its rising edge. The usual enable blockers apply (stale
   inputs, estimator not converged); the verdict is known after the cycle, so it is settled then;
@@ -26,6 +29,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+from controller.feasibility import Feasibility, InfeasibleError
 from controller.safety import State
 from hil.trajectory import Line, Profile
 
@@ -92,6 +96,26 @@ def check_target(core: ControllerCore, target_V: np.ndarray) -> str | None:
     return None
 
 
+def check_move(
+    core: ControllerCore, target_V: np.ndarray, duration: float, profile: Profile, now: float
+) -> str | None:
+    """None if the line from the setpoint now to `target_V` (vehicle frame) is in the workspace and
+    feasible (controller.feasibility), else why not. Costs about 2 ms, once per request."""
+    if (why := check_target(core, target_V)) is not None:
+        return why
+    if core.line is None:
+        return None
+    if core.feasibility is None:
+        core.feasibility = Feasibility(core.cfg)
+    start, _, _ = core.line.at(now)  # JT: inertial frame, within the vehicle's deflection of its own frame
+    try:
+        core.feasibility.move(start - core.shoulder_V, target_V - core.shoulder_V, duration, profile, core.q,
+                              core.law.name, "the line")  # fmt: skip
+    except InfeasibleError as exc:
+        return str(exc)
+    return None
+
+
 def apply_goal(core: ControllerCore, goal: Goal, now: float) -> Verdict:
     """Start the move a target or named-move goal asks for, or say why not. Loop thread only."""
     if (v := check_goal_state(core, now)) is not None:
@@ -107,7 +131,7 @@ def apply_goal(core: ControllerCore, goal: Goal, now: float) -> Verdict:
         assert goal.target is not None
         rel = np.array(goal.target, dtype=float)
     target_V = core.shoulder_V + rel
-    if (why := check_target(core, target_V)) is not None:
+    if (why := check_move(core, target_V, duration, profile, now)) is not None:
         return rejected(why)
     assert core.line is not None  # ENABLED always has a line (a hold at least)
     start, _, _ = core.line.at(now)
@@ -143,7 +167,7 @@ def settle_enable(on: bool, rec: CycleRecord) -> Verdict:
     if on:
         if state == State.ENABLED:
             return Verdict(True, "ENABLED", t=rec.t)
-        return Verdict(False, f"enable refused: {rec.refused or state.name}", t=rec.t)
+        return Verdict(False, rec.refused or f"enable refused: state {state.name}", t=rec.t)
     if state != State.ENABLED:
         return Verdict(True, state.name, t=rec.t)
     return Verdict(False, "still ENABLED", t=rec.t)

@@ -1,5 +1,7 @@
 """The daemon's own record of every cycle (what it received, estimated and commanded), as column arrays
-written to a .npz at exit: the reference the telemetry and replay tests compare against."""
+written to a .npz at exit: the reference the telemetry and replay tests compare against. The refusal text
+(why an enable or a move was refused) is kept as it changes, `refused_t` and `refused`, so a bench run's
+verdict can give the controller's own reason (hil.bench.verdict)."""
 
 from __future__ import annotations
 
@@ -22,6 +24,8 @@ class CycleLog:
         self.n = 0
         self._s = {k: np.zeros(CHUNK) for k in SCALARS}
         self._v = {k: np.zeros((CHUNK, n)) for k, n in VECTORS.items()}
+        self.refusals: list[tuple[float, str]] = []  # (t, text) at each change of the refusal text
+        self._refused = ""
 
     def append(self, r: CycleRecord, compute_us: float = 0.0) -> None:
         if self.n == len(self._s["t"]):
@@ -32,6 +36,9 @@ class CycleLog:
             a[i] = compute_us if k == "compute_us" else float(getattr(r, k))
         for k, b in self._v.items():
             b[i] = getattr(r, k)
+        if r.refused != self._refused:
+            self._refused = r.refused
+            self.refusals.append((r.t, r.refused))
         self.n += 1
 
     def columns(self) -> dict[str, NDArray[np.float64]]:
@@ -43,5 +50,10 @@ class CycleLog:
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
         savez: Any = np.savez_compressed  # numpy's stub types **kwds as its own keyword arguments
-        savez(p, **self.columns())
+        texts = (
+            np.array([x for _, x in self.refusals], dtype=str) if self.refusals else np.zeros(0, dtype="<U1")
+        )
+        savez(
+            p, **self.columns(), refused_t=np.array([t for t, _ in self.refusals], dtype=float), refused=texts
+        )
         return p

@@ -201,7 +201,7 @@ class SafetyMachine:
     def __init__(self) -> None:
         self.state = State.INIT
         self.latched = Fault(0)
-        self.refused: str = ""  # why the last enable request was refused
+        self.refused: str = ""  # why the last enable (or, set by the core, move) request was refused
 
     def step(self, req: Requests, faults_now: Fault, enable_blockers: list[str]) -> tuple[State, State]:
         """Advance one cycle; returns (previous, new) state."""
@@ -233,9 +233,9 @@ class SafetyMachine:
                 self.state = State.FAULT
             elif req.enable_edge:
                 if self.latched:
-                    self.refused = f"latched faults {self.latched!r}"
+                    self.refused = f"enable refused: latched faults {self.latched!r}"
                 elif enable_blockers:
-                    self.refused = "; ".join(enable_blockers)
+                    self.refused = "enable refused: " + "; ".join(enable_blockers)
                 else:
                     self.refused = ""
                     self.state = State.ENABLED

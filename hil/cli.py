@@ -45,8 +45,24 @@ def cmd_keys_generate(args: argparse.Namespace) -> int:
 
 
 def cmd_config_check(args: argparse.Namespace) -> int:
+    from hil.bench import preflight
+    from hil.config.controller import ControllerConfig
+    from hil.config.plant import PlantConfig
+    from hil.config.scenario import ScenarioConfig
+
     cfg: ConfigModel = load_toml(_config_model(args.kind), args.file)
-    print(f"{args.file}: valid {args.kind} configuration")
+    src = str(args.file)
+    if isinstance(cfg, ScenarioConfig):
+        preflight.check_scenario(cfg, src)
+        what = "start pose, targets and moves feasible"
+    elif isinstance(cfg, ControllerConfig):
+        preflight.check_controller(cfg, src)
+        what = "targets and moves feasible"
+    else:
+        assert isinstance(cfg, PlantConfig)
+        preflight.check_plant(cfg, src)
+        what = "start pose feasible"
+    print(f"{args.file}: valid {args.kind} configuration; {what}")
     if args.show:
         print(cfg.model_dump_json(indent=2))
     return 0
@@ -70,7 +86,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("config", help="configuration files")
     csub = c.add_subparsers(dest="config_command", required=True)
-    cc = csub.add_parser("check", help="validate a configuration file (exit 2 with one line if invalid)")
+    cc = csub.add_parser(
+        "check",
+        help="validate a configuration file and what it asks of the arm: start pose, targets, moves "
+        "(exit 2 with one line if invalid)",
+    )
     cc.add_argument("kind", choices=CONFIG_KINDS)
     cc.add_argument("file")
     cc.add_argument("--show", action="store_true", help="print the full configuration with defaults")

@@ -7,7 +7,6 @@ import sys
 import time
 from importlib import resources
 from pathlib import Path
-from typing import Any
 
 from hil.config.base import ConfigError, load_toml
 from hil.config.scenario import ScenarioConfig
@@ -34,38 +33,50 @@ def _results_dir(base: str | None, name: str) -> Path:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from hil.bench.run import EXIT_PASS, run_scenario
+    """Exit 0 PASS, 1 FAIL / FAULT / REFUSED, 2 a bad or infeasible scenario (nothing started), 3 ERROR."""
+    from hil.bench.preflight import check_scenario
+    from hil.bench.verdict import EXIT_PASS, report_lines
 
     scn = load_scenario(args.scenario)
-    if args.inprocess:
-        return _run_inprocess(scn, args)
+    if not args.no_check:
+        check_scenario(scn, str(args.scenario))
     out = _results_dir(args.out, scn.name)
+    if args.inprocess:
+        return _run_inprocess(scn, out, plots=not args.no_plots)
+    from hil.bench.run import run_scenario
+
     r = run_scenario(scn, out, bus=args.bus, progress=not args.quiet, plots=not args.no_plots)
-    _report(f"{scn.name}: {'PASS' if r.passed else 'FAIL'}  (results in {out})", r.metrics, r.failures)
+    for line in report_lines(r, f"results in {out}, bus {r.info.get('bus', args.bus)}"):
+        print(line)
     return r.rc if r.rc != EXIT_PASS or r.passed else 1
 
 
-def _report(head: str, m: Any, failures: list[str]) -> None:
-    """The verdict line, the metrics (a hil.bench.metrics.Metrics or None) and each failed expectation."""
-    print(head)
-    if m is not None:
-        print(f"  max error {m.max_error_mm:.2f} mm | steady state {m.steady_state_mm:.2f} mm | settling "
-              f"{m.settling_s:.3f} s | peak heave {m.peak_heave_mm:.2f} mm, pitch {m.peak_pitch_mrad:.2f} mrad")  # fmt: skip
-    for f in failures:
-        print(f"  - {f}")
-
-
-def _run_inprocess(scn: ScenarioConfig, args: argparse.Namespace) -> int:
+def _run_inprocess(scn: ScenarioConfig, out: Path, plots: bool) -> int:
     """Both cores in this process, joined through their codecs without a bus: for tuning gains and filters
-    in seconds. Same metrics as the two-process lockstep run (tests/bench/test_bench_process.py)."""
-    import tempfile
-
+    in seconds. Same metrics and verdict as the two-process lockstep run (tests/bench/test_bench_process.py),
+    the same files in `out` but the CAN log (there is no bus)."""
     from hil.bench.inprocess import run_scenario_inprocess
+    from hil.bench.verdict import EXIT_INFRA, RunResult, report_lines, write_metrics
 
-    with tempfile.TemporaryDirectory() as tmp:
-        r = run_scenario_inprocess(scn, Path(tmp))
-    _report(f"{scn.name} (in-process): {'PASS' if r.passed else 'FAIL'}", r.metrics, r.failures)
-    return 0 if r.passed else 1
+    try:
+        run = run_scenario_inprocess(scn, out, write=True, plots=plots)
+    except ValueError as exc:  # a pose the cores cannot build (`--no-check`): an ERROR with its reason
+        from hil.bench.verdict import Outcome
+
+        r = RunResult(
+            scn.name,
+            out,
+            EXIT_INFRA,
+            False,
+            [f"{type(exc).__name__}: {exc}"],
+            outcome=Outcome("ERROR", str(exc)),
+        )
+        write_metrics(r, scn)
+        print("\n".join(report_lines(r, f"in process, results in {out}")))
+        return EXIT_INFRA
+    assert run.result is not None
+    print("\n".join(report_lines(run.result, f"in process, results in {out}")))
+    return 0 if run.passed else 1
 
 
 def cmd_paper(args: argparse.Namespace) -> int:
@@ -92,7 +103,10 @@ def cmd_list(_: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     b = sub.add_parser("bench", help="the HIL bench: scenarios, the paper's suite, log replay")
     bs = b.add_subparsers(dest="bench_command", required=True)
-    r = bs.add_parser("run", help="run one scenario (exit 0: expectations hold, 1: not, 2: bad scenario)")
+    r = bs.add_parser(
+        "run",
+        help="run one scenario (exit 0: PASS, 1: FAIL, FAULT or REFUSED, 2: bad or infeasible scenario, 3: ERROR)",
+    )
     r.add_argument("scenario", help="scenario TOML (or the name of a shipped one, e.g. 3-jt-ideal.toml)")
     r.add_argument("--bus", help="bus spec (default: the scenario's; e.g. socketcan:vcan0)")
     r.add_argument("--out", help="results folder (default: results/<time>-<name>)")
@@ -100,6 +114,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument(
         "--inprocess", action="store_true", help="both cores in this process, no bus (fast tuning)"
+    )
+    r.add_argument(
+        "--no-check",
+        action="store_true",
+        help="skip the static checks of the start pose and the moves: run it anyway, to see the controller "
+        "refuse or fault at run time",
     )
     r.set_defaults(fn=cmd_run)
     p = bs.add_parser("paper", help="the paper's suite: table and figures side by side with the paper")

@@ -14,7 +14,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.core import ControllerCore, CycleOutput, CycleRecord
-from hil.bench.metrics import Metrics, compute
+from controller.record import CycleLog
+from hil.bench.metrics import Metrics
+from hil.bench.verdict import EXIT_FAIL, EXIT_PASS, ControllerRecord, Outcome, RunResult, outcome_of
 from hil.codec import Codec, Frame, Rejection
 from hil.config.controller import ControllerConfig
 from hil.config.plant import PlantConfig
@@ -74,8 +76,10 @@ def run_inprocess(
     duration: float,
     record: bool = False,
     tamper: Callable[[int, list[Frame]], list[Frame]] | None = None,
+    log: CycleLog | None = None,
 ) -> InprocessResult:
-    """Run `duration` seconds of plant time; `tamper(step, frames)` may alter what the controller gets."""
+    """Run `duration` seconds of plant time; `tamper(step, frames)` may alter what the controller gets;
+    `log` gets every cycle's record (the daemon's own record, controller.npz)."""
     plant = PlantCore(plant_cfg)
     ctrl = ControllerCore(ctrl_cfg)
     wire = Wire(plant)
@@ -89,6 +93,8 @@ def run_inprocess(
         wire.to_plant(cyc)
         if record:
             out.records.append(_snapshot(cyc.record))
+        if log is not None:
+            log.append(cyc.record)
         plant.advance()
     out.truth = plant.truth.columns()
     return out
@@ -105,20 +111,51 @@ class InprocessRun:
     final_state: str
     truth: dict[str, Array]
     records: list[dict[str, Any]]
+    result: RunResult | None = None  # the verdict as the bench reports it (class, reason, metrics note)
+
+    @property
+    def outcome(self) -> Outcome:
+        return (
+            outcome_of(self.result) if self.result is not None else Outcome("PASS" if self.passed else "FAIL")
+        )
 
 
-def run_scenario_inprocess(scn: ScenarioConfig, out: Path, record: bool = False) -> InprocessRun:
-    """`out` is a scratch folder (key files). For tests and tuning: fast, deterministic,
-    the same cores and codecs as the two-process bench, so the metrics agree with it to the bit in lockstep."""
+def run_scenario_inprocess(scn: ScenarioConfig, out: Path, record: bool = False, write: bool = False,
+                           plots: bool = False) -> InprocessRun:  # fmt: skip
+    """`out` holds the run's key files; with `write` also what `hil bench run` writes there (configs,
+    truth.npz, controller.npz, metrics.json, run.png with `plots`). For tests and tuning: fast,
+    deterministic, the same cores and codecs as the two-process bench, so the metrics agree with it to the
+    bit in lockstep, and the same verdict (hil.bench.verdict)."""
+    import time
+
     from controller.safety import State
-    from hil.bench.run import effective_configs, judge, reference
+    from hil.bench.run import effective_configs, judge_run, run_info
+    from hil.bench.tomlio import write_config
+    from hil.bench.verdict import reference, write_metrics
 
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
     plant_cfg, ctrl_cfg = effective_configs(scn, out, scn.bus)
-    res = run_inprocess(plant_cfg, ctrl_cfg, scn.duration, record=record)
+    log = CycleLog()
+    res = run_inprocess(plant_cfg, ctrl_cfg, scn.duration, record=record, log=log)
     assert res.plant is not None and res.controller is not None
-    ref = reference(scn, plant_cfg, np.array(res.plant.meta()["shoulder_V"]))
-    m = compute(res.truth, ref, band=scn.expect.band_mm * 1e-3) if ref is not None else None
+    meta = res.plant.meta()
+    ref = reference(scn, plant_cfg, np.array(meta["shoulder_V"]))
     final = State(int(res.controller.safety.state)).name
-    rejected = res.controller.rejected_total
-    fails = judge(scn, m, final, rejected)
-    return InprocessRun(scn.name, not fails, fails, m, final, res.truth, res.records)
+    rec = ControllerRecord(log.columns(), log.refusals)
+    r = RunResult(scn.name, out, EXIT_FAIL, False, info={"final_state": final, "bus": "none (in process)"})
+    judge_run(scn, r, res.truth, ref, rec, final, res.controller.rejected_total)
+    r.passed = not r.failures
+    r.rc = EXIT_PASS if r.passed else EXIT_FAIL
+    if write:
+        r.info |= run_info(rec, meta, time.monotonic() - t0, scn.duration)
+        write_config(plant_cfg, out / "plant.toml")
+        write_config(ctrl_cfg, out / "controller.toml")
+        res.plant.truth.save(out / "truth.npz", meta)
+        log.save(out / "controller.npz")
+        if plots and ref is not None:
+            from hil.bench.figures import run_figure
+
+            run_figure(res.truth, ref, scn.name, out / "run.png", rec.cols)
+        write_metrics(r, scn)
+    return InprocessRun(scn.name, r.passed, r.failures, r.metrics, final, res.truth, res.records, r)

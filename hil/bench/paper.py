@@ -11,8 +11,10 @@ from pathlib import Path
 import numpy as np
 
 from hil.bench.cli import load_scenario, scenario_dir
+from hil.bench.preflight import check_scenario
 from hil.bench.run import RunResult, reference, run_many
-from hil.bus import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT, parse_spec
+from hil.bench.verdict import outcome_of
+from hil.bus import DEFAULT_UDP_PORT, parse_spec
 from hil.config.scenario import ScenarioConfig
 
 FIGURES = {
@@ -30,10 +32,11 @@ def paper_scenarios() -> list[ScenarioConfig]:
     return [load_scenario(p) for p in sorted((scenario_dir() / "paper").glob("*.toml"))]
 
 
-def _bus_for(base: str | None, i: int) -> str:
-    """Each scenario on its own bus: udp_multicast ports offset by the scenario's index."""
+def _bus_for(base: str | None, i: int) -> str | None:
+    """Each scenario on its own bus: by default an address of its own (hil.bench.busaddr, so two suites
+    side by side do not meet either), else udp_multicast ports offset by the scenario's index."""
     if base is None:
-        return f"udp_multicast:{DEFAULT_UDP_GROUP}:{DEFAULT_UDP_PORT + 100 + i}"
+        return None
     s = parse_spec(base)
     if s.kind == "udp_multicast":
         return f"udp_multicast:{s.channel}:{(s.port or DEFAULT_UDP_PORT) + i}"
@@ -51,8 +54,8 @@ def table(results: list[RunResult], scns: list[ScenarioConfig]) -> str:
     ]
     for r, s in zip(results, scns, strict=True):
         m, p = r.metrics, s.paper
-        if m is None:
-            rows.append(f"| {s.name} | error: {'; '.join(r.failures)} | | | | |")
+        if m is None or r.metrics_note:
+            rows.append(f"| {s.name} | {outcome_of(r)} | | | | |")
             continue
         settle = _fmt(m.settling_s, 2) if m.settled else f">{_fmt(m.settling_s, 2)}"
         verdict = "meets" if not _spec_failures(m) else "fails"
@@ -80,6 +83,8 @@ def _spec_failures(m: object) -> list[str]:
 
 def run_paper(out: Path, jobs: int = 2, bus: str | None = None, plots: bool = True) -> int:
     scns = paper_scenarios()
+    for s in scns:
+        check_scenario(s, s.name)
     out.mkdir(parents=True, exist_ok=True)
     if bus is not None and parse_spec(bus).kind != "udp_multicast":
         jobs = 1
@@ -91,7 +96,9 @@ def run_paper(out: Path, jobs: int = 2, bus: str | None = None, plots: bool = Tr
     stamp = time.strftime("%Y-%m-%d %H:%M")
     (out / "table.md").write_text(f"<!-- hil bench paper, {stamp}, {wall:.0f} s -->\n{md}\n")
     (out / "summary.json").write_text(json.dumps(
-        {r.name: {"passed": r.passed, "failures": r.failures, "metrics": r.metrics.as_dict() if r.metrics else None}
+        {r.name: {"verdict": outcome_of(r).kind, "reason": outcome_of(r).reason, "passed": r.passed,
+                  "failures": r.failures, "metrics": r.metrics.as_dict() if r.metrics else None,
+                  "metrics_judged": r.metrics is not None and not r.metrics_note}
          for r in results}, indent=2))  # fmt: skip
     if plots:
         _figures(results, scns, out)

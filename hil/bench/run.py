@@ -5,11 +5,12 @@ starts the CAN logger (python-can's BLF writer) and a progress listener on the b
 and hil-plant, waits for the plant to finish the scenario, stops the controller with SIGTERM, and judges
 the plant's ground truth against the scenario's expectations. The results folder then holds: plant.toml,
 controller.toml, keys.toml (mode 600), can.blf, truth.npz, controller.npz, *.log, metrics.json, run.png.
+Unless the scenario or `--bus` names one, each run takes a udp_multicast address of its own
+(hil.bench.busaddr); the verdict's classes and reasons are hil.bench.verdict's.
 """
 
 from __future__ import annotations
 
-import json
 import signal
 import socket
 import subprocess
@@ -17,16 +18,31 @@ import sys
 import threading
 import time
 import traceback
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import can
 import numpy as np
 
+from hil.bench.busaddr import own_udp_bus
 from hil.bench.events import EventRunner, judge_outcome
-from hil.bench.metrics import Metrics, Reference, compute
+from hil.bench.metrics import compute
 from hil.bench.tomlio import write_config
+from hil.bench.verdict import (
+    EXIT_CONFIG,
+    EXIT_FAIL,
+    EXIT_INFRA,
+    EXIT_PASS,
+    STATES,
+    ControllerRecord,
+    Outcome,
+    RunResult,
+    classify,
+    judge,
+    outcome_of,
+    reference,
+    write_metrics,
+)
 from hil.bus import open_bus
 from hil.codec import Codec, Frame
 from hil.config.common import ZenohConfig
@@ -36,19 +52,8 @@ from hil.config.scenario import ScenarioConfig
 from hil.contract import default_contract
 from hil.secoc import generate_keys
 
-STATES = ("INIT", "READY", "ENABLED", "FAULT", "ESTOP")
-EXIT_PASS, EXIT_FAIL, EXIT_CONFIG, EXIT_INFRA = 0, 1, 2, 3
-
-
-@dataclass
-class RunResult:
-    name: str
-    out: Path
-    rc: int
-    passed: bool
-    failures: list[str] = field(default_factory=list)
-    metrics: Metrics | None = None
-    info: dict[str, Any] = field(default_factory=dict)
+__all__ = ["EXIT_CONFIG", "EXIT_FAIL", "EXIT_INFRA", "EXIT_PASS", "STATES", "RunResult", "judge", "reference",
+           "run_many", "run_scenario"]  # fmt: skip
 
 
 def effective_configs(scn: ScenarioConfig, out: Path, bus: str) -> tuple[PlantConfig, ControllerConfig]:
@@ -79,49 +84,13 @@ def effective_configs(scn: ScenarioConfig, out: Path, bus: str) -> tuple[PlantCo
     return PlantConfig.model_validate(p), ControllerConfig.model_validate(c)
 
 
-def reference(scn: ScenarioConfig, plant: PlantConfig, shoulder_V: np.ndarray) -> Reference | None:
-    """The nominal line the run is measured against (vehicle at its reference pose = inertial frame)."""
-    if scn.move is None:
-        return None
-    move = next(m for m in scn.controller.moves if m.id == scn.move.id)
-    start = plant.initial.ee_from_shoulder
-    if start is None:
-        raise ValueError(
-            "the bench measures moves from [plant.initial] ee_from_shoulder; q_m starts are not supported"
-        )
-    return Reference(shoulder_V + np.array(start), shoulder_V + np.array(move.target), scn.move.at, move.duration,
-                     move.profile)  # fmt: skip
-
-
-def judge(scn: ScenarioConfig, m: Metrics | None, final_state: str | None, rejected: int) -> list[str]:
-    e = scn.expect
-    fails: list[str] = []
-    if m is not None:
-        if e.max_error_mm and m.max_error_mm >= e.max_error_mm:
-            fails.append(f"max error {m.max_error_mm:.2f} mm >= {e.max_error_mm:g} mm")
-        if e.steady_state_mm and m.steady_state_mm >= e.steady_state_mm:
-            fails.append(f"steady-state error {m.steady_state_mm:.2f} mm >= {e.steady_state_mm:g} mm")
-        if e.settling_s and (m.settling_s >= e.settling_s or not m.settled):
-            fails.append(
-                f"settling {m.settling_s:.3f} s >= {e.settling_s:g} s"
-                + ("" if m.settled else " (never settled)")
-            )
-        if e.max_error_mm_min and m.max_error_mm < e.max_error_mm_min:
-            fails.append(
-                f"max error {m.max_error_mm:.2f} mm < {e.max_error_mm_min:g} mm (expected to fail the spec)"
-            )
-    if e.final_state is not None and final_state != e.final_state:
-        fails.append(f"controller ended {final_state}, expected {e.final_state}")
-    if e.max_rejected is not False and rejected > e.max_rejected:
-        fails.append(f"controller rejected {rejected} frames (allowed {e.max_rejected})")
-    return fails
-
-
 class Progress(can.Listener):
-    """Counts BENCH_SYNC steps (lockstep) or JOINT_ENCODERS frames (real time) and the controller's state."""
+    """Counts every frame on the bus, the plant's steps (BENCH_SYNC frames in lockstep, JOINT_ENCODERS in
+    real time) and the controller's state."""
 
     def __init__(self, clock: str) -> None:
         self.codec = Codec(None)
+        self.frames = 0
         self.step = 0
         self.tick_id = (
             default_contract().info["BENCH_SYNC" if clock == "lockstep" else "JOINT_ENCODERS"].frame_id
@@ -130,6 +99,7 @@ class Progress(can.Listener):
         self.ctrl_state: str | None = None
 
     def on_message_received(self, msg: can.Message) -> None:
+        self.frames += 1
         if msg.arbitration_id == self.tick_id:
             self.step += 1
         elif msg.arbitration_id == self.status_id:
@@ -177,7 +147,9 @@ def run_scenario(
     scn: ScenarioConfig, out: Path, bus: str | None = None, progress: bool = True, plots: bool = True
 ) -> RunResult:
     out.mkdir(parents=True, exist_ok=True)
-    bus_spec = bus or scn.bus
+    bus_spec = run_bus(scn, bus)
+    if progress:
+        print(f"{scn.name}: bus {bus_spec}", file=sys.stderr)
     plant_cfg, ctrl_cfg = effective_configs(scn, out, bus_spec)
     plant_cfg, ctrl_cfg = _telemetry_endpoint(plant_cfg, ctrl_cfg)
     if progress and ctrl_cfg.telemetry.enabled and ctrl_cfg.telemetry.zenoh.listen:
@@ -185,7 +157,7 @@ def run_scenario(
         print(f"telemetry: hil telemetry echo --connect {ep} --vehicle {vehicle}", file=sys.stderr)
     write_config(plant_cfg, out / "plant.toml")
     write_config(ctrl_cfg, out / "controller.toml")
-    (out / "scenario.json").write_text(json.dumps(scn.as_dict(), indent=2))
+    (out / "scenario.json").write_text(scn.model_dump_json(indent=2))
     t_wall = time.monotonic()
     listener = Progress(scn.clock)
     logbus = open_bus(bus_spec)
@@ -241,7 +213,17 @@ def run_scenario(
         if bar is not None:
             bar.update(min(listener.step, steps) - bar.n)
             bar.close()
-    return _evaluate(scn, out, plant_cfg, listener, infra, time.monotonic() - t_wall, plots, events)
+    res = _evaluate(scn, out, plant_cfg, listener, infra, time.monotonic() - t_wall, plots, events)
+    res.info["bus"] = bus_spec
+    write_metrics(res, scn)
+    return res
+
+
+def run_bus(scn: ScenarioConfig, bus: str | None) -> str:
+    """The bus of a run: `--bus`, else the scenario's explicit `bus`, else an address of its own."""
+    if bus:
+        return bus
+    return scn.bus if "bus" in scn.model_fields_set else own_udp_bus()
 
 
 def _progress_bar(name: str, total: int) -> Any:
@@ -255,86 +237,86 @@ def _evaluate(scn: ScenarioConfig, out: Path, plant_cfg: PlantConfig, listener: 
     from plant_emulator.truth import load_truth
 
     res = RunResult(scn.name, out, EXIT_INFRA, False, list(infra))
+    rec = ControllerRecord.load(out / "controller.npz")
     if events is not None and events.plant_killed:  # no ground truth: judged from the controller alone
-        return _evaluate_plant_killed(scn, out, res, events, listener, wall)
+        return _evaluate_plant_killed(scn, res, events, listener, rec, wall)
     if not (out / "truth.npz").exists():
         res.failures.append("no ground truth was written")
-        _write(res, scn, wall)
         return res
     cols, meta = load_truth(out / "truth.npz")
-    ref = reference(scn, plant_cfg, np.array(meta["shoulder_V"]))
-    metrics = compute(cols, ref, band=scn.expect.band_mm * 1e-3) if ref is not None else None
-    rec: dict[str, np.ndarray] = {}
-    if (out / "controller.npz").exists():
-        with np.load(out / "controller.npz") as z:
-            rec = {k: z[k] for k in z.files}
-    rejected = int(rec["rejected"][-1]) if "rejected" in rec and len(rec["rejected"]) else 0
-    final = STATES[int(rec["state"][-1])] if "state" in rec and len(rec["state"]) else listener.ctrl_state
-    res.metrics = metrics
-    res.failures += judge(scn, metrics, final, rejected)
-    res.failures += judge_outcome(
-        scn, cols, rec.get("state"), rec.get("faults"), events.tap if events else None, events
-    )
-    res.passed = not res.failures
-    res.rc = EXIT_INFRA if infra else (EXIT_PASS if res.passed else EXIT_FAIL)
-    cu = rec.get("compute_us")
-    res.info = {
+    final = rec.final_state if rec is not None else listener.ctrl_state
+    rejected = rec.rejected if rec is not None else 0
+    res.info = run_info(rec, meta, wall, scn.duration) | {
         "final_state": final,
-        "controller_rejected": rejected,
-        "controller_cycles": len(rec.get("t", [])),
-        "controller_compute_us": (
-            {p: float(np.percentile(cu, p)) for p in (50, 99)} | {"max": float(cu.max())}
-            if cu is not None and len(cu)
-            else {}
-        ),
-        "plant_steps": int(meta.get("steps", 0)),
-        "lockstep_timeouts": int(meta.get("lockstep_timeouts", 0)),
-        "plant_overruns": int(meta.get("overruns", 0)),
-        "plant_rejected": meta.get("codec_rejected", {}),
-        "frames_logged": listener.step,
-        "wall_s": wall,
-        "realtime_factor": (scn.duration / wall) if wall > 0 else 0.0,
+        "frames_logged": listener.frames,
     }
     if events is not None and events.fired:
         res.info |= events.info()
+    ref = reference(scn, plant_cfg, np.array(meta["shoulder_V"]))
+    judged = judge_run(scn, res, cols, ref, rec, final, rejected)
+    if judged:
+        res.failures += judge_outcome(scn, cols, rec.cols.get("state") if rec else None,
+                                      rec.cols.get("faults") if rec else None, events.tap if events else None, events)  # fmt: skip
+    res.passed = not res.failures
+    res.rc = EXIT_INFRA if infra else (EXIT_PASS if res.passed else EXIT_FAIL)
+    if infra:
+        res.outcome = None  # ERROR with the first infrastructure failure (verdict.outcome_of)
     if plots and ref is not None:
         from hil.bench.figures import run_figure
 
-        run_figure(cols, ref, scn.name, out / "run.png", rec)
-    _write(res, scn, wall)
+        run_figure(cols, ref, scn.name, out / "run.png", rec.cols if rec is not None else {})
     return res
 
 
-def _evaluate_plant_killed(scn: ScenarioConfig, out: Path, res: RunResult, events: EventRunner,
-                           listener: Progress, wall: float) -> RunResult:  # fmt: skip
-    rec: dict[str, np.ndarray] = {}
-    if (out / "controller.npz").exists():
-        with np.load(out / "controller.npz") as z:
-            rec = {k: z[k] for k in z.files}
-    final = STATES[int(rec["state"][-1])] if "state" in rec and len(rec["state"]) else listener.ctrl_state
+def judge_run(scn: ScenarioConfig, res: RunResult, cols: dict[str, np.ndarray], ref: Any,
+              rec: ControllerRecord | None, final: str | None, rejected: int) -> bool:  # fmt: skip
+    """Metrics, class and spec failures into `res`; False when the run is FAULT or REFUSED (not judged as
+    a move: its one failure is its class and reason)."""
+    res.metrics = compute(cols, ref, band=scn.expect.band_mm * 1e-3) if ref is not None else None
+    special = classify(scn, rec)
+    if special is not None:
+        res.outcome, res.metrics_note = special
+        res.failures.append(str(res.outcome))
+        return False
+    res.failures += judge(scn, res.metrics, final, rejected)
+    return True
+
+
+def run_info(
+    rec: ControllerRecord | None, meta: dict[str, Any], wall: float, duration: float
+) -> dict[str, Any]:
+    """The run's counts for metrics.json, each named for what it counts."""
+    cu = rec.cols.get("compute_us") if rec is not None else None
+    return {
+        "controller_rejected_frames": rec.rejected if rec is not None else 0,
+        "controller_cycles": len(rec) if rec is not None else 0,
+        "controller_compute_us": (
+            {"p50": float(np.percentile(cu, 50)), "p99": float(np.percentile(cu, 99)), "max": float(cu.max())}
+            if cu is not None and len(cu) and float(cu.max()) > 0.0
+            else {}
+        ),
+        "plant_steps": int(meta.get("steps", 0)),
+        "lockstep_timeout_steps": int(meta.get("lockstep_timeouts", 0)),
+        "plant_overrun_steps": int(meta.get("overruns", 0)),
+        "plant_rejected_frames": meta.get("codec_rejected", {}),
+        "wall_s": wall,
+        "realtime_factor": (duration / wall) if wall > 0 else 0.0,
+    } | ({"plant_frames_sent": int(meta["frames_sent"])} if "frames_sent" in meta else {})
+
+
+def _evaluate_plant_killed(scn: ScenarioConfig, res: RunResult, events: EventRunner, listener: Progress,
+                           rec: ControllerRecord | None, wall: float) -> RunResult:  # fmt: skip
+    final = rec.final_state if rec is not None else listener.ctrl_state
     e = scn.expect
     if e.final_state is not None and final != e.final_state:
         res.failures.append(f"controller ended {final}, expected {e.final_state}")
-    res.failures += judge_outcome(scn, None, rec.get("state"), rec.get("faults"), events.tap, events)
+    res.failures += judge_outcome(scn, None, rec.cols.get("state") if rec else None,
+                                  rec.cols.get("faults") if rec else None, events.tap, events)  # fmt: skip
     res.passed = not res.failures
-    res.rc = EXIT_INFRA if res.failures and not rec else (EXIT_PASS if res.passed else EXIT_FAIL)
-    res.info = {"final_state": final, "wall_s": wall} | events.info() | events.neutral_after_plant_death()
-    _write(res, scn, wall)
+    res.rc = EXIT_INFRA if res.failures and rec is None else (EXIT_PASS if res.passed else EXIT_FAIL)
+    res.info = {"final_state": final, "frames_logged": listener.frames, "wall_s": wall} | events.info()
+    res.info |= events.neutral_after_plant_death()
     return res
-
-
-def _write(res: RunResult, scn: ScenarioConfig, wall: float) -> None:
-    doc = {
-        "scenario": scn.name,
-        "description": scn.description,
-        "passed": res.passed,
-        "failures": res.failures,
-        "metrics": res.metrics.as_dict() if res.metrics else None,
-        "expect": scn.expect.model_dump(),
-        "paper": scn.paper,
-        "info": res.info,
-    }
-    (res.out / "metrics.json").write_text(json.dumps(doc, indent=2))
 
 
 def run_many(
@@ -356,19 +338,14 @@ def run_many(
             except Exception as exc:  # a bench bug: this run is an ERROR with the reason, the others go on
                 traceback.print_exc()
                 r = RunResult(scn.name, out, EXIT_INFRA, False, [f"bench error: {type(exc).__name__}: {exc}"])
+                r.outcome = Outcome("ERROR", f"bench error: {type(exc).__name__}: {exc}")
             results[i] = r
-            status = "PASS" if r.passed else ("FAIL" if r.rc == EXIT_FAIL else "ERROR")
-            m = r.metrics
-            figs = (
-                f" max {m.max_error_mm:.1f} mm, ss {m.steady_state_mm:.1f} mm, settle {m.settling_s:.2f} s"
-                if m
-                else ""
-            )
-            print(
-                f"  {status:5} {scn.name:<26}{figs}  ({r.info.get('wall_s', 0):.1f} s)",
-                file=sys.stderr,
-                flush=True,
-            )
+            o, m = outcome_of(r), r.metrics
+            figs = (f" max {m.max_error_mm:.1f} mm, ss {m.steady_state_mm:.1f} mm, settle {m.settling_s:.2f} s, "
+                    f"peak roll {m.peak_roll_mrad:.1f} mrad" if m and not r.metrics_note else "")  # fmt: skip
+            why = f" {o.reason}" if o.kind != "PASS" and o.reason else ""
+            print(f"  {o.kind:7} {scn.name:<26}{figs}{why}  ({r.info.get('wall_s', 0):.1f} s, {r.info.get('bus', bus)})",
+                  file=sys.stderr, flush=True)  # fmt: skip
 
     threads = [threading.Thread(target=worker) for _ in range(max(1, jobs))]
     for t in threads:

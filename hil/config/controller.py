@@ -89,6 +89,9 @@ class LimitsConfig(ConfigModel):
     saturation_fault_after: Pos = 0.25  # s of continuous clamping -> CMD_SATURATED
     max_tracking_error: Pos = 0.15  # m between desired and (estimated) end-effector -> TRACKING_ERROR
     joint_margin: NonNeg = 0.02  # rad inside the model's joint limits -> JOINT_LIMIT
+    # share of each limit (joint rate, valve torque, tracking error) a move's fixed-base demand must leave
+    # free, for what the static bound leaves out: the vehicle's motion, the valve lag, model errors
+    feasibility_headroom: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.2
 
 
 class MoveConfig(ConfigModel):
