@@ -213,7 +213,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     setup_logging(cfg.daemon.log_level)
     codec = make_codec(cfg)
     if args.check:
-        print(f"{args.config or '(defaults)'}: valid; bus {cfg.daemon.bus}; security {cfg.security.mode}")
+        from hil.preflight import check_controller  # targets within reach, moves feasible (exit 2)
+
+        check_controller(cfg, args.config or "(defaults)")
+        print(f"{args.config or '(defaults)'}: valid; bus {cfg.daemon.bus}; security {cfg.security.mode}; "
+              f"{len(cfg.moves)} moves feasible")  # fmt: skip
         return 0
     telemetry: TelemetrySink | None = None
     goals: GoalInbox | None = None

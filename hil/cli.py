@@ -1,4 +1,5 @@
-"""The `hil` command: bus contract tools, key provisioning, config checks, the bench, telemetry tools."""
+"""The `hil` command: bus contract tools, key provisioning, config checks, the bench, telemetry tools, the
+operator console."""
 
 from __future__ import annotations
 
@@ -45,7 +46,7 @@ def cmd_keys_generate(args: argparse.Namespace) -> int:
 
 
 def cmd_config_check(args: argparse.Namespace) -> int:
-    from hil.bench import preflight
+    from hil import preflight
     from hil.config.controller import ControllerConfig
     from hil.config.plant import PlantConfig
     from hil.config.scenario import ScenarioConfig
@@ -116,6 +117,9 @@ def _extensions() -> list[Callable[[argparse._SubParsersAction], None]]:  # type
         out.append(telemetry)
     except ImportError:
         pass
+    from hil.operator.cli import register as operator
+
+    out.append(operator)
     return out
 
 

@@ -34,8 +34,8 @@ def _results_dir(base: str | None, name: str) -> Path:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """Exit 0 PASS, 1 FAIL / FAULT / REFUSED, 2 a bad or infeasible scenario (nothing started), 3 ERROR."""
-    from hil.bench.preflight import check_scenario
     from hil.bench.verdict import EXIT_PASS, report_lines
+    from hil.preflight import check_scenario
 
     scn = load_scenario(args.scenario)
     if not args.no_check:

@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 
 from hil.bench.cli import load_scenario, scenario_dir
-from hil.bench.preflight import check_scenario
 from hil.bench.run import RunResult, reference, run_many
 from hil.bench.verdict import outcome_of
 from hil.bus import DEFAULT_UDP_PORT, parse_spec
 from hil.config.scenario import ScenarioConfig
+from hil.preflight import check_scenario
 
 FIGURES = {
     "fig3_pd_error.png": ("Fig. 3: joint PD, end-effector error (vehicle locked vs free)", ["pd-locked", "pd-free"], "error"),
