@@ -3,7 +3,7 @@
 controller's limits, by the bound of controller.feasibility. A problem is a ConfigError: one line, exit 2.
 
 What each kind of file can say:
-* a scenario: the plant's start pose (its own model's inverse kinematics from `ik_seed`, as hil-plant
+* a scenario: long enough to measure the move's steady state; the plant's start pose (its own model's inverse kinematics from `ik_seed`, as hil-plant
   places the arm) inside the controller's joint limits less `joint_margin`; every configured target within
   reach from it; the moves the run makes ([move] and the scripted operator's move_ids), in their order and
   at their times, each from where the line is when it starts;
@@ -25,6 +25,8 @@ from hil.config.plant import PlantConfig
 from hil.config.scenario import ScenarioConfig
 from hil.model.model import MobileManipulator
 from hil.trajectory import Line, Profile
+
+SETTLE_WINDOW_S = 0.3  # the steady state is the mean over the run's last 0.3 s (hil.bench.metrics.compute)
 
 
 @dataclass(frozen=True)
@@ -85,6 +87,12 @@ def check_scenario(scn: ScenarioConfig, source: str) -> None:
     from controller.feasibility import Feasibility, InfeasibleError
 
     q, rel = start_pose(scn.plant, source)
+    if scn.move is not None and not any(e.kind == "kill_plant" for e in scn.events):
+        end = scn.move.at + scn.move_duration() + SETTLE_WINDOW_S
+        if end + scn.plant.dt > scn.duration + 1e-9:  # the last step is at duration - dt
+            raise ConfigError(f"{source}: key 'duration': {scn.duration:g} s ends before [move] at {scn.move.at:g} s "
+                              f"+ its {scn.move_duration():g} s + {SETTLE_WINDOW_S:g} s to measure the steady state "
+                              f"= {end:g} s")  # fmt: skip
     feas = Feasibility(scn.controller)
     try:
         feas.pose(q, f"the start pose ([plant.initial], joints {np.round(q, 3).tolist()})",
