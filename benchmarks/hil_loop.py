@@ -106,8 +106,8 @@ def realtime_run(bus: str, seconds: float, telemetry: bool, work: Path) -> dict[
         "missed_fraction": missed / cycles if cycles else None,
         "controller_compute_us": pct(cu),
         "controller_over_1ms": int(np.sum(cu > 1000.0)),
-        "plant_overruns": meta.get("plant_overruns"),
-        "controller_rejected": meta.get("controller_rejected"),
+        "plant_overruns": meta.get("plant_overrun_steps"),
+        "controller_rejected": meta.get("controller_rejected_frames"),
     }
 
 

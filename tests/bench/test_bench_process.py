@@ -58,8 +58,8 @@ def test_the_run_passes_the_spec_and_exits_zero(two_runs: list[tuple[Path, int, 
     assert m["metrics"]["max_error_mm"] < 20.0
     assert m["metrics"]["settling_s"] < 0.4
     assert m["info"]["final_state"] == "ENABLED"
-    assert m["info"]["lockstep_timeouts"] == 0
-    assert m["info"]["controller_rejected"] == 0
+    assert m["info"]["lockstep_timeout_steps"] == 0
+    assert m["info"]["controller_rejected_frames"] == 0
 
 
 def test_the_results_folder_holds_log_truth_configs_and_plot(

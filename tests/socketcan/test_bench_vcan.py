@@ -34,6 +34,6 @@ def test_jt_closed_loop_on_vcan0_meets_the_spec(tmp_path: Path) -> None:
     assert m["max_error_mm"] < 20.0
     assert m["steady_state_mm"] < 10.0
     assert m["settling_s"] < 0.4
-    assert doc["info"]["lockstep_timeouts"] == 0
-    assert doc["info"]["controller_rejected"] == 0
+    assert doc["info"]["lockstep_timeout_steps"] == 0
+    assert doc["info"]["controller_rejected_frames"] == 0
     assert (out / "can.blf").stat().st_size > 0
