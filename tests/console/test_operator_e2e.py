@@ -82,7 +82,7 @@ def rig(tmp_path: Path) -> Iterator[dict[str, Any]]:
     ctrl = Child(["-m", "controller.daemon", "--config", str(ctrl_toml), "--bus", bus], tmp_path)
     console = Child(["-m", "hil.cli", "operator", "console", "--config", str(ctrl_toml), "--bus", bus,
                      "--socket", str(sock)], tmp_path)  # fmt: skip
-    children = (console, ctrl, plant)
+    children = (console, plant, ctrl)
     try:
         console.wait_for("console ready", 300)
         console.wait_for("controller: READY", 600)
@@ -193,8 +193,8 @@ def test_enable_move_fault_reset_and_stop_the_arm_through_the_console(rig: dict[
     rc, line = op(rig, "disable")
     assert rc == 0 and "READY" in line, line
 
-    # stop: the console first (ENABLE low), then the daemon and the emulator, each cleanly
-    for c, last in ((console, "console stopped"), (ctrl, "controller stopped"), (plant, "plant stopped")):
+    # stop as the README says: the console first (ENABLE low), the emulator, the daemon, each cleanly
+    for c, last in ((console, "console stopped"), (plant, "plant stopped"), (ctrl, "controller stopped")):
         c.p.send_signal(signal.SIGTERM)
         c.wait_for(last, 300)
         assert c.p.wait(120) == 0, c.text()
