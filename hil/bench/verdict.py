@@ -216,5 +216,5 @@ def report_lines(res: RunResult, where: str = "") -> list[str]:
             lines.append(f"  {errors}{peaks}")
         else:  # a refused run moved nothing: its "errors" are to a line the arm was never sent along
             lines.append(f"  not judged ({res.metrics_note}): {'' if o.kind == 'REFUSED' else errors}{peaks}")
-    lines += [f"  - {f}" for f in res.failures if f != str(o)]
+    lines += [f"  - {f}" for f in res.failures if f not in (str(o), o.reason)]
     return lines
