@@ -62,7 +62,9 @@ def outcome_of(r: RunResult) -> Outcome:
         return r.outcome
     if r.passed:
         return Outcome("PASS")
-    first = r.failures[0].splitlines()[0] if r.failures else ""
+    lines = [ln.strip() for ln in r.failures[0].splitlines() if ln.strip()] if r.failures else []
+    # an infrastructure failure is a headline and a log tail: the tail's last line is usually the cause
+    first = f"{lines[0]} {lines[-1]}" if len(lines) > 1 else (lines[0] if lines else "")
     return Outcome("ERROR" if r.rc == EXIT_INFRA else "FAIL", first)
 
 

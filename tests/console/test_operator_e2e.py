@@ -27,7 +27,7 @@ from hil.bench.tomlio import write_config
 from hil.config.controller import ControllerConfig
 from hil.secoc import generate_keys
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(2400)]  # three processes in lockstep on a loaded host
 REPO = Path(__file__).resolve().parents[2]
 STANDALONE = REPO / "config" / "standalone"
 
@@ -84,8 +84,11 @@ def rig(tmp_path: Path) -> Iterator[dict[str, Any]]:
                      "--socket", str(sock)], tmp_path)  # fmt: skip
     children = (console, plant, ctrl)
     try:
-        console.wait_for("console ready", 300)
-        console.wait_for("controller: READY", 600)
+        try:
+            console.wait_for("console ready", 300)
+            console.wait_for("controller: READY", 600)
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}\n-- plant:\n{plant.text()}\n-- controller:\n{ctrl.text()}") from None
         yield {
             "plant": plant,
             "ctrl": ctrl,
