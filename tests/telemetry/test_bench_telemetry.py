@@ -136,6 +136,8 @@ def test_goals_are_validated_and_a_valid_goal_moves_the_arm(
 
         v = ask({"target": [4.0, 0.0, 0.0]})
         assert not v["accepted"] and "reach" in v["reason"], v
+        v = ask({"target": [1.6, 0.0, -0.2], "duration": 0.5})  # reachable, but 1 m in 0.5 s: not feasible
+        assert not v["accepted"] and "needs" in v["reason"] and "feasibility_headroom" in v["reason"], v
         v = ask({"move": "no-such-move"})
         assert not v["accepted"] and "not configured" in v["reason"], v
         v = ask({"enable": False})
