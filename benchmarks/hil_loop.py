@@ -144,8 +144,8 @@ def realtime_run(
         "subscriber_received": received,
         "controller_compute_us": pct(cu),
         "controller_over_1ms": int(np.sum(cu > 1000.0)),
-        "plant_overruns": meta.get("plant_overruns"),
-        "controller_rejected": meta.get("controller_rejected"),
+        "plant_overruns": meta.get("plant_overrun_steps"),
+        "controller_rejected": meta.get("controller_rejected_frames"),
     }
 
 

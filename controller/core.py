@@ -19,7 +19,8 @@ from numpy.typing import NDArray
 
 from controller import goals
 from controller.estimator import Health, VehicleEstimator
-from controller.goals import Goal, Verdict, apply_enable, apply_goal, check_target
+from controller.feasibility import Feasibility
+from controller.goals import Goal, Verdict, apply_enable, apply_goal, check_move
 from controller.joint_observer import JointObserver
 from controller.laws import (
     F_e_des,
@@ -148,6 +149,7 @@ class ControllerCore:
         self.record = CycleRecord()
         self._remote_disable = False  # a Zenoh disable (controller.goals), honoured in the next step
         self._late: _Late | None = None  # what `finish` still has to do for the cycle `command` ran
+        self.feasibility: Feasibility | None = None  # the move check's own model, built at the first move
 
     @property
     def qdd(self) -> Array:
@@ -417,8 +419,8 @@ class ControllerCore:
     def goal_blocker(self, now: float) -> str | None:
         return goals.check_goal_state(self, now)
 
-    def target_blocker(self, target_V: Array) -> str | None:
-        return check_target(self, target_V)
+    def move_blocker(self, target_V: Array, duration: float, profile: Profile, now: float) -> str | None:
+        return goals.check_move(self, target_V, duration, profile, now)
 
     def start_line(
         self, target_V: Array, now: float, duration: float, profile: Profile, move_id: int
@@ -458,11 +460,11 @@ class ControllerCore:
         """A move requested on the bus (OPERATOR_CMD): the same workspace rules as a Zenoh goal."""
         move = next((m for m in self.cfg.moves if m.id == self.req.move_id), None)
         if move is None or self.line is None:
-            self.safety.refused = f"move {self.req.move_id} is not configured"
+            self.safety.refused = f"move {self.req.move_id} refused: not configured"
             return
         target_V = self.shoulder_V + np.array(move.target)
-        if (why := check_target(self, target_V)) is not None:
-            self.safety.refused = f"move {move.id} ({move.name}): {why}"
+        if (why := check_move(self, target_V, move.duration, move.profile, now)) is not None:
+            self.safety.refused = f"move {move.id} ({move.name}) refused: {why}"
             return
         start, _, _ = self.line.at(now)
         self.line = Line(start, target_V, now, move.duration, move.profile)

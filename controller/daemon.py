@@ -133,7 +133,7 @@ class Daemon:
         if self.cfg.cycle.clock == "realtime" and dt > self.cfg.cycle.dt:
             eng.overruns += 1
         if self.log is not None:
-            self.log.append_raw(eng.record_raw(self.cycles & 0xFFFFFFFF), dt * 1e6)
+            self.log.append_raw(eng.record_raw(self.cycles & 0xFFFFFFFF), dt * 1e6, refused)
         self.cycles += 1
         if state != self._state or refused != self._refused:
             self._journal(state, refused, now)
@@ -149,8 +149,8 @@ class Daemon:
                 flags = [k for k in ("WATCHDOG_TRIPPED", "ESTOP_LATCHED", "AUTH_FAULT") if ps.get(k)]
                 faults += f" (valve unit: {', '.join(flags) or 'no flag now'})"
             log.info("state %s at t=%.3f s%s", State(state).name, now, faults)
-        if refused and refused != self._refused:
-            log.warning("enable refused: %s", refused)
+        if refused and refused != self._refused:  # "enable refused: ..." or "move N (...) refused: ..."
+            log.warning("%s", refused)
         self._state, self._refused = state, refused
 
     def run_realtime(self) -> None:
@@ -216,8 +216,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     setup_logging(cfg.daemon.log_level)
     engine = make_engine(cfg)
     if args.check:
+        from hil.preflight import check_controller  # targets within reach, moves feasible (exit 2)
+
+        check_controller(cfg, args.config or "(defaults)")
         print(f"{args.config or '(defaults)'}: valid; bus {cfg.daemon.bus}; security {cfg.security.mode}; "
-              f"engine {engine.name}")  # fmt: skip
+              f"{len(cfg.moves)} moves feasible; engine {engine.name}")  # fmt: skip
         return 0
     telemetry: Any = None
     goals: GoalInbox | None = None

@@ -31,9 +31,11 @@ import scipy.stats
 from numpy.typing import NDArray
 
 from controller.core import ControllerCore, CycleRecord
+from controller.feasibility import Feasibility, InfeasibleError
 from controller.goals import Goal, Verdict, apply_enable, apply_goal
 from controller.model_cache import CachedModel
 from controller.safety import Fault, State
+from controller.sensing import Law
 from hil.codec import Codec, Frame, Rejection, security_parts
 from hil.config.controller import ControllerConfig
 from hil.contract import default_contract
@@ -46,6 +48,7 @@ EngineName = Literal["compiled", "python"]
 RX_ENCODER, RX_SYNC = 1, 2
 NEUTRAL = {"ACTIVE": 0.0, "VALVE_J1": 0.0, "VALVE_J2": 0.0, "VALVE_J3": 0.0}
 PROFILES: dict[str, int] = {"one_minus_cos": 0, "half_sine": 1}
+PROFILE_NAMES: dict[int, Profile] = {0: "one_minus_cos", 1: "half_sine"}
 
 
 class ControllerEngine(Protocol):
@@ -227,8 +230,8 @@ class PythonEngine(_Common):
     def goal_blocker(self, now: float) -> str | None:
         return self.core.goal_blocker(now)
 
-    def target_blocker(self, target_V: Array) -> str | None:
-        return self.core.target_blocker(target_V)
+    def move_blocker(self, target_V: Array, duration: float, profile: Profile, now: float) -> str | None:
+        return self.core.move_blocker(target_V, duration, profile, now)
 
     def start_line(
         self, target_V: Array, now: float, duration: float, profile: Profile, move_id: int
@@ -283,6 +286,27 @@ def vehicle_body_gravity(mm: CachedModel) -> Array:
     return np.array(pin.computeGeneralizedGravity(body, body.createData(), q))[0:6]
 
 
+class MoveCheck:
+    """controller.feasibility for the compiled core's move requests (goals.check_move's second half): called
+    from C++ once per move request with the line's start and target relative to the shoulder. Its own model
+    is built at the first request, as the reference core's. (Holds nothing of the engine: no cycle.)"""
+
+    def __init__(self, cfg: ControllerConfig) -> None:
+        self.cfg = cfg
+        self.feasibility: Feasibility | None = None
+
+    def __call__(self, start_rel: Array, target_rel: Array, duration: float, profile: int, q: Array,
+                 law: int) -> str:  # fmt: skip
+        if self.feasibility is None:
+            self.feasibility = Feasibility(self.cfg)
+        try:
+            self.feasibility.move(start_rel, target_rel, duration, PROFILE_NAMES[profile], q, Law(law).name,
+                                  "the line")  # fmt: skip
+        except InfeasibleError as exc:
+            return str(exc)
+        return ""
+
+
 class CompiledEngine(_Common):
     """native/controller: the compiled codec (hil::Codec) and cycle (ControllerCore) in one object; one call per
     half cycle, raw frames in and out."""
@@ -304,6 +328,7 @@ class CompiledEngine(_Common):
         self._index = {m.name: k for k, m in enumerate(contract.db.messages)}
         self._signals = {m.name: tuple(s.name for s in m.signals) for m in contract.db.messages}
         self._status_signals = self._signals["CTRL_STATUS"]
+        self.core.set_feasibility(MoveCheck(cfg))
         # the hot path: the bound methods themselves (no Python frame of ours around them)
         self.receive = self.core.receive  # type: ignore[method-assign]
         self.command = self.core.command  # type: ignore[method-assign]
@@ -401,8 +426,11 @@ class CompiledEngine(_Common):
     def goal_blocker(self, now: float) -> str | None:
         return self.core.goal_blocker(now) or None
 
-    def target_blocker(self, target_V: Array) -> str | None:
-        return self.core.target_blocker(np.asarray(target_V, dtype=float)) or None
+    def move_blocker(self, target_V: Array, duration: float, profile: Profile, now: float) -> str | None:
+        return (
+            self.core.move_blocker(np.asarray(target_V, dtype=float), duration, PROFILES[profile], now)
+            or None
+        )
 
     def start_line(
         self, target_V: Array, now: float, duration: float, profile: Profile, move_id: int

@@ -9,7 +9,10 @@ back through the ticket. A full inbox or a loop that does not cycle rejects at o
 The rules, each in one place here:
 * a goal (target or named move) needs state ENABLED and no move running; its target must lie within the
   arm's reach from the shoulder (`MobileManipulator.reach`), have an inverse-kinematics solution, and keep the
-  joints `limits.joint_margin` inside their limits;
+  joints `limits.joint_margin` inside their limits; and the line there from the setpoint must be feasible
+  for the joints' rate and torque limits with the configured gains (controller.feasibility: the same check
+  as `hil config check`, here from where the arm is). A move on the bus (OPERATOR_CMD.MOVE_ID) is held to
+  the same rules (`check_move`);
 * enable needs state READY (no latched faults, no e-stop) and the console's ENABLE held: the console stays
   the dead-man switch, a remote enable only replaces its rising edge. The usual enable blockers apply (stale
   inputs, estimator not converged); the verdict is known after the cycle, so it is settled then;
@@ -27,6 +30,7 @@ from typing import TYPE_CHECKING, Literal, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from controller.feasibility import Feasibility, InfeasibleError
 from controller.safety import Fault, State
 from hil.trajectory import Line, Profile
 
@@ -79,7 +83,8 @@ class GoalTarget(Protocol):
     @property
     def shoulder_V(self) -> NDArray[np.float64]: ...
     def goal_blocker(self, now: float) -> str | None: ...
-    def target_blocker(self, target_V: NDArray[np.float64]) -> str | None: ...
+    def move_blocker(self, target_V: NDArray[np.float64], duration: float, profile: Profile,
+                     now: float) -> str | None: ...  # fmt: skip
     def start_line(self, target_V: NDArray[np.float64], now: float, duration: float, profile: Profile,
                    move_id: int) -> None: ...  # fmt: skip
     def remote_disable(self) -> None: ...
@@ -124,6 +129,26 @@ def start_line(core: ControllerCore, target_V: np.ndarray, now: float, duration:
     core.move_id = move_id
 
 
+def check_move(
+    core: ControllerCore, target_V: np.ndarray, duration: float, profile: Profile, now: float
+) -> str | None:
+    """None if the line from the setpoint now to `target_V` (vehicle frame) is in the workspace and
+    feasible (controller.feasibility), else why not. Costs about 2 ms, once per request."""
+    if (why := check_target(core, target_V)) is not None:
+        return why
+    if core.line is None:
+        return None
+    if core.feasibility is None:
+        core.feasibility = Feasibility(core.cfg)
+    start, _, _ = core.line.at(now)  # JT: inertial frame, within the vehicle's deflection of its own frame
+    try:
+        core.feasibility.move(start - core.shoulder_V, target_V - core.shoulder_V, duration, profile, core.q,
+                              core.law.name, "the line")  # fmt: skip
+    except InfeasibleError as exc:
+        return str(exc)
+    return None
+
+
 def apply_goal(core: GoalTarget, goal: Goal, now: float) -> Verdict:
     """Start the move a target or named-move goal asks for, or say why not. Loop thread only."""
     if (why := core.goal_blocker(now)) is not None:
@@ -139,7 +164,7 @@ def apply_goal(core: GoalTarget, goal: Goal, now: float) -> Verdict:
         assert goal.target is not None
         rel = np.array(goal.target, dtype=float)
     target_V = core.shoulder_V + rel
-    if (why := core.target_blocker(target_V)) is not None:
+    if (why := core.move_blocker(target_V, duration, profile, now)) is not None:
         return rejected(why)
     core.start_line(target_V, now, duration, profile, move_id)
     return Verdict(True, f"moving to {np.round(rel, 4).tolist()} m from the shoulder in {duration:g} s",
@@ -172,7 +197,7 @@ def settle_enable(on: bool, rec: CycleRecord) -> Verdict:
     if on:
         if state == State.ENABLED:
             return Verdict(True, "ENABLED", t=rec.t)
-        return Verdict(False, f"enable refused: {rec.refused or state.name}", t=rec.t)
+        return Verdict(False, rec.refused or f"enable refused: state {state.name}", t=rec.t)
     if state != State.ENABLED:
         return Verdict(True, state.name, t=rec.t)
     return Verdict(False, "still ENABLED", t=rec.t)

@@ -1,5 +1,7 @@
 """The daemon's own record of every cycle (what it received, estimated and commanded), as column arrays
-written to a .npz at exit: the reference the telemetry and replay tests compare against.
+written to a .npz at exit: the reference the telemetry and replay tests compare against. The refusal text
+(why an enable or a move was refused) is kept as it changes, `refused_t` and `refused`, so a bench run's
+verdict can give the controller's own reason (hil.bench.verdict).
 
 Each cycle is appended as its binary telemetry record (hil.telemetry.schema, the 288 bytes both engines give
 as `record_raw`, the same bytes the publisher sends) plus the cycle's compute time: one copy per cycle in the
@@ -8,6 +10,7 @@ loop, the columns are made from the records at exit.
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +23,7 @@ SCALARS = ("t", "state", "law", "sensing", "move_id", "move_active", "faults", "
            "nis_incl", "nis_usnd", "rejected", "compute_us")  # fmt: skip
 VECTORS = {"q": 3, "qd": 3, "x_des": 3, "x_e": 3, "torque": 3, "cmd": 3, "est_delta": 6, "est_sigma": 6}
 CHUNK = 4096
+_T = struct.Struct("<d")  # t at offset 8 of the binary record
 # the binary record's layout (hil.telemetry.schema._HEADER, then the vectors), as a numpy dtype
 RAW = np.dtype([("version", "<u2"), ("size", "<u2"), ("seq", "<u4"), ("t", "<f8"), ("state", "u1"),
                 ("law", "u1"), ("sensing", "u1"), ("move_id", "u1"), ("move_active", "u1"), ("active", "u1"),
@@ -32,9 +36,11 @@ class CycleLog:
         self.n = 0
         self._raw = bytearray(CHUNK * RAW.itemsize)
         self._compute = np.zeros(CHUNK)
+        self.refusals: list[tuple[float, str]] = []  # (t, text) at each change of the refusal text
+        self._refused = ""
 
-    def append_raw(self, raw: bytes, compute_us: float = 0.0) -> None:
-        """One cycle's binary record (`engine.record_raw()`) and its compute time."""
+    def append_raw(self, raw: bytes, compute_us: float = 0.0, refused: str = "") -> None:
+        """One cycle's binary record (`engine.record_raw()`), its compute time and its refusal text."""
         i = self.n
         if i == len(self._compute):
             self._raw += bytearray(CHUNK * RAW.itemsize)
@@ -42,12 +48,15 @@ class CycleLog:
         size = RAW.itemsize
         self._raw[i * size : (i + 1) * size] = raw
         self._compute[i] = compute_us
+        if refused != self._refused:
+            self._refused = refused
+            self.refusals.append((_T.unpack_from(raw, 8)[0], refused))
         self.n = i + 1
 
     def append(self, r: CycleRecord, compute_us: float = 0.0) -> None:
         from hil.telemetry.schema import pack_raw
 
-        self.append_raw(pack_raw(0, r), compute_us)
+        self.append_raw(pack_raw(0, r), compute_us, r.refused)
 
     def columns(self) -> dict[str, NDArray[np.float64]]:
         rec = np.frombuffer(bytes(self._raw[: self.n * RAW.itemsize]), dtype=RAW)
@@ -60,5 +69,10 @@ class CycleLog:
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
         savez: Any = np.savez_compressed  # numpy's stub types **kwds as its own keyword arguments
-        savez(p, **self.columns())
+        texts = (
+            np.array([x for _, x in self.refusals], dtype=str) if self.refusals else np.zeros(0, dtype="<U1")
+        )
+        savez(
+            p, **self.columns(), refused_t=np.array([t for t, _ in self.refusals], dtype=float), refused=texts
+        )
         return p

@@ -259,6 +259,18 @@ NB_MODULE(_native, m) {
       .def("goal_blocker", [](Engine& e, double now) { return e.core().goal_blocker(now); }, "now"_a)
       .def("target_blocker", [](Engine& e, const Vec3& t) { return e.core().target_blocker(t); }, "target_V"_a)
       .def(
+          "move_blocker",
+          [](Engine& e, const Vec3& t, double duration, int profile, double now) {
+            return e.core().move_blocker(t, duration, static_cast<Profile>(profile), now);
+          },
+          "target_V"_a, "duration"_a, "profile"_a, "now"_a)
+      .def(
+          "set_feasibility",
+          [](Engine& e, std::function<std::string(const Vec3&, const Vec3&, double, int, const Vec3&, int)> f) {
+            e.core().feasibility = std::move(f);
+          },
+          "check"_a, "The move check (controller.feasibility): called once per move request, never per cycle.")
+      .def(
           "start_line",
           [](Engine& e, const Vec3& target, double now, double duration, int profile, int move_id) {
             e.core().start_line(target, now, duration, static_cast<Profile>(profile), move_id);

@@ -436,13 +436,13 @@ void ControllerCore::start_move_(double now) {  // ControllerCore._start_move: a
       break;
     }
   if (move == nullptr || !have_line_) {
-    safety_.refused = "move " + std::to_string(req_.move_id) + " is not configured";
+    safety_.refused = "move " + std::to_string(req_.move_id) + " refused: not configured";
     return;
   }
   const Vec3 target_V = shoulder_V_ + move->target;
-  const std::string why = target_blocker(target_V);
+  const std::string why = move_blocker(target_V, move->duration, move->profile, now);
   if (!why.empty()) {
-    safety_.refused = "move " + std::to_string(move->id) + " (" + move->name + "): " + why;
+    safety_.refused = "move " + std::to_string(move->id) + " (" + move->name + ") refused: " + why;
     return;
   }
   start_line(target_V, now, move->duration, move->profile, move->id);
@@ -522,6 +522,15 @@ std::string ControllerCore::target_blocker(const Vec3& target_V) {  // goals.che
     return "target needs joints " + list + "] rad, outside the joint limits";
   }
   return "";
+}
+
+std::string ControllerCore::move_blocker(const Vec3& target_V, double duration, Profile profile, double now) {
+  std::string why = target_blocker(target_V);
+  if (!why.empty() || !have_line_ || !feasibility) return why;
+  Vec3 start, v, a;
+  line_.at(now, start, v, a);  // JT: inertial frame, within the vehicle's deflection of its own frame
+  return feasibility(start - shoulder_V_, target_V - shoulder_V_, duration, static_cast<int>(profile), q_,
+                     static_cast<int>(law_));
 }
 
 void ControllerCore::start_line(const Vec3& target_V, double now, double duration, Profile profile, int move_id) {

@@ -9,6 +9,7 @@
 //            the cycle record -> CTRL_STATUS when due
 #pragma once
 
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -79,6 +80,12 @@ class ControllerCore {
   // -- operator requests from outside the bus (controller.goals), between cycles ----------------------------
   std::string goal_blocker(double now) const;         // why a new goal cannot start now ("": it can)
   std::string target_blocker(const Vec3& target_V);  // why a target (vehicle frame) is outside the workspace
+  // goals.check_move: the target's workspace check, then the line from the setpoint now to the target held to
+  // the joints' rate and torque limits (controller.feasibility, through `feasibility`: a static check of about
+  // 2 ms, once per move request, kept in the Python that `hil config check` runs too)
+  std::string move_blocker(const Vec3& target_V, double duration, Profile profile, double now);
+  // (start - shoulder, target - shoulder, duration, profile, q, law) -> "" or why the move is infeasible
+  std::function<std::string(const Vec3&, const Vec3&, double, int, const Vec3&, int)> feasibility;
   void start_line(const Vec3& target_V, double now, double duration, Profile profile, int move_id);
   void remote_disable() { remote_disable_ = true; }  // ENABLE reads low for the coming cycle only
   void remote_enable_edge() { req_.enable_edge = true; }

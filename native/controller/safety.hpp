@@ -183,11 +183,11 @@ class SafetyMachine {
         state = State::FAULT;
       } else if (req.enable_edge) {
         if (latched) {
-          refused = "latched faults " + fault_repr(latched);
+          refused = "enable refused: latched faults " + fault_repr(latched);
         } else {
           std::string b = blockers();
           if (!b.empty()) {
-            refused = std::move(b);
+            refused = "enable refused: " + b;
           } else {
             refused.clear();
             state = State::ENABLED;

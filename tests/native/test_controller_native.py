@@ -24,6 +24,7 @@ from hypothesis import strategies as st
 
 from controller import _native
 from controller.engine import CompiledEngine, PythonEngine, make_engine
+from controller.safety import State
 from hil.bench.cli import scenario_dir
 from hil.codec import Codec
 from hil.config.controller import ControllerConfig
@@ -200,3 +201,65 @@ def test_engines_agree_cycle_for_cycle(name: str, tmp_path: Path) -> None:
     assert cmp.max_sigma_rel <= 1e-9, cmp
     assert 2 in cmp.states, cmp  # (each enables at some point: the comparison covers the laws)
     assert not cmp.diverged or name in DIVERGES, cmp
+
+
+# -- refusals and verdicts: the same text from both engines ------------------------------------------------------
+def test_bus_moves_and_goals_are_refused_alike() -> None:
+    """The synthetic rig's frames (tests/controller/rig.py) encoded onto the wire for both engines: enable
+    refusals, bus moves (unconfigured, beyond the reach, too fast for the valves: controller.feasibility,
+    feasible) and Zenoh goals give the same states, refusals and verdicts, word for word."""
+    from controller.goals import Goal
+    from hil.config.controller import MoveConfig
+    from plant_emulator.engine import PLANT_NODES
+    from tests.controller.rig import Rig
+
+    moves = (MoveConfig(id=1, name="far", target=(0.0, 5.0, 0.0)),
+             MoveConfig(id=2, name="rush", target=(1.6, 0.0, -0.2), duration=0.1),
+             MoveConfig(id=3, name="near", target=(0.0, 1.2, 0.4)))  # fmt: skip
+    cfg = ControllerConfig().model_copy(update={"moves": moves})
+    rig = Rig(cfg)  # its frames only: the rig's own core is not stepped
+    enc = Codec(PLANT_NODES, require_auth=False)
+    a = make_engine(cfg.model_copy(update={"engine": "python"}))
+    b = make_engine(cfg.model_copy(update={"engine": "compiled"}))
+    seen: list[str] = []
+
+    def step(n: int = 1) -> None:
+        for _ in range(n):
+            blob = pack([enc.encode(f.name, f.values) for f in rig.frames()])
+            a.step(blob, rig.now)
+            b.step(blob, rig.now)
+            assert (a.state, a.latched, a.refused) == (b.state, b.latched, b.refused), rig.k
+            if a.refused and (not seen or seen[-1] != a.refused):
+                seen.append(a.refused)
+            rig.k += 1
+
+    rig.operator(ENABLE=1)  # high at start: no edge, never enabled
+    step(30)
+    rig.operator(ENABLE=0)
+    step(30)
+    rig.silent = {"PLANT_STATUS"}
+    step(60)
+    rig.operator(ENABLE=1)  # an edge with a stale input: refused, with the reason
+    step(30)
+    rig.silent = set()
+    rig.operator(ENABLE=0)
+    step(30)
+    rig.operator(ENABLE=1)
+    step(50)
+    assert a.state == State.ENABLED, (a.latched, seen)
+    for move in (9, 1, 2, 3):
+        rig.operator(MOVE_ID=move)
+        step(5)
+    goals = [Goal("target", target=(0.0, 5.0, 0.0)), Goal("move", move="nope"), Goal("move", move="rush"),
+             Goal("target", target=(0.9, 0.0, 0.3), duration=0.2), Goal("enable")]  # fmt: skip
+    for g in goals:
+        assert a.request_goal(g, rig.now) == b.request_goal(g, rig.now), g
+        step(1)
+    step(2100)  # move 3 ends: a feasible goal starts alike
+    g = Goal("target", target=(0.9, 0.0, 0.3))
+    assert a.request_goal(g, rig.now) == b.request_goal(g, rig.now)
+    step(10)
+    assert any("enable refused" in r and "PLANT_STATUS stale" in r for r in seen), seen
+    assert any("move 9 refused: not configured" in r for r in seen), seen
+    assert any("move 1 (far) refused" in r and "reach" in r for r in seen), seen
+    assert any("move 2 (rush) refused" in r for r in seen), seen
