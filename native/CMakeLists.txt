@@ -74,6 +74,10 @@ function(mobman_module target package)
 endfunction()
 
 mobman_module(hil_native_module hil hil/bindings.cpp)
+# the controller's cycle (mirrors controller/*.py); Pinocchio only through hil::PinModel (model.cpp)
+mobman_module(controller_native_module controller controller/bindings.cpp controller/core.cpp
+  controller/estimator.cpp controller/vehicle_model.cpp controller/model_cache.cpp controller/safety.cpp)
+target_compile_options(controller_native_module PRIVATE -ffp-contract=off -Wall -Wextra -Wno-deprecated-declarations)
 # the plant cycle: no FMA contraction, so its scalar arithmetic rounds as the Python reference's does
 mobman_module(plant_native_module plant_emulator
   plant_emulator/bindings.cpp plant_emulator/engine.cpp plant_emulator/core.cpp plant_emulator/dynamics.cpp

@@ -1,0 +1,334 @@
+// controller._native: the compiled controller cycle for controller/engine.py (the engine API both engines
+// implement) and the filter's equality tests against filterpy (tests/native/test_controller_native.py).
+#include <nanobind/eigen/dense.h>
+#include <nanobind/nanobind.h>
+#include <nanobind/stl/function.h>
+#include <nanobind/stl/map.h>
+#include <nanobind/stl/string.h>
+#include <nanobind/stl/tuple.h>
+#include <nanobind/stl/vector.h>
+
+#include <cstring>
+
+#include "controller/engine.hpp"
+#include "hil/secoc.hpp"
+
+namespace nb = nanobind;
+using namespace nb::literals;
+using namespace ctrl;
+
+namespace {
+
+// -- the configuration, from the nested dict controller/engine.py builds out of the validated ControllerConfig --
+double num(const nb::dict& d, const char* k) { return nb::cast<double>(d[k]); }
+bool flag(const nb::dict& d, const char* k) { return nb::cast<bool>(d[k]); }
+Vec3 vec3(const nb::dict& d, const char* k) {
+  const auto v = nb::cast<std::vector<double>>(d[k]);
+  if (v.size() != 3) throw nb::value_error((std::string(k) + ": 3 values expected").c_str());
+  return Vec3(v[0], v[1], v[2]);
+}
+nb::dict sub(const nb::dict& d, const char* k) { return nb::cast<nb::dict>(d[k]); }
+
+ControllerConfig parse_config(const nb::dict& c) {
+  ControllerConfig cfg;
+  cfg.dt = num(c, "dt");
+  cfg.max_rejected_per_s = num(c, "max_rejected_per_s");
+  const auto timeouts = nb::cast<std::vector<double>>(c["timeouts"]);
+  if (timeouts.size() != static_cast<size_t>(dbc::N_MESSAGES)) throw nb::value_error("timeouts: one per DBC message");
+  std::copy(timeouts.begin(), timeouts.end(), cfg.timeouts.begin());
+  cfg.gravity = num(c, "gravity");
+  const nb::dict e = sub(c, "estimator");
+  EstimatorConfig& est = cfg.estimator;
+  const nb::dict s = sub(e, "suspension");
+  for (auto corner : nb::cast<std::vector<std::vector<double>>>(s["corners"])) {
+    if (corner.size() != 3) throw nb::value_error("suspension corners: 3 coordinates each");
+    est.suspension.corners.emplace_back(corner[0], corner[1], corner[2]);
+  }
+  est.suspension.stiffness = vec3(s, "stiffness");
+  est.suspension.damping = vec3(s, "damping");
+  est.inclinometer_position = vec3(e, "inclinometer_position");
+  est.inclinometer_cutoff_hz = num(e, "inclinometer_cutoff_hz");
+  est.ultrasonic_position = vec3(e, "ultrasonic_position");
+  est.ground_clearance = num(e, "ground_clearance");
+  est.ultrasonic_latency = num(e, "ultrasonic_latency");
+  est.sigma_inclinometer = num(e, "sigma_inclinometer");
+  est.sigma_ultrasonic = num(e, "sigma_ultrasonic");
+  const auto sa = nb::cast<std::vector<double>>(e["sigma_accel"]);
+  if (sa.size() != 6) throw nb::value_error("sigma_accel: 6 values expected");
+  for (int i = 0; i < 6; ++i) est.sigma_accel[i] = sa[static_cast<size_t>(i)];
+  est.sigma_disturbance = num(e, "sigma_disturbance");
+  est.mass_uncertainty = num(e, "mass_uncertainty");
+  est.sigma_ee_force = num(e, "sigma_ee_force");
+  est.sigma_joint_torque = num(e, "sigma_joint_torque");
+  est.arm_force_period = num(e, "arm_force_period");
+  est.enable_after = num(e, "enable_after");
+  const auto gate = nb::cast<std::vector<double>>(e["gate"]);
+  if (gate.size() != 3) throw nb::value_error("gate: the chi-square thresholds of 1, 2 and 3 dof");
+  for (int i = 0; i < 3; ++i) est.gate[static_cast<size_t>(i + 1)] = gate[static_cast<size_t>(i)];
+  est.gate_reset_after = nb::cast<int>(e["gate_reset_after"]);
+  est.degraded_after = num(e, "degraded_after");
+  est.fault_after = num(e, "fault_after");
+  const nb::dict pd = sub(c, "pd");
+  cfg.pd.bandwidth_hz = num(pd, "bandwidth_hz");
+  cfg.pd.zeta = num(pd, "zeta");
+  cfg.pd.gravity_compensation = flag(pd, "gravity_compensation");
+  cfg.pd.valve_lag_in_design = flag(pd, "valve_lag_in_design");
+  const nb::dict jt = sub(c, "jt");
+  cfg.jt.kp = vec3(jt, "kp");
+  cfg.jt.kd = vec3(jt, "kd");
+  cfg.jt.gravity_compensation = flag(jt, "gravity_compensation");
+  const nb::dict a = sub(c, "actuators");
+  cfg.actuators.rated_torque = vec3(a, "rated_torque");
+  cfg.actuators.lag = vec3(a, "lag");
+  cfg.actuators.viscous_friction = vec3(a, "viscous_friction");
+  cfg.actuators.observer_bandwidth_hz = num(a, "observer_bandwidth_hz");
+  const nb::dict l = sub(c, "limits");
+  cfg.limits.cmd_max = vec3(l, "cmd_max");
+  cfg.limits.cmd_rate_max = num(l, "cmd_rate_max");
+  cfg.limits.saturation_fault_after = num(l, "saturation_fault_after");
+  cfg.limits.max_tracking_error = num(l, "max_tracking_error");
+  cfg.limits.joint_margin = num(l, "joint_margin");
+  for (nb::handle h : nb::cast<nb::list>(c["moves"])) {
+    const nb::dict m = nb::cast<nb::dict>(h);
+    MoveConfig mv;
+    mv.id = nb::cast<int>(m["id"]);
+    mv.name = nb::cast<std::string>(m["name"]);
+    mv.target = vec3(m, "target");
+    mv.duration = num(m, "duration");
+    mv.profile = static_cast<Profile>(nb::cast<int>(m["profile"]));
+    cfg.moves.push_back(mv);
+  }
+  cfg.operator_heartbeat = flag(c, "operator_heartbeat");
+  cfg.plant_status_required = flag(c, "plant_status_required");
+  return cfg;
+}
+
+nb::bytes record_raw(Engine& e, uint32_t seq) {
+  uint8_t buf[RAW_RECORD_SIZE];
+  pack_raw(e.core().record(), seq, buf);
+  return nb::bytes(reinterpret_cast<const char*>(buf), RAW_RECORD_SIZE);
+}
+
+nb::bytes frame_bytes(const hil::RawFrame& f) { return nb::bytes(reinterpret_cast<const char*>(&f), sizeof f); }
+
+int receive(Engine& e, const nb::bytes& blob) {
+  const size_t n = blob.size() / sizeof(hil::RawFrame);
+  if (n * sizeof(hil::RawFrame) != blob.size()) throw nb::value_error("frames: whole 24-byte records (hil.frames)");
+  if (reinterpret_cast<uintptr_t>(blob.c_str()) % alignof(hil::RawFrame) == 0)
+    return e.receive(reinterpret_cast<const hil::RawFrame*>(blob.c_str()), n);
+  int flags = 0;  // (a bytes object's data is aligned in CPython; copied when it is not)
+  for (size_t i = 0; i < n; ++i) {
+    hil::RawFrame f;
+    std::memcpy(&f, blob.c_str() + i * sizeof f, sizeof f);
+    flags |= e.receive(&f, 1);
+  }
+  return flags;
+}
+
+nb::bytes command(Engine& e, double now) {
+  hil::RawFrame f;
+  e.command(now, f);
+  return frame_bytes(f);
+}
+
+nb::bytes finish(Engine& e) {
+  hil::RawFrame f;
+  return e.finish(f) ? frame_bytes(f) : nb::bytes("", 0);
+}
+
+nb::bytes step(Engine& e, const nb::bytes& blob, double now) {
+  receive(e, blob);
+  hil::RawFrame f[2];
+  e.command(now, f[0]);
+  const bool status = e.finish(f[1]);
+  return nb::bytes(reinterpret_cast<const char*>(f), (status ? 2 : 1) * sizeof(hil::RawFrame));
+}
+
+hil::CodecConfig codec_config(const std::vector<std::string>& consumed, const std::map<std::string, nb::bytes>& keys,
+                              bool require_auth, int max_counter_delta) {
+  hil::CodecConfig cfg;
+  cfg.sender_nodes = dbc::NODE_CTRL;
+  for (const auto& c : consumed) {
+    const int k = dbc::index_of_name(c.c_str());
+    if (k < 0) throw nb::key_error(c.c_str());
+    cfg.consumed |= 1u << k;
+  }
+  for (const auto& [name, key] : keys) cfg.keys[name] = std::string(key.c_str(), key.size());
+  cfg.require_auth = require_auth;
+  cfg.max_counter_delta = max_counter_delta;
+  cfg.node_label = "CTRL";
+  return cfg;
+}
+
+template <int NZ>
+std::tuple<VecN, MatN> update_n(const VecN& x, const MatN& P, const Eigen::VectorXd& z, const Eigen::MatrixXd& R,
+                                const Eigen::MatrixXd& H) {
+  VecN x1 = x;
+  MatN P1 = P;
+  kf_update<NZ>(x1, P1, z, R, H);
+  return {x1, P1};
+}
+
+}  // namespace
+
+NB_MODULE(_native, m) {
+  m.doc() = "mobman-hil compiled controller cycle (mirrors controller/core.py; controller/engine.py is its API)";
+  m.attr("RAW_RECORD_SIZE") = RAW_RECORD_SIZE;
+  m.attr("RX_ENCODER") = static_cast<int>(RX_ENCODER);
+  m.attr("RX_SYNC") = static_cast<int>(RX_SYNC);
+
+  // filterpy's equations, for the equality tests (x of NX = 21 states, z of 1..3)
+  m.def(
+      "kf_predict",
+      [](const VecN& x, const MatN& P, const MatN& F, const MatN& Q, const Vec6& u, const MatN6& B) {
+        VecN x1 = x;
+        MatN P1 = P;
+        kf_predict(x1, P1, F, Q, u, B);
+        return std::make_tuple(x1, P1);
+      },
+      "x"_a, "P"_a, "F"_a, "Q"_a, "u"_a, "B"_a);
+  m.def(
+      "kf_update",
+      [](const VecN& x, const MatN& P, const Eigen::VectorXd& z, const Eigen::MatrixXd& R, const Eigen::MatrixXd& H) {
+        const auto nz = z.size();
+        if (R.rows() != nz || R.cols() != nz || H.rows() != nz || H.cols() != NX)
+          throw nb::value_error("kf_update: z (n), R (n x n), H (n x 21)");
+        if (nz == 1) return update_n<1>(x, P, z, R, H);
+        if (nz == 2) return update_n<2>(x, P, z, R, H);
+        if (nz == 3) return update_n<3>(x, P, z, R, H);
+        throw nb::value_error("kf_update: 1 to 3 measurements");
+      },
+      "x"_a, "P"_a, "z"_a, "R"_a, "H"_a);
+
+  nb::class_<Engine>(m, "Engine")
+      .def(
+          "__init__",
+          [](Engine* self, const nb::dict& cfg, const std::string& model, const Vec6& G_body,
+             const std::vector<std::string>& consumed, const std::map<std::string, nb::bytes>& keys,
+             bool require_auth, int max_counter_delta, hil::TripGet trip_get, hil::TripSet trip_set) {
+            new (self) Engine(parse_config(cfg), model, G_body,
+                              codec_config(consumed, keys, require_auth, max_counter_delta),
+                              hil::TripStore{std::move(trip_get), std::move(trip_set)});
+          },
+          "config"_a, "model"_a, "G_body"_a, "consumed"_a, "keys"_a, "require_auth"_a, "max_counter_delta"_a,
+          "trip_get"_a, "trip_set"_a)
+      .def("receive", &receive, "frames"_a, "Decode and queue raw frames (hil.frames); returns their RX_* flags.")
+      .def_prop_ro("sync_step", [](Engine& e) { return e.core().sync_step(); })
+      .def("command", &command, "now"_a, "The cycle up to its command: the VALVE_CMD frame.")
+      .def("finish", &finish, "The rest of the cycle: the CTRL_STATUS frame when due, else b''.")
+      .def("step", &step, "frames"_a, "now"_a, "receive + command + finish: the frames to send.")
+      .def("hello",
+           [](Engine& e) {
+             hil::RawFrame f;
+             e.hello(f);
+             return frame_bytes(f);
+           })
+      .def("neutral",
+           [](Engine& e) {
+             hil::RawFrame f;
+             e.valve(false, Vec3::Zero(), f);
+             return frame_bytes(f);
+           })
+      .def("status",
+           [](Engine& e) {
+             hil::Values v;
+             e.core().status(v);
+             return std::vector<double>(v.begin(), v.begin() + dbc::MESSAGES[dbc::CTRL_STATUS::INDEX].n_signals);
+           })
+      .def("record_raw", &record_raw, "seq"_a = 0)
+      .def("codec_stats", [](Engine& e) { return e.codec().stats(); })
+      .def_prop_ro("codec_rejected_total", [](Engine& e) { return e.codec().rejected_total(); })
+      .def_prop_ro("refused", [](Engine& e) { return e.core().record().refused; })
+      .def_prop_ro("state", [](Engine& e) { return static_cast<int>(e.core().state()); })
+      .def_prop_ro("latched", [](Engine& e) { return e.core().latched(); })
+      .def_prop_ro("console_enable", [](Engine& e) { return e.core().requests().enable; })
+      .def_prop_ro("estop", [](Engine& e) { return e.core().requests().estop(); })
+      .def_prop_ro("rejected_total", [](Engine& e) { return e.core().rejected_total(); })
+      .def_prop_rw(
+          "overruns", [](Engine& e) { return e.core().overruns; }, [](Engine& e, long n) { e.core().overruns = n; })
+      .def_prop_ro("shoulder_V", [](Engine& e) { return Vec3(e.core().shoulder_V()); })
+      .def_prop_ro("q", [](Engine& e) { return Vec3(e.core().q()); })
+      .def(
+          "latest",
+          [](Engine& e, int msg) -> nb::object {
+            if (msg < 0 || msg >= dbc::N_MESSAGES || !e.core().has_latest(msg)) return nb::none();
+            const auto& v = e.core().latest(msg);
+            return nb::cast(std::vector<double>(v.begin(), v.begin() + dbc::MESSAGES[msg].n_signals));
+          },
+          "msg"_a)
+      .def("goal_blocker", [](Engine& e, double now) { return e.core().goal_blocker(now); }, "now"_a)
+      .def("target_blocker", [](Engine& e, const Vec3& t) { return e.core().target_blocker(t); }, "target_V"_a)
+      .def(
+          "move_blocker",
+          [](Engine& e, const Vec3& t, double duration, int profile, double now) {
+            return e.core().move_blocker(t, duration, static_cast<Profile>(profile), now);
+          },
+          "target_V"_a, "duration"_a, "profile"_a, "now"_a)
+      .def(
+          "set_feasibility",
+          [](Engine& e, std::function<std::string(const Vec3&, const Vec3&, double, int, const Vec3&, int)> f) {
+            e.core().feasibility = std::move(f);
+          },
+          "check"_a, "The move check (controller.feasibility): called once per move request, never per cycle.")
+      .def(
+          "start_line",
+          [](Engine& e, const Vec3& target, double now, double duration, int profile, int move_id) {
+            e.core().start_line(target, now, duration, static_cast<Profile>(profile), move_id);
+          },
+          "target_V"_a, "now"_a, "duration"_a, "profile"_a, "move_id"_a)
+      .def("remote_disable", [](Engine& e) { e.core().remote_disable(); })
+      .def("remote_enable_edge", [](Engine& e) { e.core().remote_enable_edge(); })
+      // the estimator and the observer, for the equality tests
+      .def_prop_ro("has_estimator", [](Engine& e) { return e.core().estimator() != nullptr; })
+      .def_prop_ro("est_x", [](Engine& e) { return VecN(e.core().estimator()->x); })
+      .def_prop_ro("est_P", [](Engine& e) { return MatN(e.core().estimator()->P); })
+      .def(
+          "set_continuous",
+          [](Engine& e, const nb::dict& d) {
+            ContinuousState s;
+            if (e.core().estimator() != nullptr) {
+              s.x = nb::cast<VecN>(d["x"]);
+              s.P = nb::cast<MatN>(d["P"]);
+              s.usnd_hist = nb::cast<std::vector<double>>(d["usnd_hist"]);
+            }
+            s.obs_q = nb::cast<Vec3>(d["obs_q"]);
+            s.obs_qd = nb::cast<Vec3>(d["obs_qd"]);
+            s.obs_qdd = nb::cast<Vec3>(d["obs_qdd"]);
+            s.obs_a_d = nb::cast<Vec3>(d["obs_a_d"]);
+            s.obs_tau = nb::cast<Vec3>(d["obs_tau"]);
+            s.limiter_prev = nb::cast<Vec3>(d["limiter_prev"]);
+            s.q_des = nb::cast<Vec3>(d["q_des"]);
+            s.qs_prev = nb::cast<Vec6>(d["qs_prev"]);
+            s.qs_rate = nb::cast<Vec6>(d["qs_rate"]);
+            e.core().set_continuous(s);
+          },
+          "state"_a, "Copy the reference's continuous state in (the per-cycle equality tests only).")
+      .def_prop_ro("est_F", [](Engine& e) { return MatN(e.core().estimator()->F); })
+      .def_prop_ro("est_B", [](Engine& e) { return MatN6(e.core().estimator()->B); })
+      .def_prop_ro("est_Q", [](Engine& e) { return MatN(e.core().estimator()->Q); })
+      .def_prop_ro("est_inputs",
+                   [](Engine& e) {
+                     const VehicleEstimator* v = e.core().estimator();
+                     return std::make_tuple(Mat6(v->last_M()), Mat6(v->last_K()), Mat63(v->last_W()),
+                                            Vec6(v->last_g_arm()), Vec6(v->last_u()));
+                   })
+      .def("est_update_inclinometer",
+           [](Engine& e, double p, double r, double now) { return e.core().estimator()->update_inclinometer(p, r, now); })
+      .def("est_update_ultrasonic",
+           [](Engine& e, double rng, double now) { return e.core().estimator()->update_ultrasonic(rng, now); })
+      .def("est_update_arm_force", [](Engine& e, const Vec3& d_tau, const Mat3& J_T,
+                                      double now) { return e.core().estimator()->update_arm_force(d_tau, J_T, now); })
+      .def("est_track",
+           [](Engine& e, const std::string& name) {
+             VehicleEstimator* v = e.core().estimator();
+             const SensorTrack& t = name == "incl" ? v->incl : name == "usnd" ? v->usnd : v->arm;
+             return std::make_tuple(t.accepted, t.gated, t.gated_in_row, t.resets, t.last_nis, t.nis_sum);
+           })
+      .def("reset_tracks",
+           [](Engine& e) {
+             VehicleEstimator* v = e.core().estimator();
+             v->incl.gated_in_row = v->usnd.gated_in_row = v->arm.gated_in_row = 0;
+           })
+      .def_prop_ro("obs_qd", [](Engine& e) { return Vec3(e.core().observer().qd()); })
+      .def_prop_ro("obs_a_d", [](Engine& e) { return Vec3(e.core().observer().a_d()); });
+}
