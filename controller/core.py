@@ -56,6 +56,8 @@ STATUS_PERIOD = 0.010
 # enum members as module constants: a member lookup on an Enum class costs 150 ns, and the cycle makes
 # some fifteen of them
 _ENABLED, _LIMITED, _JT, _OK, _FAULT = State.ENABLED, Sensing.LIMITED, Law.JT, Health.OK, Health.FAULT
+# an OPERATOR_CMD that fails authentication (a frame without the key: forged, unkeyed, replayed)
+_AUTH_FAILURES = frozenset({Reason.BAD_MAC, Reason.NO_KEY, Reason.FRESHNESS_REUSED})
 
 
 @dataclass(slots=True)
@@ -148,6 +150,7 @@ class ControllerCore:
         self._zero3 = np.zeros(3)
         self.record = CycleRecord()
         self._remote_disable = False  # a Zenoh disable (controller.goals), honoured in the next step
+        self.bus_fault = False  # set by the runner from the bus edge (hil.busguard) before each cycle
         self._late: _Late | None = None  # what `finish` still has to do for the cycle `command` ran
         self.feasibility: Feasibility | None = None  # the move check's own model, built at the first move
 
@@ -159,10 +162,11 @@ class ControllerCore:
     # -- inputs --------------------------------------------------------------------------------------
     def _ingest(self, frames: Sequence[Frame], rejections: Sequence[Rejection], now: float) -> int:
         faults = 0
+        auth_failed = False
         if rejections:
             for r in rejections:
-                if r.name == "OPERATOR_CMD" and r.reason in (Reason.BAD_MAC, Reason.NO_KEY):
-                    faults |= Bit.AUTH_FAIL
+                if r.name == "OPERATOR_CMD" and r.reason in _AUTH_FAILURES:
+                    auth_failed = True
             n_rej = sum(1 for r in rejections if r.reason != Reason.NOT_CONSUMED)
             self.rejected_total += n_rej
             if n_rej:
@@ -189,6 +193,11 @@ class ControllerCore:
                 self.req.operator_frame(f.values)
             elif f.name == "ESTOP":
                 self.req.estop_latch.frame(bool(f.values["ESTOP_ACTIVE"]), now)
+        if auth_failed and not self.clock.fresh("OPERATOR_CMD", now):
+            # a forged OPERATOR_CMD among the operator's authentic ones is refused and counted, no more: it
+            # must not take the arm out of service; with no authentic one within its timeout (a wrong key,
+            # a forger alone on the bus) it is a fault, from READY too
+            faults |= Bit.AUTH_FAIL
         est, vm = self.est, self.vm
         if est is not None:
             assert vm is not None
@@ -295,7 +304,7 @@ class ControllerCore:
         if ps is None:
             return 0
         f = 0
-        if ps["WATCHDOG_TRIPPED"] or ps["ESTOP_LATCHED"] or ps["AUTH_FAULT"]:
+        if ps["WATCHDOG_TRIPPED"] or ps["ESTOP_LATCHED"]:  # AUTH_FAULT is a report (plant_emulator.valve_unit)
             f |= Bit.PLANT_FAULT
         if ps["LOCKSTEP_TIMEOUT"]:
             f |= Bit.LOCKSTEP
@@ -321,6 +330,8 @@ class ControllerCore:
         if self.safety.state != _ENABLED:  # the mode is taken at the enable transition
             self.law, self.sensing = Law(min(req.law, 1)), Sensing(min(req.sensing, 4))
         faults |= self._input_faults(self.sensing, now)
+        if self.bus_fault:
+            faults |= Bit.BUS_FAULT
         enabled_faults = 0
         torque = cmd = self._zero3
         active = False
@@ -337,6 +348,8 @@ class ControllerCore:
             self.clock.stale(self._required(self.sensing), now) if req.enable_edge else []
         )  # only read then
         blockers = [f"{n} stale" for n in stale]
+        if self.bus_fault:
+            blockers.append("bus fault")
         if self._t_enc is None:
             blockers.append("no encoder frame yet")
         if self.sensing == _LIMITED and self.est is not None:

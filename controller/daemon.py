@@ -29,6 +29,7 @@ from controller.goals import GoalInbox
 from controller.record import CycleLog
 from controller.safety import Fault, State
 from hil.bus import BusSpecError, open_bus
+from hil.busguard import BusGuard
 from hil.config.base import exit_on_config_error, load_toml
 from hil.config.controller import ControllerConfig
 from hil.frames import pack, unpack
@@ -105,13 +106,14 @@ class Daemon:
         self._state = -1  # the last state and refusal logged: the journal shows every transition and why
         self._refused = ""
         self._channel = getattr(bus, "channel_info", None)
+        self.guard = BusGuard(bus, "hil-controller")  # error frames, bus-off, failing sends -> BUS_FAULT
 
     def stop(self, *_: object) -> None:
         self.running = False
 
     def _send(self, frames: bytes) -> None:
         for m in unpack(frames):
-            self.bus.send(m)
+            self.guard.send(m)  # a refused frame is counted and logged there, and faults the next cycle
 
     def cycle(self, now: float) -> None:
         t0 = time.perf_counter()
@@ -120,6 +122,9 @@ class Daemon:
             self.telemetry.begin_cycle()  # the publisher waits until offer: no GIL contention meanwhile
         if self.goals is not None:
             self.goals.apply(eng, now)
+        guard = self.guard
+        guard.poll_state()
+        eng.bus_fault = guard.fault
         self._send(eng.command(now))  # the valve command goes out first ...
         status = eng.finish()  # ... then the rest of the cycle
         if self.goals is not None:
@@ -159,7 +164,7 @@ class Daemon:
         last = time.monotonic()
         receive = self.engine.receive
         while self.running:
-            msg = self.bus.recv(timeout=max(0.0, last + fallback - time.monotonic()))
+            msg = self.guard.recv(timeout=max(0.0, last + fallback - time.monotonic()))
             now = time.monotonic()
             flags = receive(pack((msg,))) if msg is not None else 0
             if flags & RX_ENCODER or now - last >= fallback:
@@ -170,7 +175,7 @@ class Daemon:
         synced = False
         hello = self.cfg.cycle.hello_period
         while self.running:
-            msg = self.bus.recv(timeout=hello if not synced else 0.5)
+            msg = self.guard.recv(timeout=hello if not synced else 0.5)
             if msg is None:
                 if not synced:
                     self._send(self.engine.hello())
@@ -181,10 +186,10 @@ class Daemon:
 
     def shutdown(self) -> None:
         """Leave the valves neutral and the bus closed."""
-        try:
-            self._send(self.engine.neutral())
-        except can.CanError as exc:
-            log.error("could not send the neutral valve command at exit: %s", exc)
+        if not self.guard.send(unpack(self.engine.neutral())[0]):
+            log.error("could not send the neutral valve command at exit (%s)", self.guard.reason())
+        if self.guard.counts:
+            log.warning("bus faults: %s", dict(self.guard.counts))
         self.bus.shutdown()
 
 

@@ -36,7 +36,7 @@ from controller.goals import Goal, Verdict, apply_enable, apply_goal
 from controller.model_cache import CachedModel
 from controller.safety import Fault, State
 from controller.sensing import Law
-from hil.codec import Codec, Frame, Rejection, security_parts
+from hil.codec import Codec, Frame, Rejection, check_sends, security_parts
 from hil.config.controller import ControllerConfig
 from hil.contract import default_contract
 from hil.frames import pack, unpack
@@ -46,6 +46,8 @@ from hil.trajectory import Profile
 Array = NDArray[np.float64]
 EngineName = Literal["compiled", "python"]
 RX_ENCODER, RX_SYNC = 1, 2
+NODE = "CTRL"
+SENDS = ("VALVE_CMD", "CTRL_STATUS")  # what the controller sends: checked against the DBC at start-up
 NEUTRAL = {"ACTIVE": 0.0, "VALVE_J1": 0.0, "VALVE_J2": 0.0, "VALVE_J3": 0.0}
 PROFILES: dict[str, int] = {"one_minus_cos": 0, "half_sine": 1}
 PROFILE_NAMES: dict[int, Profile] = {0: "one_minus_cos", 1: "half_sine"}
@@ -80,6 +82,7 @@ class ControllerEngine(Protocol):
     def rejected_total(self) -> int: ...
 
     overruns: int
+    bus_fault: bool  # set by the runner from the bus edge (hil.busguard) before each cycle
 
     def latest(self, name: str) -> dict[str, float] | None: ...
     def codec_stats(self) -> Counter[tuple[str, str]]: ...  # (message or 0x..id, reason) -> count
@@ -104,7 +107,9 @@ def make_engine(
 def engine_from_security(
     cfg: ControllerConfig, state_file: str = "controller_freshness.json"
 ) -> ControllerEngine:
-    """The daemon's engine: keys and trip counters from `[security]` (hil.codec.security_parts)."""
+    """The daemon's engine: keys and trip counters from `[security]` (hil.codec.security_parts); a DBC that
+    does not let CTRL send what it sends is a ConfigError (one line, exit 2)."""
+    check_sends(default_contract(), (NODE,), SENDS, "hil-controller")
     keys, store, require_auth = security_parts(cfg.security, state_file)
     return make_engine(cfg, keys, store, require_auth)
 
@@ -240,6 +245,15 @@ class PythonEngine(_Common):
 
     def remote_disable(self) -> None:
         self.core.remote_disable()
+
+    @property
+    def bus_fault(self) -> bool:
+        """The bus edge's verdict (hil.busguard) for the coming cycles: BUS_FAULT while set."""
+        return bool(self.core.bus_fault)
+
+    @bus_fault.setter
+    def bus_fault(self, on: bool) -> None:
+        self.core.bus_fault = on
 
     def remote_enable_edge(self) -> None:
         self.core.remote_enable_edge()
@@ -439,6 +453,15 @@ class CompiledEngine(_Common):
 
     def remote_disable(self) -> None:
         self.core.remote_disable()
+
+    @property
+    def bus_fault(self) -> bool:
+        """The bus edge's verdict (hil.busguard) for the coming cycles: BUS_FAULT while set."""
+        return bool(self.core.bus_fault)
+
+    @bus_fault.setter
+    def bus_fault(self, on: bool) -> None:
+        self.core.bus_fault = on
 
     def remote_enable_edge(self) -> None:
         self.core.remote_enable_edge()

@@ -7,6 +7,8 @@ States: INIT -> READY -> ENABLED, and FAULT, ESTOP. The rules, each in one place
 * while ENABLED, any fault latches and moves to FAULT (valves neutral); FAULT_RESET's rising edge returns to
   READY once every cause is gone;
 * every input has a timeout of `timeout_factor` x its DBC cycle time;
+* a bus fault reported by the bus edge (hil.busguard: bus-off, error-passive, error frames, failing sends) is
+  a fault like the others (BUS_FAULT): FAULT from ENABLED, an enable blocker, FAULT_RESET once the bus is back;
 * commands are clamped to their absolute and rate limits; clamping that lasts faults (CMD_SATURATED).
 Neutral means VALVE_CMD.ACTIVE = 0: the valve unit closes its load-holding valves and the arm holds.
 """
@@ -51,6 +53,7 @@ class Fault(IntFlag):
     PLANT_FAULT = 1 << 12  # the valve unit reports watchdog, e-stop or authentication fault while enabled
     PLANT_INACTIVE = 1 << 13  # the valve unit does not follow commands while enabled
     LOCKSTEP = 1 << 14  # bench: the plant went on without our command
+    BUS_FAULT = 1 << 15  # the bus edge (hil.busguard): bus-off, error-passive, error frames, sends failing
 
 
 TIMEOUT_FAULT = {
@@ -83,6 +86,7 @@ class Bit:
     )
     JOINT_LIMIT, PLANT_FAULT, LOCKSTEP = int(Fault.JOINT_LIMIT), int(Fault.PLANT_FAULT), int(Fault.LOCKSTEP)
     CMD_SATURATED, TRACKING_ERROR = int(Fault.CMD_SATURATED), int(Fault.TRACKING_ERROR)
+    BUS_FAULT = int(Fault.BUS_FAULT)
 
 
 @dataclass

@@ -1,10 +1,12 @@
 """DBC-driven encode/decode through cantools, with the E2E counter and CRC (and SecOC MAC) on every frame.
 
-`Codec.encode` fills COUNTER, CRC and MAC; `Codec.decode` checks, in order: frame type, known id, consumed
-by this node, DLC, CRC, MAC and the authentication latch (secured messages) or the counter, value ranges.
-A frame that fails a check changes no receive state except the SecOC failure count (hil.secoc), so an
-injected stale, repeated or out-of-range frame cannot make the next genuine frame look out of sequence. A frame failing a check comes back as
-a `Rejection` with its reason and is counted in `Codec.stats`; nothing here raises into a control loop.
+`Codec.encode` fills COUNTER, CRC and MAC, and refuses a message the DBC does not let this node send (the TX
+allowlist: `BO_ <id> NAME: <dlc> SENDER`). `Codec.decode` checks, in order: frame type, known id, consumed
+by this node, DLC, CRC, MAC and freshness (secured messages) or the counter, value ranges.
+A frame that fails a check changes no receive state except the SecOC failure counts (hil.secoc), so an
+injected stale, repeated, forged or out-of-range frame cannot make the next genuine frame look out of
+sequence. A frame failing a check comes back as a `Rejection` with its reason and is counted in
+`Codec.stats`; nothing here raises into a control loop.
 """
 
 from __future__ import annotations
@@ -36,7 +38,8 @@ class Reason(StrEnum):
     BAD_CRC = "bad_crc"
     BAD_MAC = "bad_mac"
     UNSYNCED = "unsynced"  # a secured frame while the receiver is out of step (its start, a long gap)
-    AUTH_LOCKED = "auth_locked"  # authentic, but the receiver is locked after repeated MAC failures
+    AUTH_PENDING = "auth_pending"  # authentic, of an unexpected trip not yet confirmed (hil.secoc.CONFIRM)
+    FRESHNESS_REUSED = "freshness_reused"  # authentic, but a freshness value already passed (a replay)
     NO_KEY = "no_key"
     COUNTER_REPEATED = "counter_repeated"
     COUNTER_JUMP = "counter_jump"
@@ -109,6 +112,28 @@ class EncodeError(ValueError):
     """A sender asked for a value the contract does not allow (a bug in the caller, not bus input)."""
 
 
+class NotASender(EncodeError):
+    """A node asked to send a message whose DBC sender it is not (the TX allowlist)."""
+
+
+def check_sends(contract: Contract, nodes: Sequence[str], names: Iterable[str], what: str) -> None:
+    """Start-up check of a program: every message it will send has one of `nodes` as its DBC sender; raises
+    `hil.config.base.ConfigError` with one line otherwise (the program exits 2 before opening the bus)."""
+    from hil.config.base import ConfigError
+
+    unknown = [n for n in nodes if n not in contract.nodes]
+    if unknown:
+        raise ConfigError(f"{what}: node {unknown[0]!r} is not in the DBC (one of {', '.join(contract.nodes)})")
+    for name in names:
+        info = contract.info.get(name)
+        if info is None:
+            raise ConfigError(f"{what}: message {name!r} is not in the DBC")
+        if not set(info.senders) & set(nodes):
+            raise ConfigError(
+                f"{what}: {'+'.join(nodes)} may not send {name} (DBC sender: {', '.join(info.senders)})"
+            )
+
+
 class Codec:
     """Encoder/decoder of one node (or of the several nodes one process emulates).
 
@@ -140,6 +165,8 @@ class Codec:
         store = trip_store or TripStore(None)
         self._auth = {name: authenticator(k) for name, k in self.keys.items()}
         sends = {m for n in nodes for m in self.contract.sends(n)}
+        # the TX allowlist: what the DBC lets this node send (None: a tool that may write anything)
+        self.sends: frozenset[str] = frozenset(sends) if nodes else frozenset(self.contract.info)
         self._roll = {n: roll_frames(i.cycle_time_s) for n, i in self.contract.info.items()}
         self._fv_tx = {
             n: FreshnessTx(n, store, self._roll[n])
@@ -147,7 +174,7 @@ class Codec:
             if self.contract.info[n].secured and n in self._auth
         }
         self._fv_rx = {
-            n: FreshnessRx(n, store)
+            n: FreshnessRx(n, store, self._roll[n])
             for n in self.consumed
             if self.contract.info[n].secured and n in self._auth
         }
@@ -167,6 +194,8 @@ class Codec:
     # -- send ------------------------------------------------------------------------------------------
     def encode(self, name: str, values: Mapping[str, float]) -> can.Message:
         """A ready-to-send frame of message `name`; COUNTER, CRC and MAC are filled here."""
+        if name not in self.sends:
+            raise NotASender(f"{self.node} may not send {name} (DBC sender: {_senders(self.contract, name)})")
         msg = self.contract.by_name[name]
         sig = dict(values)
         fv = None
@@ -198,6 +227,9 @@ class Codec:
         """The values as a receiver would see them after this message's encoding (quantisation, ranges),
         without touching this codec's counters or freshness (for replay and tests)."""
         return decode_values(self.contract, name, values)
+
+    def may_send(self, name: str) -> bool:
+        return name in self.sends
 
     def _mac(self, msg: Message, data: bytes, fv: int) -> int:
         assert msg.autosar is not None and msg.autosar.secoc is not None
@@ -267,24 +299,23 @@ class Codec:
     def _decode_secured(
         self, msg: Message, data: bytes, values: dict[str, float], counter: int, rx: FreshnessRx, ts: float
     ) -> Frame | Rejection:
-        """MAC against the few freshness values the sender may have used; the latch decides acceptance."""
+        """MAC against the few freshness values the sender may have used; the receiver's freshness rules
+        (hil.secoc.FreshnessRx) decide acceptance."""
         name, fid = msg.name, msg.frame_id
         mac = int(values["MAC"])
         fv_ok = next((fv for fv in rx.candidates(counter) if self._mac(msg, data, fv) == mac), None)
         if fv_ok is None:
             synced = rx.synced
+            old = rx.reused(counter)
             rx.failed()
+            if old is not None and self._mac(msg, data, old) == mac:
+                return self._reject(Reason.FRESHNESS_REUSED, fid, name, "freshness value already used", ts)
             if not synced:
                 return self._reject(Reason.UNSYNCED, fid, name, "no later trip authenticates", ts)
             return self._reject(Reason.BAD_MAC, fid, name, "authenticator mismatch", ts)
-        lost = 0
-        if rx.synced:
-            trip, count = fv_ok >> 32, fv_ok & 0xFFFFFFFF
-            # across a trip change (a roll or a restart: the receiver cannot tell) only the new trip's
-            # frames before this one are known to be lost
-            lost = count - rx.count - 1 if trip == rx.trip else count
-        if not rx.verified(fv_ok):
-            return self._reject(Reason.AUTH_LOCKED, fid, name, "receiver locked after MAC failures", ts)
+        lost = rx.verified(fv_ok)
+        if lost is None:
+            return self._reject(Reason.AUTH_PENDING, fid, name, "new trip not yet confirmed", ts)
         bad = self._out_of_range(name, values)
         if bad is not None:
             return self._reject(Reason.OUT_OF_RANGE, fid, name, bad, ts)
@@ -305,9 +336,11 @@ class Codec:
         return Frame(name, values, ts, lost)
 
     def auth_state(self) -> dict[str, dict[str, int | bool]]:
-        """Per secured message this node receives: in step, locked, times locked (for status and reports)."""
+        """Per secured message this node receives: in step, under attack now, times an attack was reported,
+        failed frames in total, trip (for status and reports)."""
         return {
-            n: {"synced": rx.synced, "locked": rx.locked, "locks": rx.locks, "trip": rx.trip}
+            n: {"synced": rx.synced, "attack": rx.attack, "attacks": rx.attacks, "failures": rx.failures,
+                "trip": rx.trip}  # fmt: skip
             for n, rx in self._fv_rx.items()
         }
 
@@ -320,6 +353,11 @@ class Codec:
         for (_, reason), n in self.stats.items():
             out[reason] += n
         return dict(out)
+
+
+def _senders(contract: Contract, name: str) -> str:
+    info = contract.info.get(name)
+    return ", ".join(info.senders) if info is not None and info.senders else "none"
 
 
 def decode_values(contract: Contract, name: str, values: Mapping[str, float]) -> dict[str, float]:

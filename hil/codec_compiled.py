@@ -17,7 +17,8 @@ import can
 
 from hil._native import Codec as _NativeCodec
 from hil._native import EncodeError as _NativeEncodeError
-from hil.codec import EncodeError, Frame, Reason, Rejection, decode_values
+from hil._native import NotASender as _NativeNotASender
+from hil.codec import EncodeError, Frame, NotASender, Reason, Rejection, decode_values
 from hil.contract import Contract, default_contract
 from hil.frames import ERROR, EXTENDED, FD, REMOTE
 from hil.secoc import TripStore
@@ -50,6 +51,9 @@ class CompiledCodec:
         else:
             self.consumed = frozenset(m for n in nodes for m in self.contract.receives(n))
         self.keys = dict(keys or {})
+        self.sends = (
+            frozenset(m for n in nodes for m in self.contract.sends(n)) if nodes else frozenset(self.contract.info)
+        )
         self.require_auth = require_auth
         store = trip_store or TripStore(None)
         self._c = _NativeCodec(
@@ -61,6 +65,8 @@ class CompiledCodec:
         """A ready-to-send frame of message `name`; COUNTER, CRC and MAC are filled here."""
         try:
             fid, data = self._c.encode(name, dict(values))
+        except _NativeNotASender as exc:  # the TX allowlist, refused in C++ with the reference's line
+            raise NotASender(str(exc)) from None
         except _NativeEncodeError as exc:
             raise EncodeError(str(exc)) from None
         return can.Message(arbitration_id=fid, data=data, is_extended_id=False, dlc=len(data))
@@ -74,6 +80,9 @@ class CompiledCodec:
         if not reason:
             return Frame(name, values, ts, lost)
         return Rejection(_REASONS[reason], int(m.arbitration_id), name, detail, ts)
+
+    def may_send(self, name: str) -> bool:
+        return name in self.sends
 
     def decode_values(self, name: str, values: Mapping[str, float]) -> dict[str, float]:
         """As `hil.codec.Codec.decode_values` (not a hot path: the reference's cantools round trip)."""

@@ -98,6 +98,7 @@ class Contract:
                 senders=tuple(msg.senders),
                 receivers=receivers,
             )
+        self.nodes: tuple[str, ...] = tuple(n.name for n in self.db.nodes)
         self.by_id: dict[int, Message] = {m.frame_id: m for m in self.db.messages}
         self.by_name: dict[str, Message] = {m.name: m for m in self.db.messages}
 
@@ -134,6 +135,7 @@ class Contract:
         return [n for n, i in self.info.items() if node in i.receivers]
 
     def sends(self, node: str) -> list[str]:
+        """Names of the messages `node` is the DBC sender of (its TX allowlist)."""
         return [n for n, i in self.info.items() if node in i.senders]
 
 

@@ -9,8 +9,8 @@
   last accepted trip in its own state file.
 * Resynchronisation: the roll. A receiver that lost step (31+ frames lost, its own restart) recognises the
   first frames of the sender's next trip and is back within a roll period; it never accepts the trip it
-  lost track of again. Forged MACs: a narrow window (at most 4 candidates in step) and count-and-latch
-  (`FreshnessRx`). docs/reliability.md has the numbers.
+  lost track of again. Forged MACs: a narrow window (at most 4 candidates in step), no lock-out: a frame
+  without the key never moves the receiver (`FreshnessRx`). docs/reliability.md has the numbers.
 * Keys: one 128-bit (or longer) key per secured message in a TOML file that must not be readable or
   writable by others (`load_keys` refuses it otherwise). Provisioning: `hil keys generate FILE`.
 """
@@ -36,10 +36,10 @@ TRIP_WINDOW = 2  # the first 16 frames of the next two trips (a roll or a restar
 ACQUIRE_TRIPS = 64  # out of step: trips up to 64 ahead, at their first frame (64 roll periods away)
 ROLL_S = 1.0  # a sender starts a new trip about every second of frames (the resynchronisation point)
 ROLL_FRAMES = 1008  # the roll period in frames when the message's cycle time is not known (16 x 63)
-FAIL_LIMIT = 3  # failures among the last FAIL_WINDOW checks of a message lock its receiver
-FAIL_WINDOW = 64
-UNLOCK_AFTER = 4  # frames authenticated in a row unlock it
-UNSYNC_AFTER = 16  # failures in a row: the receiver is out of step and searches later trips
+CONFIRM = 4  # frames of an unexpected trip authenticated in sequence before the receiver follows it
+SEARCH_AFTER = 16  # failures since the last accepted frame before the wide trip search opens
+ATTACK_LIMIT = 3  # failures among the last ATTACK_WINDOW checks: reported as an attack (never a lock-out)
+ATTACK_WINDOW = 64
 
 
 class KeyFileError(Exception):
@@ -165,100 +165,120 @@ class FreshnessTx:
 
 
 class FreshnessRx:
-    """A receiver's view of one sender's freshness: reconstructs the full value from the 4-bit COUNTER,
-    and the count-and-latch defence against forged MACs.
+    """A receiver's view of one sender's freshness: reconstructs the full value from the 4-bit COUNTER, and
+    decides what an authenticated frame may do to that view. No lock-out: a frame without the key can neither
+    stop genuine frames being accepted nor move the view (docs/reliability.md, "SecOC under a forged burst").
 
     Acceptance window (each candidate is one chance in 2**bits for a forger, so it is kept small):
-    * in step (`synced`): the next two counts of the trip with the frame's low bits (up to 31 frames lost),
-      then the first 16 frames of the next `TRIP_WINDOW` trips (a roll, or a restart of the sender);
-    * out of step (after its own start, or `UNSYNC_AFTER` failures in a row): only later trips than the
-      last accepted one, never the current trip again (frames of it may have been recorded): the next
-      `TRIP_WINDOW` trips at any of their first 16 frames, and trips up to `ACQUIRE_TRIPS` ahead at their
-      very first frame (COUNTER 0; a cheap search, only one frame in 16 pays for it). A frame found that
-      far ahead is a lead only: nothing is accepted or persisted until the frames after it authenticate
-      in sequence (a chance match of a genuine frame must not ratchet the trip ahead of the sender).
-    Latch: `FAIL_LIMIT` failures among the last `FAIL_WINDOW` checks lock the receiver: nothing is accepted
-    until `UNLOCK_AFTER` frames in a row authenticate (a forger interleaving frames keeps it locked: the
-    safe side); after that one more failure within the window locks it again (probation).
+    * in step (`synced`): the next two counts with the frame's low bits (up to 31 frames lost), running on
+      into the next trip across the sender's roll (the receiver knows the roll period from the DBC): such a
+      frame is accepted at once;
+    * an unexpected trip: the first 16 frames of the next `TRIP_WINDOW` trips (the sender restarted), and,
+      after `SEARCH_AFTER` failures since the last accepted frame (or at start), trips up to `ACQUIRE_TRIPS`
+      ahead at their very first frame (COUNTER 0). Such a frame is pending: nothing is accepted or persisted
+      until `CONFIRM` frames of that trip authenticate in sequence (a chance MAC match of a forged frame
+      must not move the receiver away from the genuine sender). The one exception is the receiver's own
+      start: with nothing in step yet, the next `TRIP_WINDOW` trips' first 16 frames are accepted at once.
+    A frame that authenticates against a value already passed (one of the last 16 counts) is a replay or a
+    duplicate (`reused`). A failure or a replay changes nothing but the counters: `attack` is raised while
+    `ATTACK_LIMIT` of the last `ATTACK_WINDOW` checks failed (a report for status and logs, never a lock).
     """
 
-    def __init__(self, name: str, store: TripStore) -> None:
+    def __init__(self, name: str, store: TripStore, roll: int = ROLL_FRAMES) -> None:
         self.name = name
         self.store = store
+        self.roll = roll
         self.trip = store.get(name)
-        self.count = -1  # -1: out of step (nothing accepted since start, or sync lost)
-        self.locked = False
-        self.run = 0  # frames authenticated in a row (while locked)
+        self.count = -1  # -1: out of step (nothing accepted since start)
         self.checks = 0
-        self.fail_at: deque[int] = deque()  # check numbers of recent failures
-        self.fails_in_row = 0
-        self.locks = 0  # times the latch closed
-        self.lead: int | None = None  # a freshness value found by the wide search, not yet confirmed
-        self.lead_run = 0
+        self.fail_at: deque[int] = deque()  # check numbers of the failures within the attack window
+        self.failures = 0  # frames that did not authenticate (or replayed a value), in total
+        self.fails_since_ok = 0  # ... since the last accepted frame (opens the wide search)
+        self.attack = False
+        self.attacks = 0  # times `attack` was raised
+        self.pending: int | None = None  # an unexpected trip's last authenticated frame, not yet confirmed
+        self.pending_run = 0
 
     @property
     def synced(self) -> bool:
         return self.count >= 0
 
+    def _in_step(self, counter: int) -> list[int]:
+        base = self.count + 1 + ((counter - (self.count + 1)) % COUNTER_MODULO)
+        out = []
+        for k in range(LOSS_WINDOW):
+            p = base + k * COUNTER_MODULO
+            out.append((self.trip << 32) | p if p < self.roll else ((self.trip + 1) << 32) | (p - self.roll))
+        return out
+
     def candidates(self, counter: int) -> Iterator[int]:
         """Freshness values the sender may have used for a frame carrying `counter`, most likely first."""
-        if self.lead is not None:  # a far trip found earlier: its next count first
-            base = (self.lead & 0xFFFFFFFF) + 1
-            yield (self.lead & ~0xFFFFFFFF) | (base + ((counter - base) % COUNTER_MODULO))
-        if self.synced:
-            base = self.count + 1 + ((counter - (self.count + 1)) % COUNTER_MODULO)
-            for k in range(LOSS_WINDOW):
-                yield (self.trip << 32) | (base + k * COUNTER_MODULO)
-        for t in range(1, TRIP_WINDOW + 1):  # a new trip (roll or restart): its count began again at 0
-            yield ((self.trip + t) << 32) | counter
-        if not self.synced and counter == 0 and self.lead is None:
+        if self.pending is not None:  # an unexpected trip found earlier: its next count first
+            base = (self.pending & 0xFFFFFFFF) + 1
+            yield (self.pending & ~0xFFFFFFFF) | (base + ((counter - base) % COUNTER_MODULO))
+        steps = self._in_step(counter) if self.synced else []
+        yield from steps
+        for t in range(1, TRIP_WINDOW + 1):  # a new trip (a restart): its count began again at 0
+            fv = ((self.trip + t) << 32) | counter
+            if fv not in steps:
+                yield fv
+        searching = not self.synced or self.fails_since_ok >= SEARCH_AFTER
+        if searching and counter == 0 and self.pending is None:
             for t in range(TRIP_WINDOW + 1, ACQUIRE_TRIPS + 1):
                 yield (self.trip + t) << 32
 
-    def verified(self, fv: int) -> bool:
-        """Record an authenticated frame; returns whether it may be accepted (False while locked)."""
+    def reused(self, counter: int) -> int | None:
+        """The latest value already passed that carries `counter` (a replay of one of the last 16 frames)."""
+        if not self.synced:
+            return None
+        p = self.count - ((self.count - counter) % COUNTER_MODULO)
+        return (self.trip << 32) | p if p >= 0 else None
+
+    def _check(self, failed: bool) -> None:
         self.checks += 1
-        self.fails_in_row = 0
+        if failed:
+            self.fail_at.append(self.checks)
+        while self.fail_at and self.fail_at[0] <= self.checks - ATTACK_WINDOW:
+            self.fail_at.popleft()
+        attack = len(self.fail_at) >= ATTACK_LIMIT
+        if attack and not self.attack:
+            self.attacks += 1
+        self.attack = attack
+
+    def verified(self, fv: int) -> int | None:
+        """Record an authenticated frame (one of `candidates`): the frames lost before it when it is accepted,
+        None while it is pending (an unexpected trip, not yet confirmed)."""
+        self._check(False)
         trip, count = fv >> 32, fv & 0xFFFFFFFF
-        if trip > self.trip + TRIP_WINDOW:
-            # found by the wide search of an out-of-step receiver (ACQUIRE_TRIPS candidates: a chance match
-            # is 64 times likelier than in step): only a lead, committed (trip persisted) when the frames
-            # after it authenticate in sequence too, so a chance match can never ratchet the trip ahead
-            if self.lead is None or trip != self.lead >> 32:
-                self.lead, self.lead_run = fv, 0
-                return False
-            self.lead, self.lead_run = fv, self.lead_run + 1
-            if self.lead_run < UNLOCK_AFTER - 1:
-                return False
-            self.locked, self.run = True, UNLOCK_AFTER - 1  # the run of the lead's frames counts
-        self.lead = None
+        if self.synced and fv in self._in_step(count % COUNTER_MODULO):
+            pos = count if trip == self.trip else self.roll + count
+            return self._commit(trip, count, pos - self.count - 1)
+        if self.pending is not None and trip == self.pending >> 32 and count > self.pending & 0xFFFFFFFF:
+            self.pending, self.pending_run = fv, self.pending_run + 1
+        else:
+            self.pending, self.pending_run = fv, 1
+        if not self.synced and trip <= self.trip + TRIP_WINDOW:
+            return self._commit(trip, count, count)  # the receiver's start: nothing in step to protect
+        if self.pending_run < CONFIRM:
+            return None
+        return self._commit(trip, count, count + 1 - CONFIRM)
+
+    def _commit(self, trip: int, count: int, lost: int) -> int:
+        self.pending, self.pending_run = None, 0
         if trip != self.trip:
             self.trip = trip
             self.store.set(self.name, trip)
         self.count = count
-        if not self.locked:
-            return True
-        self.run += 1
-        if self.run >= UNLOCK_AFTER:
-            self.locked = False
-            self.fail_at = deque([self.checks] * (FAIL_LIMIT - 1))  # probation: one more failure relocks
-        return False
+        self.fails_since_ok = 0
+        return lost
 
     def failed(self) -> None:
-        """Record a frame that did not authenticate."""
-        self.checks += 1
-        self.run = 0
-        self.lead = None
-        self.fails_in_row += 1
-        self.fail_at.append(self.checks)
-        while self.fail_at and self.fail_at[0] <= self.checks - FAIL_WINDOW:
-            self.fail_at.popleft()
-        if not self.locked and len(self.fail_at) >= FAIL_LIMIT:
-            self.locked = True
-            self.locks += 1
-        if self.fails_in_row >= UNSYNC_AFTER:
-            self.count = -1
+        """Record a frame that did not authenticate, or replayed a value already passed: counted, nothing
+        else (a forger can neither move the receiver's view nor make it refuse the genuine sender)."""
+        self.failures += 1
+        self.fails_since_ok += 1
+        self._check(True)
 
     def accept(self, fv: int) -> None:
         """Take `fv` as the last accepted value (tests and tools; the codec uses `verified`)."""
-        self.verified(fv)
+        self._commit(fv >> 32, fv & 0xFFFFFFFF, 0)

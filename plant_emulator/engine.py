@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hil import frames
-from hil.codec import Codec, Frame, codec_from_security, security_parts
+from hil.codec import Codec, Frame, check_sends, codec_from_security, security_parts
 from hil.config.plant import PlantConfig
 from hil.contract import default_contract
 from hil.secoc import TripStore
@@ -33,6 +33,10 @@ from plant_emulator.core import PlantCore
 Array = NDArray[np.float64]
 PLANT_NODES = ("ENC", "INCL", "USND", "VALVE", "OPER", "BENCH")
 CONSUMES = ("VALVE_CMD", "ESTOP", "CTRL_STATUS")
+# what the emulator sends (its sensors, the valve unit's status, the scripted operator, the bench's clock and
+# truth): checked against the DBC's senders at start-up, a frame of another node's is never encoded
+SENDS = ("JOINT_ENCODERS", "INCLINOMETER", "ULTRASONIC", "PLANT_STATUS", "ESTOP", "OPERATOR_CMD", "BENCH_SYNC",
+         "BENCH_EE_POS", "BENCH_EE_VEL", "BENCH_VEH_POS", "BENCH_VEH_ATT", "BENCH_VEH_VEL", "BENCH_VEH_RATE")  # fmt: skip
 STATE_FILE = "plant_freshness.json"
 MESSAGE_INDEX = {m.name: k for k, m in enumerate(default_contract().db.messages)}  # native dbc_table's order
 VALVE_CMD_BIT = 1 << MESSAGE_INDEX["VALVE_CMD"]
@@ -175,7 +179,9 @@ class PythonEngine:
 
 def make_engine(cfg: PlantConfig, secure: bool = True) -> PlantEngine:
     """The engine `cfg.engine` names, its codec from `cfg.security` (keys, persisted trip counters, SecOC
-    required when on). `secure=False`: no keys and no authentication required, as the in-process wire."""
+    required when on). `secure=False`: no keys and no authentication required, as the in-process wire.
+    A DBC that does not let the emulated nodes send what they send is a ConfigError (one line, exit 2)."""
+    check_sends(default_contract(), PLANT_NODES, SENDS, "hil-plant")
     if cfg.engine == "python":
         if secure:
             return PythonEngine(cfg, codec_from_security(cfg.security, PLANT_NODES, STATE_FILE, CONSUMES))

@@ -25,6 +25,7 @@ import numpy as np
 
 from hil import frames
 from hil.bus import BusSpecError, open_bus
+from hil.busguard import BusGuard
 from hil.config.base import exit_on_config_error, load_toml
 from hil.config.plant import PlantConfig
 from plant_emulator.engine import (
@@ -50,7 +51,7 @@ class Runner:
     def __init__(self, cfg: PlantConfig, bus: can.BusABC, engine: PlantEngine) -> None:
         self.cfg = cfg
         self.engine = engine
-        self.bus = bus
+        self.bus = BusGuard(bus, "hil-plant")  # a failing send or an error frame is counted, never raised
         self.running = True
         self.sent = 0
         self.truth_pub: Any = None  # hil.telemetry.truth.TruthPublisher when [truth] zenoh = true (bench)
@@ -60,8 +61,7 @@ class Runner:
 
     def _send(self) -> None:
         for msg in frames.unpack(self.engine.sample(self.cfg.clock.mode == "lockstep")):
-            self.bus.send(msg)
-            self.sent += 1
+            self.sent += self.bus.send(msg)
 
     def _handle(self, msg: can.Message) -> int:
         """The bits (plant_emulator.engine) of the messages this frame delivered, valid: 0 or one bit."""
@@ -192,6 +192,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         log.info("frames rejected: %s", dict(sorted(stats.items())))
     if engine.auth_state():
         log.info("SecOC receivers: %s", engine.auth_state())
+    if runner.bus.counts:
+        log.warning("bus faults: %s", dict(runner.bus.counts))
     return rc
 
 

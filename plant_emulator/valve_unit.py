@@ -1,10 +1,12 @@
-"""The hydraulic valve unit's own logic: command watchdog, e-stop latch, authentication-failure latch.
+"""The hydraulic valve unit's own logic: command watchdog, e-stop latch, authentication-failure report.
 
 It decides each step whether the servo valves follow the last command or the load-holding valves close.
 It trusts nothing but valid VALVE_CMD frames (the codec has already checked CRC, counter, MAC and range):
 * no valid command for `timeout` (20 ms) -> WATCHDOG_TRIPPED, valves closed, latched (see `update`);
 * ESTOP_ACTIVE -> ESTOP_LATCHED, valves closed until the e-stop is released;
-* `auth_fail_limit` MAC failures within `auth_window` -> AUTH_FAULT, valves closed, latched.
+* `auth_fail_limit` MAC failures (or replays) within the last `auth_window` -> AUTH_FAULT reported, for as
+  long as that holds (sliding, not latched) and without closing the valves: a forged frame is never acted on
+  (the codec refuses it), so it must not take the arm out of service either (docs/reliability.md).
 A latched trip clears only on a valid ACTIVE=0 command: the controller must acknowledge neutral first.
 """
 
@@ -20,6 +22,7 @@ from hil.config.plant import WatchdogConfig
 from hil.contract import EstopLatch
 
 Array = NDArray[np.float64]
+AUTH_FAILURES = (Reason.BAD_MAC, Reason.NO_KEY, Reason.FRESHNESS_REUSED)  # frames without the key
 
 
 class ValveUnit:
@@ -30,28 +33,28 @@ class ValveUnit:
         self.t_last: float | None = None  # time of the last valid command (None: never armed)
         self.tripped = False
         self._estop = EstopLatch()
-        self.auth_fault = False
-        self._auth_failures: deque[float] = deque()
+        self.auth_fault = False  # a report: failures within the last auth_window (it closes no valve)
+        self._auth_failures: deque[float] = deque(maxlen=cfg.auth_fail_limit)  # the latest failure times
         self.rejected = 0
 
     def on_command(self, values: dict[str, float], t: float) -> None:
         active = bool(values["ACTIVE"])
-        if (self.tripped or self.auth_fault) and not active:
+        if self.tripped and not active:
             self.tripped = False
-            self.auth_fault = False
-            self._auth_failures.clear()
         self.cmd_active = active
         self.cmd = np.array([values["VALVE_J1"], values["VALVE_J2"], values["VALVE_J3"]])
         self.t_last = t
 
     def on_rejection(self, reason: Reason, t: float) -> None:
         self.rejected += 1
-        if reason in (Reason.BAD_MAC, Reason.NO_KEY):
+        if reason in AUTH_FAILURES:
             self._auth_failures.append(t)
-            while self._auth_failures and self._auth_failures[0] < t - self.cfg.auth_window:
-                self._auth_failures.popleft()
-            if len(self._auth_failures) >= self.cfg.auth_fail_limit:
-                self.auth_fault = True
+            self._auth_report(t)
+
+    def _auth_report(self, t: float) -> None:
+        """AUTH_FAULT while the `auth_fail_limit`-th latest failure is within `auth_window` of t."""
+        d = self._auth_failures
+        self.auth_fault = len(d) == d.maxlen and not d[0] < t - self.cfg.auth_window
 
     def on_estop(self, active: bool, t: float) -> None:
         """Closed at once by an active frame; released by the contract's rule (hil.contract.EstopLatch)."""
@@ -70,7 +73,8 @@ class ValveUnit:
         """
         if self.t_last is not None and t - self.t_last >= self.cfg.timeout - 1e-9:
             self.tripped = True
-        return self.cmd_active and not (self.tripped or self.estop or self.auth_fault)
+        self._auth_report(t)
+        return self.cmd_active and not (self.tripped or self.estop)
 
     def status(self, active: bool, lockstep_timeout: bool, overruns: int) -> dict[str, float]:
         return {

@@ -22,10 +22,10 @@ from cantools.database.can import Message, Signal
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil.codec import Codec, EncodeError, Frame, Reason, Rejection
+from hil.codec import Codec, EncodeError, Frame, NotASender, Reason, Rejection
 from hil.codec_compiled import CompiledCodec
 from hil.contract import Contract, default_contract
-from hil.secoc import UNLOCK_AFTER, TripStore, roll_frames
+from hil.secoc import CONFIRM, TripStore, roll_frames
 
 CONTRACT = default_contract()
 NAMES = sorted(CONTRACT.info, key=lambda n: CONTRACT.info[n].frame_id)
@@ -534,21 +534,41 @@ def test_unauthenticated_sender_is_rejected(name: str, keys: dict[str, bytes]) -
 
 
 @pytest.mark.parametrize("name", SECURED)
-def test_replay_rejected_and_latches(name: str, keys: dict[str, bytes]) -> None:
-    """Replays never authenticate; three failures lock the receiver until 4 genuine frames in a row."""
+def test_replay_rejected_and_genuine_frames_keep_flowing(name: str, keys: dict[str, bytes]) -> None:
+    """Replays never authenticate (a replay of one of the last 16 frames is told as such); they lock
+    nothing: the genuine frames after them are accepted at once, and the receiver reports the attack."""
     tx, rx = sender(name, keys), receiver(keys)
     frames = [tx.encode(name, mid_values(name)) for _ in range(30)]
     for m in frames[:18]:
         accepted(rx.decode(m))
-    for old in (frames[17], frames[16], frames[1], frames[0]):  # incl. ones whose COUNTER comes round again
+    rejected(rx.decode(frames[17]), Reason.FRESHNESS_REUSED)
+    rejected(rx.decode(frames[16]), Reason.FRESHNESS_REUSED)
+    for old in (frames[1], frames[0]):  # older: their COUNTER comes round again, but not their MAC
         rejected(rx.decode(old), Reason.BAD_MAC)
-    for m in frames[18:22]:  # authentic, but the latch is closed
-        rejected(rx.decode(m), Reason.AUTH_LOCKED)
-    for m in frames[22:25]:
+    for m in frames[18:30]:
+        assert accepted(rx.decode(m)).lost == 0
+    state = rx.auth_state()[name]
+    assert state["attack"] and state["attacks"] == 1 and state["failures"] == 4
+
+
+@pytest.mark.parametrize("name", SECURED)
+def test_forged_burst_leaves_genuine_traffic_untouched(name: str, keys: dict[str, bytes]) -> None:
+    """A burst of frames with a wrong key between two genuine frames: every forged one refused, every
+    genuine one accepted, and the receive state as if the burst had not happened."""
+    tx, rx, ref = sender(name, keys), receiver(keys), receiver(keys)
+    forger = sender(name, {n: bytes(32) for n in keys})
+    for k in range(40):
+        m = tx.encode(name, mid_values(name))
         accepted(rx.decode(m))
-    rejected(rx.decode(frames[0]), Reason.BAD_MAC)  # probation: one more failure locks it again
-    rejected(rx.decode(frames[25]), Reason.AUTH_LOCKED)
-    assert rx.auth_state()[name]["locks"] == 2
+        accepted(ref.decode(m))
+        if k % 10 == 5:
+            for _ in range(50):
+                r = rx.decode(forger.encode(name, mid_values(name)))
+                assert isinstance(r, Rejection) and r.reason in (Reason.BAD_MAC, Reason.FRESHNESS_REUSED)
+    assert rx.accepted == ref.accepted and rx.lost == ref.lost
+    a, b = rx.auth_state()[name], ref.auth_state()[name]
+    assert (a["synced"], a["trip"]) == (b["synced"], b["trip"])
+    assert a["failures"] == 200 and a["attacks"] >= 1 and b["failures"] == 0
 
 
 @pytest.mark.parametrize("lost", [1, 15, 16, 31])
@@ -575,14 +595,16 @@ def test_long_loss_resynchronises_at_the_roll(name: str, keys: dict[str, bytes])
     new_trip = roll - 41  # index of the sender's first frame of its next trip
     assert all(isinstance(r, Rejection) for r in results[:new_trip])  # nothing of the lost trip
     first_ok = next(i for i, r in enumerate(results) if isinstance(r, Frame))
-    assert first_ok <= new_trip + UNLOCK_AFTER  # the new trip, once the latch opened
+    assert first_ok == new_trip + CONFIRM - 1  # the new trip, once CONFIRM of its frames authenticated
     assert all(isinstance(r, Frame) for r in results[first_ok:])
 
 
 @pytest.mark.parametrize("name", SECURED)
 @pytest.mark.parametrize("sent_before", [1, 3, 16, 17])
 def test_sender_restart_accepted(name: str, sent_before: int, keys: dict[str, bytes], tmp_path: Path) -> None:
-    """A restarted sender (new codec, same trip file) is accepted at once by the running receiver.
+    """A restarted sender (new codec, same trip file) is followed by the running receiver once CONFIRM of
+    its frames authenticated in sequence (the first ones are pending: a chance match of a forged frame must
+    not move the receiver).
 
     sent_before = 1 or 17 makes the restarted sender's first COUNTER (0) equal the last one received.
     """
@@ -593,6 +615,12 @@ def test_sender_restart_accepted(name: str, sent_before: int, keys: dict[str, by
     for m in old:
         accepted(rx.decode(m))
     restarted = sender(name, keys, TripStore(tx_file))
+    first = [rx.decode(restarted.encode(name, mid_values(name))) for _ in range(CONFIRM - 1)]
+    roll = roll_frames(CONTRACT.info[name].cycle_time_s)
+    if roll - sent_before < 2 * 16:  # where the sender's roll was due: a restart looks like it (in step)
+        assert all(isinstance(r, Frame) for r in first)
+    else:
+        assert all(isinstance(r, Rejection) and r.reason is Reason.AUTH_PENDING for r in first)
     for _ in range(3):
         f = accepted(rx.decode(restarted.encode(name, mid_values(name))))
         assert f.lost == 0
@@ -611,3 +639,30 @@ def test_contract_argument_is_used(contract: Contract, engine: str) -> None:
         pytest.skip("the compiled codec is generated from the shipped DBC (a custom contract is refused)")
     c = Codec(None, contract=contract)
     assert c.contract is contract and c.consumed == frozenset(contract.info)
+
+
+# -- the TX allowlist ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", NAMES)
+def test_a_node_encodes_only_what_the_dbc_lets_it_send(name: str) -> None:
+    """Every node refuses every message it is not the DBC sender of, with one line; the tool's codec
+    (no node) encodes anything."""
+    for node in CONTRACT.nodes:
+        c = Codec(node)
+        if node in CONTRACT.info[name].senders:
+            assert c.encode(name, mid_values(name)).arbitration_id == CONTRACT.info[name].frame_id
+        else:
+            with pytest.raises(NotASender) as exc:
+                c.encode(name, mid_values(name))
+            assert str(exc.value) == f"{node} may not send {name} (DBC sender: {CONTRACT.info[name].senders[0]})"
+    assert Codec(None).encode(name, mid_values(name)).arbitration_id == CONTRACT.info[name].frame_id
+
+
+def test_the_controller_cannot_encode_encoder_frames() -> None:
+    """The issue's case: the controller's codec refused JOINT_ENCODERS (an EncodeError: callers that catch
+    encode errors still do), and a refused encode leaves its counters where they were."""
+    c = Codec("CTRL")
+    with pytest.raises(EncodeError, match="CTRL may not send JOINT_ENCODERS"):
+        c.encode("JOINT_ENCODERS", mid_values("JOINT_ENCODERS"))
+    rx = Codec(None, require_auth=False)
+    m = c.encode("VALVE_CMD", mid_values("VALVE_CMD"))
+    assert accepted(rx.decode(m)).values["COUNTER"] == 0

@@ -13,9 +13,11 @@ import pytest
 
 from hil.secoc import (
     ACQUIRE_TRIPS,
-    FAIL_LIMIT,
+    ATTACK_LIMIT,
+    ATTACK_WINDOW,
+    CONFIRM,
     ROLL_FRAMES,
-    UNLOCK_AFTER,
+    SEARCH_AFTER,
     FreshnessRx,
     FreshnessTx,
     KeyFileError,
@@ -211,31 +213,88 @@ def test_freshness_rx_out_of_step_searches_later_trips_only() -> None:
     assert far == [(t << 32) for t in range(6, 6 + ACQUIRE_TRIPS)]
 
 
-def test_freshness_rx_latch() -> None:
-    rx = FreshnessRx("VALVE_CMD", TripStore(None))
-    assert rx.verified((1 << 32) | 0)
-    for _ in range(FAIL_LIMIT):
+def test_failures_never_move_or_lock_the_receiver() -> None:
+    """Any number of frames without the key: counted and reported as an attack, nothing else. The genuine
+    sender's next frame is accepted as if they had not been there (no lock-out, no desynchronisation)."""
+    rx = FreshnessRx("VALVE_CMD", TripStore(None), roll=992)
+    rx.accept((1 << 32) | 10)
+    before = list(rx.candidates(11 & 0xF))
+    for _ in range(ATTACK_LIMIT - 1):
         rx.failed()
-    assert rx.locked
-    assert [rx.verified((1 << 32) | c) for c in range(1, UNLOCK_AFTER + 2)] == [False] * UNLOCK_AFTER + [True]
-    rx.failed()
-    assert rx.locked  # probation
+    assert not rx.attack
+    for _ in range(5000):
+        rx.failed()
+    assert rx.attack and rx.attacks == 1 and rx.failures == 5000 + ATTACK_LIMIT - 1
+    assert (rx.trip, rx.count, rx.synced) == (1, 10, True)
+    assert list(rx.candidates(11 & 0xF))[: len(before)] == before  # the in-step window is where it was
+    assert rx.verified((1 << 32) | 11) == 0  # accepted at once, nothing lost
+    for c in range(12, 12 + ATTACK_WINDOW):  # the report slides: clean checks clear it
+        assert rx.verified((1 << 32) | c) == 0
+    assert not rx.attack and rx.attacks == 1
+
+
+def test_search_window_opens_only_after_failures() -> None:
+    """In step, far trips are searched only after SEARCH_AFTER failures since the last accepted frame."""
+    rx = FreshnessRx("VALVE_CMD", TripStore(None), roll=992)
+    rx.accept((1 << 32) | 5)
+    narrow = list(rx.candidates(0))
+    assert len(narrow) == 4 and (10 << 32) not in narrow
+    for _ in range(SEARCH_AFTER):
+        rx.failed()
+    wide = list(rx.candidates(0))
+    assert wide[:4] == narrow and len(wide) == 4 + ACQUIRE_TRIPS - 2 and (10 << 32) in wide
+    assert rx.verified((1 << 32) | 6) == 0
+    assert list(rx.candidates(0)) == list(rx.candidates(0))[:4]  # closed again by the accepted frame
+
+
+def test_unexpected_trip_needs_confirmation_and_a_forgery_cannot_break_it() -> None:
+    """A restarted sender (trip + 1) is followed after CONFIRM frames in sequence; failures in between (a
+    forger talking at the same time) neither reset nor advance the confirmation."""
+    store = TripStore(None)
+    rx = FreshnessRx("VALVE_CMD", store, roll=992)
+    rx.accept((3 << 32) | 100)
+    store.set("VALVE_CMD", 3)
+    results = []
+    for c in range(CONFIRM):
+        results.append(rx.verified((4 << 32) | c))
+        rx.failed()
+        assert rx.trip == 3 or c == CONFIRM - 1
+    assert results == [None] * (CONFIRM - 1) + [0]  # pending, then followed with nothing lost
+    assert (rx.trip, rx.count, store.get("VALVE_CMD")) == (4, CONFIRM - 1, 4)
+
+
+def test_predicted_roll_is_in_step() -> None:
+    """The sender's roll (a new trip every `roll` frames) is expected: accepted at once, losses counted."""
+    rx = FreshnessRx("VALVE_CMD", TripStore(None), roll=32)
+    rx.accept((1 << 32) | 30)
+    assert rx.verified((1 << 32) | 31) == 0
+    assert rx.verified((2 << 32) | 0) == 0
+    assert rx.verified((2 << 32) | 3) == 2
+
+
+def test_reused_is_the_latest_value_with_the_counter() -> None:
+    rx = FreshnessRx("VALVE_CMD", TripStore(None), roll=992)
+    assert rx.reused(0) is None
+    rx.accept((1 << 32) | 37)
+    assert rx.reused(37 & 0xF) == (1 << 32) | 37
+    assert rx.reused(3) == (1 << 32) | 35
+    assert rx.reused(6) == (1 << 32) | 22
 
 
 def test_freshness_rx_far_lead_is_confirmed_before_anything_moves() -> None:
-    """A frame found by the wide search (64 trips ahead) is a lead: nothing is accepted or persisted
-    until the frames after it authenticate in sequence, so a chance MAC match cannot ratchet the trip."""
+    """A frame found by the wide search (64 trips ahead) is pending: nothing is accepted or persisted until
+    CONFIRM frames of that trip authenticate in sequence, so a chance MAC match cannot ratchet the trip; a
+    failure in between (a forged frame) does not drop it."""
     store = TripStore(None)
     store.set("VALVE_CMD", 10)
     rx = FreshnessRx("VALVE_CMD", store)
     far = (40 << 32) | 0
     assert far in list(rx.candidates(0))
-    assert not rx.verified(far)
-    assert rx.trip == 10 and store.get("VALVE_CMD") == 10 and not rx.synced  # a lead only
-    rx.failed()  # the next frame does not follow it: the lead is dropped
-    assert (40 << 32) | 1 not in set(rx.candidates(1))
-    assert not rx.verified(far)
-    results = [rx.verified((40 << 32) | c) for c in range(1, UNLOCK_AFTER + 1)]
-    assert results == [False] * (UNLOCK_AFTER - 1) + [True]  # the lead and 2 more refused, then in step
+    assert rx.verified(far) is None
+    assert rx.trip == 10 and store.get("VALVE_CMD") == 10 and not rx.synced  # pending only
+    rx.failed()
+    assert next(iter(rx.candidates(1))) == (40 << 32) | 1  # still followed first
+    results = [rx.verified((40 << 32) | c) for c in range(1, CONFIRM)]
+    assert results == [None] * (CONFIRM - 2) + [0]
     assert rx.trip == 40 and store.get("VALVE_CMD") == 40  # confirmed: committed
-    assert rx.verified((40 << 32) | (UNLOCK_AFTER + 1))
+    assert rx.verified((40 << 32) | CONFIRM) == 0

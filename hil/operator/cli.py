@@ -61,6 +61,10 @@ def cmd_console(args: argparse.Namespace) -> int:
         except KeyFileError as exc:
             raise ConfigError(str(exc)) from None
     sec = SecurityConfig(mode="secoc", key_file=keys, state_dir=state) if keys else SecurityConfig(mode="off")
+    from hil.codec import check_sends
+    from hil.contract import default_contract
+
+    check_sends(default_contract(), ("OPER",), ("ESTOP", "OPERATOR_CMD"), "hil operator console")
     codec = codec_from_security(
         sec, "OPER", "operator_freshness.json", consume=("CTRL_STATUS", "JOINT_ENCODERS")
     )

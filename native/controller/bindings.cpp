@@ -277,6 +277,8 @@ NB_MODULE(_native, m) {
           },
           "target_V"_a, "now"_a, "duration"_a, "profile"_a, "move_id"_a)
       .def("remote_disable", [](Engine& e) { e.core().remote_disable(); })
+      .def_prop_rw("bus_fault", [](Engine& e) { return e.core().bus_fault; },
+                   [](Engine& e, bool on) { e.core().bus_fault = on; })
       .def("remote_enable_edge", [](Engine& e) { e.core().remote_enable_edge(); })
       // the estimator and the observer, for the equality tests
       .def_prop_ro("has_estimator", [](Engine& e) { return e.core().estimator() != nullptr; })

@@ -92,12 +92,14 @@ int ControllerCore::take(const hil::Decoded& dec) {
 uint32_t ControllerCore::ingest_(double now) {  // ControllerCore._ingest
   uint32_t faults = 0;
   long n_rej = 0;
-  bool any_rej = false;
+  bool any_rej = false, auth_failed = false;
   for (const hil::Decoded& dec : queue_) {
     if (dec.reason == hil::Reason::NONE) continue;
     any_rej = true;
-    if (dec.msg == d::OPERATOR_CMD::INDEX && (dec.reason == hil::Reason::BAD_MAC || dec.reason == hil::Reason::NO_KEY))
-      faults |= fault::AUTH_FAIL;
+    if (dec.msg == d::OPERATOR_CMD::INDEX &&
+        (dec.reason == hil::Reason::BAD_MAC || dec.reason == hil::Reason::NO_KEY ||
+         dec.reason == hil::Reason::FRESHNESS_REUSED))
+      auth_failed = true;
     if (dec.reason != hil::Reason::NOT_CONSUMED) ++n_rej;
   }
   if (any_rej) {
@@ -154,6 +156,8 @@ uint32_t ControllerCore::ingest_(double now) {  // ControllerCore._ingest
       default: break;
     }
   }
+  // a forged OPERATOR_CMD among authentic ones is refused, no more; with none authentic within its timeout: fault
+  if (auth_failed && !clock_.fresh(d::OPERATOR_CMD::INDEX, now)) faults |= fault::AUTH_FAIL;
   queue_.clear();
   late_ = Late{};
   late_.pending = true;
@@ -270,9 +274,8 @@ uint32_t ControllerCore::plant_faults_() const {
   if (!have_[d::PLANT_STATUS::INDEX]) return 0;
   const auto& ps = latest_[d::PLANT_STATUS::INDEX];
   uint32_t f = 0;
-  if (ps[d::PLANT_STATUS::WATCHDOG_TRIPPED] != 0.0 || ps[d::PLANT_STATUS::ESTOP_LATCHED] != 0.0 ||
-      ps[d::PLANT_STATUS::AUTH_FAULT] != 0.0)
-    f |= fault::PLANT_FAULT;
+  if (ps[d::PLANT_STATUS::WATCHDOG_TRIPPED] != 0.0 || ps[d::PLANT_STATUS::ESTOP_LATCHED] != 0.0)
+    f |= fault::PLANT_FAULT;  // AUTH_FAULT is a report (plant_emulator.valve_unit)
   if (ps[d::PLANT_STATUS::LOCKSTEP_TIMEOUT] != 0.0) f |= fault::LOCKSTEP;
   return f;
 }
@@ -290,6 +293,7 @@ std::string ControllerCore::blockers_(double now, bool not_converged) const {
       if (!clock_.fresh(r.msg[static_cast<size_t>(i)], now))
         add(std::string(d::MESSAGES[r.msg[static_cast<size_t>(i)]].name) + " stale");
   }
+  if (bus_fault) add("bus fault");
   if (!have_enc_) add("no encoder frame yet");
   if (sensing_ == Sensing::LIMITED && est_) {
     const Health h = est_->health(now);
@@ -311,6 +315,7 @@ void ControllerCore::command(double now, bool& active_out, Vec3& cmd_out) {  // 
     sensing_ = static_cast<Sensing>(std::min(req.sensing, 4));
   }
   faults |= input_faults_(sensing_, now);
+  if (bus_fault) faults |= fault::BUS_FAULT;
   uint32_t enabled_faults = 0;
   Vec3 torque = Vec3::Zero(), cmd = Vec3::Zero();
   bool active = false;

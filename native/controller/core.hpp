@@ -89,6 +89,7 @@ class ControllerCore {
   void start_line(const Vec3& target_V, double now, double duration, Profile profile, int move_id);
   void remote_disable() { remote_disable_ = true; }  // ENABLE reads low for the coming cycle only
   void remote_enable_edge() { req_.enable_edge = true; }
+  bool bus_fault = false;  // set by the runner from the bus edge (hil.busguard) before each cycle
 
   // -- state, for runners and tests ------------------------------------------------------------------------
   State state() const { return safety_.state; }

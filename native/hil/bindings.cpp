@@ -66,7 +66,8 @@ NB_MODULE(_native, m) {
       },
       "payload"_a, "message"_a, "The E2E profile-2 CRC byte of `payload` for `message` (byte 0 ignored).");
 
-  nb::exception<hil::EncodeError>(m, "EncodeError", PyExc_ValueError);
+  nb::exception<hil::EncodeError> encode_error(m, "EncodeError", PyExc_ValueError);
+  nb::exception<hil::NotASender>(m, "NotASender", encode_error);
 
   m.def("message_names", [] {
     std::vector<std::string> out;
@@ -81,6 +82,7 @@ NB_MODULE(_native, m) {
              const std::map<std::string, nb::bytes>& keys, bool require_auth, int max_counter_delta,
              const std::string& node_label, hil::TripGet trip_get, hil::TripSet trip_set) {
             hil::CodecConfig cfg;
+            cfg.any_sender = nodes.empty();
             for (const auto& n : nodes) {
               int i = 0;
               while (i < dbc::N_NODES && n != dbc::NODE_NAMES[i]) ++i;
@@ -144,7 +146,8 @@ NB_MODULE(_native, m) {
              nb::dict out;
              for (const auto& [name, a] : c.auth_state()) {
                nb::dict d;
-               d["synced"] = a.synced, d["locked"] = a.locked, d["locks"] = a.locks, d["trip"] = a.trip;
+               d["synced"] = a.synced, d["attack"] = a.attack, d["attacks"] = a.attacks;
+          d["failures"] = a.failures, d["trip"] = a.trip;
                out[name.c_str()] = d;
              }
              return out;

@@ -1,6 +1,6 @@
 // The compiled codec (see codec.hpp). Same checks in the same order as hil/codec.py's Codec.decode: frame
-// type, known id, consumed, DLC, CRC, (MAC and latch | counter), ranges; a rejected frame changes no receive
-// state except the SecOC failure count.
+// type, known id, consumed, DLC, CRC, (MAC and freshness | counter), ranges; a rejected frame changes no
+// receive state except the SecOC failure counts. Encoding refuses what the DBC does not let the node send.
 #include "hil/codec.hpp"
 
 #include <cmath>
@@ -16,7 +16,7 @@ constexpr int COUNTER_MODULO = 16;
 constexpr int RESYNC_RUN = 3;
 constexpr const char* REASON_NAMES[] = {
     "",           "bad_frame_type",   "unknown_id",   "not_consumed", "wrong_dlc",
-    "bad_crc",    "bad_mac",          "unsynced",     "auth_locked",  "no_key",
+    "bad_crc",    "bad_mac",          "unsynced",     "auth_pending", "freshness_reused", "no_key",
     "counter_repeated", "counter_jump", "out_of_range", "decode_error"};
 static_assert(sizeof(REASON_NAMES) / sizeof(REASON_NAMES[0]) == static_cast<size_t>(Reason::N_REASONS));
 
@@ -48,7 +48,8 @@ Codec::Codec(CodecConfig cfg, TripStore store) : cfg_(std::move(cfg)), store_(st
     auth_[k] = std::make_unique<Authenticator>(it->second);
     if (m.senders & cfg_.sender_nodes)
       fv_tx_[k] = std::make_unique<FreshnessTx>(m.name, store_.get, store_.set, roll_frames(m.cycle_time_s));
-    if (consumes(k)) fv_rx_[k] = std::make_unique<FreshnessRx>(m.name, store_.get, store_.set);
+    if (consumes(k))
+      fv_rx_[k] = std::make_unique<FreshnessRx>(m.name, store_.get, store_.set, roll_frames(m.cycle_time_s));
   }
 }
 
@@ -64,6 +65,13 @@ uint64_t Codec::mac(int msg, const uint8_t* data, uint64_t fv) {
 void Codec::encode(int msg, const Values& values, RawFrame& out) {
   if (msg < 0 || msg >= dbc::N_MESSAGES) throw EncodeError("no such message");
   const auto& m = dbc::MESSAGES[msg];
+  if (!may_send(msg)) {  // the TX allowlist: the same line as hil.codec
+    std::string senders;
+    for (int i = 0; i < dbc::N_NODES; ++i)
+      if (m.senders & (1u << i)) senders += (senders.empty() ? "" : ", ") + std::string(dbc::NODE_NAMES[i]);
+    throw NotASender(cfg_.node_label + " may not send " + m.name + " (DBC sender: " +
+                     (senders.empty() ? "none" : senders) + ")");
+  }
   Values v = values;
   uint64_t fv = 0;
   int counter;
@@ -174,8 +182,13 @@ void Codec::decode(const RawFrame& in, Decoded& out, std::string* detail) {
         if (mac(k, in.data, cand[i]) == tag) ok = i;
       if (ok < 0) {
         const bool synced = rx->synced();
+        uint64_t old = 0;
+        const bool has_old = rx->reused(counter, old);
         rx->failed();
-        if (!synced) {
+        if (has_old && mac(k, in.data, old) == tag) {
+          if (detail) *detail = "freshness value already used";
+          reject(Reason::FRESHNESS_REUSED, k, in.id, out);
+        } else if (!synced) {
           if (detail) *detail = "no later trip authenticates";
           reject(Reason::UNSYNCED, k, in.id, out);
         } else {
@@ -184,15 +197,10 @@ void Codec::decode(const RawFrame& in, Decoded& out, std::string* detail) {
         }
         return;
       }
-      const uint64_t fv = cand[ok];
       int lost = 0;
-      if (rx->synced()) {
-        const int64_t trip = static_cast<int64_t>(fv >> 32), count = static_cast<int64_t>(fv & 0xFFFFFFFFull);
-        lost = static_cast<int>(trip == rx->trip ? count - rx->count - 1 : count);
-      }
-      if (!rx->verified(fv)) {
-        if (detail) *detail = "receiver locked after MAC failures";
-        reject(Reason::AUTH_LOCKED, k, in.id, out);
+      if (!rx->verified(cand[ok], lost)) {
+        if (detail) *detail = "new trip not yet confirmed";
+        reject(Reason::AUTH_PENDING, k, in.id, out);
         return;
       }
       if (out_of_range(k, out.values, detail)) {
@@ -268,7 +276,7 @@ std::map<std::string, Codec::AuthState> Codec::auth_state() const {
   for (int k = 0; k < dbc::N_MESSAGES; ++k)
     if (fv_rx_[k]) {
       const auto& rx = *fv_rx_[k];
-      out[dbc::MESSAGES[k].name] = {rx.synced(), rx.locked, rx.locks, rx.trip};
+      out[dbc::MESSAGES[k].name] = {rx.synced(), rx.attack, rx.attacks, rx.failures, rx.trip};
     }
   return out;
 }

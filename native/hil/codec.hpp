@@ -33,7 +33,8 @@ enum class Reason : uint8_t {
   BAD_CRC,
   BAD_MAC,
   UNSYNCED,
-  AUTH_LOCKED,
+  AUTH_PENDING,
+  FRESHNESS_REUSED,
   NO_KEY,
   COUNTER_REPEATED,
   COUNTER_JUMP,
@@ -49,6 +50,10 @@ using Values = std::array<double, dbc::MAX_SIGNALS>;
 struct EncodeError : std::invalid_argument {
   using std::invalid_argument::invalid_argument;
 };
+// A node asked to send a message whose DBC sender it is not (the TX allowlist, hil.codec.NotASender).
+struct NotASender : EncodeError {
+  using EncodeError::EncodeError;
+};
 
 // hil.secoc.TripStore: trip counters by message name, persisted by the Python side (a rare call: at start
 // and at each roll, about once a second per secured message).
@@ -59,6 +64,7 @@ struct TripStore {
 
 struct CodecConfig {
   uint32_t sender_nodes = 0;  // dbc::NODE_* bits of the node(s) this codec encodes for
+  bool any_sender = false;    // no node (a tool, hil.codec.Codec(None)): every message may be encoded
   uint32_t consumed = 0;      // bit k: this codec reads message index k
   bool require_auth = true;
   int max_counter_delta = 4;
@@ -97,11 +103,12 @@ class Codec {
   const std::array<uint64_t, dbc::N_MESSAGES>& accepted() const { return accepted_; }
   const std::array<uint64_t, dbc::N_MESSAGES>& lost() const { return lost_; }
   struct AuthState {
-    bool synced, locked;
-    int64_t locks, trip;
+    bool synced, attack;
+    int64_t attacks, failures, trip;
   };
   std::map<std::string, AuthState> auth_state() const;
   bool consumes(int msg) const { return (cfg_.consumed >> msg) & 1u; }
+  bool may_send(int msg) const { return cfg_.any_sender || (dbc::MESSAGES[msg].senders & cfg_.sender_nodes); }
 
  private:
   Reason reject(Reason r, int msg, uint32_t id, Decoded& out);

@@ -74,72 +74,103 @@ uint64_t FreshnessTx::next() {
   return (static_cast<uint64_t>(trip) << 32) | static_cast<uint64_t>(count);
 }
 
-FreshnessRx::FreshnessRx(std::string name, const TripGet& get, TripSet set)
-    : trip(get(name)), name_(std::move(name)), set_(std::move(set)) {}
+FreshnessRx::FreshnessRx(std::string name, const TripGet& get, TripSet set, int roll)
+    : trip(get(name)), name_(std::move(name)), set_(std::move(set)), roll_(roll) {}
 
 namespace {
 inline int64_t pymod(int64_t a, int64_t m) { return ((a % m) + m) % m; }
 constexpr uint64_t LOW32 = 0xFFFFFFFFull;
+inline uint64_t fv_of(int64_t t, int64_t c) { return (static_cast<uint64_t>(t) << 32) | static_cast<uint64_t>(c); }
 }  // namespace
+
+void FreshnessRx::in_step(int counter, uint64_t out[LOSS_WINDOW]) const {
+  const int64_t base = count + 1 + pymod(counter - (count + 1), SECOC_COUNTER_MODULO);
+  for (int k = 0; k < LOSS_WINDOW; ++k) {
+    const int64_t p = base + k * SECOC_COUNTER_MODULO;
+    out[k] = p < roll_ ? fv_of(trip, p) : fv_of(trip + 1, p - roll_);
+  }
+}
 
 int FreshnessRx::candidates(int counter, uint64_t* out) const {
   int n = 0;
-  if (has_lead) {
-    const int64_t base = static_cast<int64_t>(lead & LOW32) + 1;
-    out[n++] = (lead & ~LOW32) | static_cast<uint64_t>(base + pymod(counter - base, SECOC_COUNTER_MODULO));
+  if (has_pending) {
+    const int64_t base = static_cast<int64_t>(pending & LOW32) + 1;
+    out[n++] = (pending & ~LOW32) | static_cast<uint64_t>(base + pymod(counter - base, SECOC_COUNTER_MODULO));
   }
-  if (synced()) {
-    const int64_t base = count + 1 + pymod(counter - (count + 1), SECOC_COUNTER_MODULO);
-    for (int k = 0; k < LOSS_WINDOW; ++k)
-      out[n++] = (static_cast<uint64_t>(trip) << 32) | static_cast<uint64_t>(base + k * SECOC_COUNTER_MODULO);
+  uint64_t steps[LOSS_WINDOW];
+  const bool s = synced();
+  if (s) {
+    in_step(counter, steps);
+    for (int k = 0; k < LOSS_WINDOW; ++k) out[n++] = steps[k];
   }
-  for (int t = 1; t <= TRIP_WINDOW; ++t)
-    out[n++] = (static_cast<uint64_t>(trip + t) << 32) | static_cast<uint64_t>(counter);
-  if (!synced() && counter == 0 && !has_lead)
-    for (int t = TRIP_WINDOW + 1; t <= ACQUIRE_TRIPS; ++t) out[n++] = static_cast<uint64_t>(trip + t) << 32;
+  for (int t = 1; t <= TRIP_WINDOW; ++t) {
+    const uint64_t fv = fv_of(trip + t, counter);
+    if (s && std::find(steps, steps + LOSS_WINDOW, fv) != steps + LOSS_WINDOW) continue;
+    out[n++] = fv;
+  }
+  const bool searching = !s || fails_since_ok >= SEARCH_AFTER;
+  if (searching && counter == 0 && !has_pending)
+    for (int t = TRIP_WINDOW + 1; t <= ACQUIRE_TRIPS; ++t) out[n++] = fv_of(trip + t, 0);
   return n;
 }
 
-bool FreshnessRx::verified(uint64_t fv) {
+bool FreshnessRx::reused(int counter, uint64_t& fv) const {
+  if (!synced()) return false;
+  const int64_t p = count - pymod(count - counter, SECOC_COUNTER_MODULO);
+  if (p < 0) return false;
+  fv = fv_of(trip, p);
+  return true;
+}
+
+void FreshnessRx::check(bool failed) {
   checks += 1;
-  fails_in_row = 0;
-  const int64_t t = static_cast<int64_t>(fv >> 32), c = static_cast<int64_t>(fv & LOW32);
-  if (t > trip + TRIP_WINDOW) {  // a far trip found by the wide search: a lead until confirmed
-    if (!has_lead || t != static_cast<int64_t>(lead >> 32)) {
-      has_lead = true, lead = fv, lead_run = 0;
-      return false;
-    }
-    lead = fv, lead_run += 1;
-    if (lead_run < UNLOCK_AFTER - 1) return false;
-    locked = true, run = UNLOCK_AFTER - 1;
-  }
-  has_lead = false;
+  if (failed) fail_at.push_back(checks);
+  while (!fail_at.empty() && fail_at.front() <= checks - ATTACK_WINDOW) fail_at.pop_front();
+  const bool a = static_cast<int>(fail_at.size()) >= ATTACK_LIMIT;
+  if (a && !attack) attacks += 1;
+  attack = a;
+}
+
+int FreshnessRx::commit(int64_t t, int64_t c, int lost) {
+  has_pending = false, pending_run = 0;
   if (t != trip) {
     trip = t;
     set_(name_, trip);
   }
   count = c;
-  if (!locked) return true;
-  run += 1;
-  if (run >= UNLOCK_AFTER) {
-    locked = false;
-    fail_at.assign(FAIL_LIMIT - 1, checks);  // probation: one more failure relocks
+  fails_since_ok = 0;
+  return lost;
+}
+
+bool FreshnessRx::verified(uint64_t fv, int& lost) {
+  check(false);
+  const int64_t t = static_cast<int64_t>(fv >> 32), c = static_cast<int64_t>(fv & LOW32);
+  if (synced()) {
+    uint64_t steps[LOSS_WINDOW];
+    in_step(static_cast<int>(pymod(c, SECOC_COUNTER_MODULO)), steps);
+    if (std::find(steps, steps + LOSS_WINDOW, fv) != steps + LOSS_WINDOW) {
+      const int64_t pos = t == trip ? c : roll_ + c;
+      lost = commit(t, c, static_cast<int>(pos - count - 1));
+      return true;
+    }
   }
-  return false;
+  if (has_pending && t == static_cast<int64_t>(pending >> 32) && c > static_cast<int64_t>(pending & LOW32))
+    pending = fv, pending_run += 1;
+  else
+    has_pending = true, pending = fv, pending_run = 1;
+  if (!synced() && t <= trip + TRIP_WINDOW) {  // the receiver's start: nothing in step to protect
+    lost = commit(t, c, static_cast<int>(c));
+    return true;
+  }
+  if (pending_run < CONFIRM) return false;
+  lost = commit(t, c, static_cast<int>(c + 1 - CONFIRM));
+  return true;
 }
 
 void FreshnessRx::failed() {
-  checks += 1;
-  run = 0;
-  has_lead = false;
-  fails_in_row += 1;
-  fail_at.push_back(checks);
-  while (!fail_at.empty() && fail_at.front() <= checks - FAIL_WINDOW) fail_at.pop_front();
-  if (!locked && static_cast<int>(fail_at.size()) >= FAIL_LIMIT) {
-    locked = true;
-    locks += 1;
-  }
-  if (fails_in_row >= UNSYNC_AFTER) count = -1;
+  failures += 1;
+  fails_since_ok += 1;
+  check(true);
 }
 
 }  // namespace hil

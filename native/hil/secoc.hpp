@@ -1,6 +1,6 @@
 // SecOC-style authentication (mirrors hil/secoc.py): the trip+count freshness value of a sender and a
-// receiver's reconstruction of it from the 4-bit COUNTER, with the count-and-latch defence against forged
-// MACs; the authenticator is HMAC-SHA256 (OpenSSL's libcrypto) over cantools' SecOC authentication data.
+// receiver's reconstruction of it from the 4-bit COUNTER, with its freshness rules (no lock-out: a frame without
+// the key never moves the receiver's view); the authenticator is HMAC-SHA256 (OpenSSL's libcrypto) over cantools' SecOC authentication data.
 // Every constant and rule is the Python module's; tests/native/test_codec_native.py holds them equal.
 #pragma once
 
@@ -18,10 +18,10 @@ constexpr int TRIP_WINDOW = 2;
 constexpr int ACQUIRE_TRIPS = 64;
 constexpr double ROLL_S = 1.0;
 constexpr int ROLL_FRAMES = 1008;
-constexpr int FAIL_LIMIT = 3;
-constexpr int FAIL_WINDOW = 64;
-constexpr int UNLOCK_AFTER = 4;
-constexpr int UNSYNC_AFTER = 16;
+constexpr int CONFIRM = 4;
+constexpr int SEARCH_AFTER = 16;
+constexpr int ATTACK_LIMIT = 3;
+constexpr int ATTACK_WINDOW = 64;
 
 int roll_frames(double cycle_time_s);
 uint64_t truncate_mac(const uint8_t digest[32], int bits);
@@ -60,28 +60,35 @@ class FreshnessTx {
 
 class FreshnessRx {
  public:
-  FreshnessRx(std::string name, const TripGet& get, TripSet set);
+  FreshnessRx(std::string name, const TripGet& get, TripSet set, int roll = ROLL_FRAMES);
   bool synced() const { return count >= 0; }
   // Freshness values the sender may have used for a frame carrying `counter`, most likely first.
   int candidates(int counter, uint64_t* out) const;  // returns how many (at most 1 + 2 + 2 + 62)
-  bool verified(uint64_t fv);
+  // The latest value already passed that carries `counter`; false when there is none.
+  bool reused(int counter, uint64_t& fv) const;
+  // An authenticated frame: true and `lost` when accepted, false while pending (an unexpected trip).
+  bool verified(uint64_t fv, int& lost);
   void failed();
 
   int64_t trip;
   int64_t count = -1;
-  bool locked = false;
-  int run = 0;
   int64_t checks = 0;
   std::deque<int64_t> fail_at;
-  int fails_in_row = 0;
-  int64_t locks = 0;
-  bool has_lead = false;
-  uint64_t lead = 0;
-  int lead_run = 0;
+  int64_t failures = 0;
+  int64_t fails_since_ok = 0;
+  bool attack = false;
+  int64_t attacks = 0;
+  bool has_pending = false;
+  uint64_t pending = 0;
+  int pending_run = 0;
 
  private:
+  void in_step(int counter, uint64_t out[LOSS_WINDOW]) const;
+  void check(bool failed);
+  int commit(int64_t t, int64_t c, int lost);
   std::string name_;
   TripSet set_;
+  int roll_;
 };
 
 }  // namespace hil

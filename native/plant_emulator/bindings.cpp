@@ -37,6 +37,7 @@ hil::CodecConfig codec_config(const std::vector<std::string>& nodes, const std::
                               int max_counter_delta, const std::string& node_label) {
   // as hil._native.Codec's constructor (hil.codec_compiled.CompiledCodec)
   hil::CodecConfig cfg;
+  cfg.any_sender = nodes.empty();
   for (const auto& n : nodes) {
     int i = 0;
     while (i < dbc::N_NODES && n != dbc::NODE_NAMES[i]) ++i;
@@ -245,7 +246,8 @@ NB_MODULE(_native, m) {
         nb::dict out;
         for (const auto& [name, a] : c.e.codec.auth_state()) {
           nb::dict d;
-          d["synced"] = a.synced, d["locked"] = a.locked, d["locks"] = a.locks, d["trip"] = a.trip;
+          d["synced"] = a.synced, d["attack"] = a.attack, d["attacks"] = a.attacks;
+          d["failures"] = a.failures, d["trip"] = a.trip;
           out[name.c_str()] = d;
         }
         return out;

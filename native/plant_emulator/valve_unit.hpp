@@ -1,9 +1,11 @@
 // The hydraulic valve unit's own logic (mirrors plant_emulator/valve_unit.py): command watchdog, e-stop latch,
-// authentication-failure latch. It decides each step whether the servo valves follow the last command or the
+// authentication-failure report. It decides each step whether the servo valves follow the last command or the
 // load-holding valves close, and trusts nothing but valid VALVE_CMD frames (the codec checked them):
 // * no valid command for `timeout` (20 ms) -> WATCHDOG_TRIPPED, valves closed, latched;
 // * ESTOP_ACTIVE -> ESTOP_LATCHED, valves closed until released by the contract's rule (hil.contract.EstopLatch);
-// * `auth_fail_limit` MAC failures within `auth_window` -> AUTH_FAULT, valves closed, latched.
+// * `auth_fail_limit` MAC failures (or replays) within the last `auth_window` -> AUTH_FAULT reported while that
+//   holds (sliding, not latched), without closing the valves: a forged frame is never acted on, so it must not
+//   take the arm out of service either.
 // A latched trip clears only on a valid ACTIVE=0 command: the controller must acknowledge neutral first.
 #pragma once
 
@@ -25,11 +27,7 @@ class ValveUnit {
         estop_release_(p.estop_release_s), failures_(static_cast<size_t>(p.auth_fail_limit)) {}
 
   void on_command(bool active, const Vec3& cmd, double t) {
-    if ((tripped || auth_fault) && !active) {
-      tripped = false;
-      auth_fault = false;
-      n_failures_ = 0;
-    }
+    if (tripped && !active) tripped = false;
     cmd_active = active;
     this->cmd = cmd;
     t_last_ = t;
@@ -37,13 +35,12 @@ class ValveUnit {
   }
   void on_rejection(hil::Reason reason, double t) {
     ++rejected;
-    if (reason == hil::Reason::BAD_MAC || reason == hil::Reason::NO_KEY) {
-      // the failures within the window reach the limit exactly when the limit-th latest one is inside it
-      // (times never decrease), so a ring of the latest `limit` failure times decides as the Python deque does
+    if (reason == hil::Reason::BAD_MAC || reason == hil::Reason::NO_KEY || reason == hil::Reason::FRESHNESS_REUSED) {
+      // a ring of the latest `limit` failure times, as the Python deque(maxlen=limit)
       failures_[next_] = t;
       next_ = (next_ + 1) % failures_.size();
       if (n_failures_ < failures_.size()) ++n_failures_;
-      if (n_failures_ >= failures_.size() && !(failures_[next_] < t - auth_window_)) auth_fault = true;
+      auth_report_(t);
     }
   }
   void on_estop(bool active, double t) {  // hil.contract.EstopLatch.frame
@@ -58,7 +55,8 @@ class ValveUnit {
   // one starting 20 ms after the last) already runs with the valves closed.
   bool update(double t) {
     if (armed_ && t - t_last_ >= timeout_ - 1e-9) tripped = true;
-    return cmd_active && !(tripped || estop || auth_fault);
+    auth_report_(t);
+    return cmd_active && !(tripped || estop);
   }
 
   Vec3 cmd = Vec3::Zero();  // percent
@@ -69,6 +67,10 @@ class ValveUnit {
   long rejected = 0;
 
  private:
+  // AUTH_FAULT while the limit-th latest failure (the ring's oldest once full) is within auth_window of t
+  void auth_report_(double t) {
+    auth_fault = n_failures_ >= failures_.size() && !(failures_[next_] < t - auth_window_);
+  }
   double timeout_, auth_window_;
   double estop_release_;
   double t_last_ = 0.0;

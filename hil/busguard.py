@@ -1,0 +1,141 @@
+"""The bus edge's watch: error frames, error-passive / bus-off and failing sends, caught, counted, logged.
+
+A runner receives and sends through a `BusGuard` instead of the python-can bus itself. Nothing here raises
+into a control loop: a failed send (python-can's CanError, or an OSError: ENOBUFS when the controller's
+transmit queue is full because the bus is off or unplugged, ENETDOWN when the interface is down, ENODEV
+when it vanished) and a failing receive are counted by reason, logged once per episode with the reason,
+and reported through `fault`, which the controller feeds to its safety layer as BUS_FAULT (FAULT with
+neutral valves; FAULT_RESET returns to READY once `fault` is clear again, i.e. the bus is back).
+
+`fault` is set while the bus reports error-passive or bus-off (python-can's `BusState`, or an error frame
+saying so) and for `HOLD_S` after the last error frame or failed send: one good send does not prove the bus
+is back, a tenth of a second (100 controller cycles) of clean traffic does.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import time
+from collections import Counter
+from collections.abc import Callable
+
+import can
+
+log = logging.getLogger("hil.busguard")
+
+HOLD_S = 0.100  # the fault stays this long after the last error (clean traffic before it clears)
+# SocketCAN error-frame classes (linux/can/error.h): the bits of an error frame's id
+CAN_ERR_TX_TIMEOUT, CAN_ERR_LOSTARB, CAN_ERR_CRTL, CAN_ERR_PROT = 0x1, 0x2, 0x4, 0x8
+CAN_ERR_TRX, CAN_ERR_ACK, CAN_ERR_BUSOFF, CAN_ERR_BUSERROR, CAN_ERR_RESTARTED = 0x10, 0x20, 0x40, 0x80, 0x100
+CAN_ERR_CRTL_PASSIVE = 0x10 | 0x20  # data[1]: RX / TX error-passive
+_ERRNO_REASON = {
+    errno.ENOBUFS: "tx_queue_full",  # bus off, no ACK (unplugged): the kernel's queue filled up
+    errno.ENETDOWN: "interface_down",
+    errno.ENODEV: "interface_gone",
+    errno.ENXIO: "interface_gone",
+}
+
+
+def error_frame_reason(m: can.Message) -> str:
+    """The reason an error frame gives, most severe first (bus-off, error-passive, then the rest)."""
+    cls = int(m.arbitration_id)
+    data = bytes(m.data)
+    if cls & CAN_ERR_BUSOFF:
+        return "bus_off"
+    if cls & CAN_ERR_CRTL and len(data) > 1 and data[1] & CAN_ERR_CRTL_PASSIVE:
+        return "error_passive"
+    if cls & CAN_ERR_RESTARTED:
+        return "restarted"
+    for bit, name in ((CAN_ERR_TX_TIMEOUT, "tx_timeout"), (CAN_ERR_ACK, "no_ack"), (CAN_ERR_PROT, "protocol"),
+                      (CAN_ERR_TRX, "transceiver"), (CAN_ERR_BUSERROR, "bus_error"),
+                      (CAN_ERR_CRTL, "controller"), (CAN_ERR_LOSTARB, "lost_arbitration")):  # fmt: skip
+        if cls & bit:
+            return name
+    return "error_frame"
+
+
+def send_failure_reason(exc: BaseException) -> str:
+    code = getattr(exc, "error_code", None) or getattr(exc, "errno", None)
+    if isinstance(code, int) and code in _ERRNO_REASON:
+        return _ERRNO_REASON[code]
+    if "buffer" in str(exc).lower():
+        return "tx_queue_full"
+    return "send_failed"
+
+
+class BusGuard:
+    """Receive and send through `bus`, catching what the bus does wrong (see the module docstring)."""
+
+    def __init__(self, bus: can.BusABC, name: str = "bus", clock: Callable[[], float] = time.monotonic) -> None:
+        self.bus = bus
+        self.name = name
+        self.clock = clock
+        self.counts: Counter[str] = Counter()  # reason -> count
+        self._t_error = -float("inf")
+        self._state_bad = False  # error-passive / bus-off, from an error frame or python-can's BusState
+        self._episode = False  # a fault logged and not yet logged as over
+        self.sent = 0
+
+    # -- what went wrong -------------------------------------------------------------------------------------
+    def _error(self, reason: str, detail: str) -> None:
+        self.counts[reason] += 1
+        self._t_error = self.clock()
+        if not self._episode:
+            self._episode = True
+            log.error("%s: bus fault: %s (%s)", self.name, reason, detail)
+
+    @property
+    def fault(self) -> bool:
+        """The bus is faulted now (error-passive / bus-off, or an error within the last HOLD_S)."""
+        bad = self._state_bad or self.clock() - self._t_error < HOLD_S
+        if not bad and self._episode:
+            self._episode = False
+            log.warning("%s: bus back after %s", self.name, dict(self.counts))
+        return bad
+
+    def reason(self) -> str:
+        """The most frequent reason so far ("" when nothing went wrong)."""
+        return self.counts.most_common(1)[0][0] if self.counts else ""
+
+    def poll_state(self) -> None:
+        """python-can's view of the controller's state, where the backend has one (pcan, kvaser, ...)."""
+        try:
+            state = self.bus.state
+        except (NotImplementedError, AttributeError, can.CanError, OSError):
+            return
+        bad = state in (can.BusState.PASSIVE, can.BusState.ERROR)
+        if bad and not self._state_bad:
+            self._error("bus_off" if state == can.BusState.ERROR else "error_passive", f"bus state {state.name}")
+        self._state_bad = bad
+
+    # -- the bus -------------------------------------------------------------------------------------------------
+    def recv(self, timeout: float | None) -> can.Message | None:
+        """The next data frame, or None; error frames are counted (and make the fault), never returned."""
+        try:
+            m = self.bus.recv(timeout=timeout)
+        except (can.CanError, OSError) as exc:
+            self._error(send_failure_reason(exc).replace("send_failed", "recv_failed"), " ".join(str(exc).split()))
+            return None
+        if m is not None and m.is_error_frame:
+            reason = error_frame_reason(m)
+            if reason in ("bus_off", "error_passive"):
+                self._state_bad = True
+            elif reason == "restarted":
+                self._state_bad = False
+            self._error(reason, f"error frame id 0x{int(m.arbitration_id):X} data {bytes(m.data).hex()}")
+            return None
+        return m
+
+    def send(self, m: can.Message) -> bool:
+        """Send `m`; False (counted, logged) when the bus refuses it."""
+        try:
+            self.bus.send(m)
+        except (can.CanError, OSError) as exc:
+            self._error(send_failure_reason(exc), " ".join(str(exc).split()))
+            return False
+        self.sent += 1
+        return True
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
