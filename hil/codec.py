@@ -305,6 +305,9 @@ class Codec:
         mac = int(values["MAC"])
         fv_ok = next((fv for fv in rx.candidates(counter) if self._mac(msg, data, fv) == mac), None)
         if fv_ok is None:
+            late = next((fv for fv in rx.late(counter) if self._mac(msg, data, fv) == mac), None)
+            if late is not None:  # the genuine sender behind a forged frame's chance match: back in step
+                return self._accepted_secured(msg, values, counter, rx.back(late), ts)
             synced = rx.synced
             old = rx.reused(counter)
             rx.failed()
@@ -316,6 +319,12 @@ class Codec:
         lost = rx.verified(fv_ok)
         if lost is None:
             return self._reject(Reason.AUTH_PENDING, fid, name, "new trip not yet confirmed", ts)
+        return self._accepted_secured(msg, values, counter, lost, ts)
+
+    def _accepted_secured(
+        self, msg: Message, values: dict[str, float], counter: int, lost: int, ts: float
+    ) -> Frame | Rejection:
+        name, fid = msg.name, msg.frame_id
         bad = self._out_of_range(name, values)
         if bad is not None:
             return self._reject(Reason.OUT_OF_RANGE, fid, name, bad, ts)

@@ -198,6 +198,7 @@ class FreshnessRx:
         self.attacks = 0  # times `attack` was raised
         self.pending: int | None = None  # an unexpected trip's last authenticated frame, not yet confirmed
         self.pending_run = 0
+        self.behind: tuple[int, int, int] | None = None  # (trip, first, last) counts the last accepted frame skipped
 
     @property
     def synced(self) -> bool:
@@ -227,12 +228,26 @@ class FreshnessRx:
             for t in range(TRIP_WINDOW + 1, ACQUIRE_TRIPS + 1):
                 yield (self.trip + t) << 32
 
+    def late(self, counter: int) -> list[int]:
+        """Counts the last accepted frame jumped over that carry `counter`. A frame authenticating there came
+        from the genuine sender after the jump, so the jump was a forged frame's chance match: the receiver
+        goes back to the genuine stream instead of refusing it (a forgery cannot desynchronise it)."""
+        if self.behind is None:
+            return []
+        trip, lo, hi = self.behind
+        return [(trip << 32) | p for p in range(lo + ((counter - lo) % COUNTER_MODULO), hi + 1, COUNTER_MODULO)]
+
     def reused(self, counter: int) -> int | None:
         """The latest value already passed that carries `counter` (a replay of one of the last 16 frames)."""
         if not self.synced:
             return None
         p = self.count - ((self.count - counter) % COUNTER_MODULO)
         return (self.trip << 32) | p if p >= 0 else None
+
+    def back(self, fv: int) -> int:
+        """Record a frame found by `late`: back in the genuine stream at its count (nothing lost)."""
+        self._check(False)
+        return self._commit(fv >> 32, fv & 0xFFFFFFFF, 0)
 
     def _check(self, failed: bool) -> None:
         self.checks += 1
@@ -252,7 +267,10 @@ class FreshnessRx:
         trip, count = fv >> 32, fv & 0xFFFFFFFF
         if self.synced and fv in self._in_step(count % COUNTER_MODULO):
             pos = count if trip == self.trip else self.roll + count
-            return self._commit(trip, count, pos - self.count - 1)
+            skipped = (trip, self.count + 1, count - 1) if trip == self.trip and count > self.count + 1 else None
+            lost = self._commit(trip, count, pos - self.count - 1)
+            self.behind = skipped
+            return lost
         if self.pending is not None and trip == self.pending >> 32 and count > self.pending & 0xFFFFFFFF:
             self.pending, self.pending_run = fv, self.pending_run + 1
         else:
@@ -264,7 +282,7 @@ class FreshnessRx:
         return self._commit(trip, count, count + 1 - CONFIRM)
 
     def _commit(self, trip: int, count: int, lost: int) -> int:
-        self.pending, self.pending_run = None, 0
+        self.pending, self.pending_run, self.behind = None, 0, None
         if trip != self.trip:
             self.trip = trip
             self.store.set(self.name, trip)

@@ -61,7 +61,10 @@ def test_spec_str_round_trips() -> None:
         ("socketcan:", "expected kind:channel"),
         ("", "expected kind:channel"),
         ("can:vcan0", "unknown kind 'can'"),
-        ("pcan:PCAN_USBBUS1", "unknown kind 'pcan'"),
+        ("nosuchadapter:0", "unknown kind 'nosuchadapter'"),
+        ("pcan:PCAN_USBBUS1,bitrate", "'bitrate' is not an option key=value"),
+        ("socketcand:host", "expected socketcand:host:port:channel"),
+        ("socketcand:host:x:can0", "port 'x' is not a number"),
         ("udp_multicast:10.0.0.1", "10.0.0.1 is not a multicast address"),
         ("udp_multicast:192.0.2.1:43210", "192.0.2.1 is not a multicast address"),
         ("udp_multicast:not.an.address", "'not.an.address' is not an IP address"),
@@ -211,3 +214,48 @@ def test_open_bus_accepts_a_parsed_spec(udp_spec: str) -> None:
         tx.send(probe)
         m = _recv(rx)
     assert (m.arbitration_id, bytes(m.data)) == (0x123, b"\x01\x02")
+
+
+# -- any python-can interface ------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("spec", "expected"),
+    [
+        ("pcan:PCAN_USBBUS1", BusSpec("pcan", "PCAN_USBBUS1")),
+        ("kvaser:0", BusSpec("kvaser", "0")),
+        ("slcan:/dev/ttyACM0@1000000", BusSpec("slcan", "/dev/ttyACM0@1000000")),
+        ("socketcand:192.0.2.7:29536:can0", BusSpec("socketcand", "can0", 29536, "192.0.2.7")),
+        ("pcan:PCAN_USBBUS1,bitrate=500000", BusSpec("pcan", "PCAN_USBBUS1", options=(("bitrate", "500000"),))),
+    ],
+)
+def test_any_python_can_interface_is_a_spec(spec: str, expected: BusSpec) -> None:
+    """The kinds are python-can's own list (can.interfaces.VALID_INTERFACES), the channel as it takes it."""
+    assert parse_spec(spec) == expected and str(parse_spec(spec)) == spec
+    assert expected.kind in can.interfaces.VALID_INTERFACES
+    if expected.options:
+        assert expected.kwargs() == {"bitrate": 500000}
+
+
+@pytest.mark.parametrize("spec", ["pcan:PCAN_USBBUS1", "kvaser:0", "slcan:/dev/nosuchtty7@115200"])
+def test_a_missing_adapter_is_one_line(spec: str) -> None:
+    """No vendor library here (PCAN-Basic, Kvaser canlib) and no such serial device: each a one-line
+    BusSpecError naming the spec, never a traceback (the daemons print it and exit 2)."""
+    with pytest.raises(BusSpecError) as exc:
+        open_bus(spec)
+    msg = str(exc.value)
+    assert msg.startswith(f"bus spec {spec}: ") and "\n" not in msg
+
+
+def test_a_backend_that_cannot_be_imported_says_what_to_install(monkeypatch: pytest.MonkeyPatch) -> None:
+    def missing(**_: object) -> can.BusABC:
+        raise ImportError("No module named 'serial'")
+
+    monkeypatch.setattr(can, "Bus", missing)
+    with pytest.raises(BusSpecError, match=r"the slcan backend cannot be loaded \(No module named 'serial'\)"):
+        open_bus("slcan:/dev/ttyACM0@1000000")
+
+
+def test_slcan_backend_is_installed() -> None:
+    """pyserial is a dependency: python-can's slcan backend loads (the device is what may be missing)."""
+    import serial  # noqa: F401
+
+    from can.interfaces.slcan import slcanBus  # noqa: F401

@@ -180,6 +180,18 @@ void Codec::decode(const RawFrame& in, Decoded& out, std::string* detail) {
       int ok = -1;
       for (int i = 0; i < n && ok < 0; ++i)
         if (mac(k, in.data, cand[i]) == tag) ok = i;
+      int lost = 0;
+      if (ok < 0) {
+        uint64_t late[LOSS_WINDOW];
+        const int n_late = rx->late(counter, late);
+        for (int i = 0; i < n_late && ok < 0; ++i)
+          if (mac(k, in.data, late[i]) == tag) ok = i;
+        if (ok >= 0) lost = rx->back(late[ok]);  // the genuine sender behind a forged frame's chance match
+      } else if (!rx->verified(cand[ok], lost)) {
+        if (detail) *detail = "new trip not yet confirmed";
+        reject(Reason::AUTH_PENDING, k, in.id, out);
+        return;
+      }
       if (ok < 0) {
         const bool synced = rx->synced();
         uint64_t old = 0;
@@ -195,12 +207,6 @@ void Codec::decode(const RawFrame& in, Decoded& out, std::string* detail) {
           if (detail) *detail = "authenticator mismatch";
           reject(Reason::BAD_MAC, k, in.id, out);
         }
-        return;
-      }
-      int lost = 0;
-      if (!rx->verified(cand[ok], lost)) {
-        if (detail) *detail = "new trip not yet confirmed";
-        reject(Reason::AUTH_PENDING, k, in.id, out);
         return;
       }
       if (out_of_range(k, out.values, detail)) {

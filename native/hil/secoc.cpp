@@ -114,6 +114,20 @@ int FreshnessRx::candidates(int counter, uint64_t* out) const {
   return n;
 }
 
+int FreshnessRx::late(int counter, uint64_t out[LOSS_WINDOW]) const {
+  if (!has_behind) return 0;
+  int n = 0;
+  for (int64_t p = behind_lo + pymod(counter - behind_lo, SECOC_COUNTER_MODULO); p <= behind_hi && n < LOSS_WINDOW;
+       p += SECOC_COUNTER_MODULO)
+    out[n++] = fv_of(behind_trip, p);
+  return n;
+}
+
+int FreshnessRx::back(uint64_t fv) {
+  check(false);
+  return commit(static_cast<int64_t>(fv >> 32), static_cast<int64_t>(fv & LOW32), 0);
+}
+
 bool FreshnessRx::reused(int counter, uint64_t& fv) const {
   if (!synced()) return false;
   const int64_t p = count - pymod(count - counter, SECOC_COUNTER_MODULO);
@@ -132,7 +146,7 @@ void FreshnessRx::check(bool failed) {
 }
 
 int FreshnessRx::commit(int64_t t, int64_t c, int lost) {
-  has_pending = false, pending_run = 0;
+  has_pending = false, pending_run = 0, has_behind = false;
   if (t != trip) {
     trip = t;
     set_(name_, trip);
@@ -150,7 +164,10 @@ bool FreshnessRx::verified(uint64_t fv, int& lost) {
     in_step(static_cast<int>(pymod(c, SECOC_COUNTER_MODULO)), steps);
     if (std::find(steps, steps + LOSS_WINDOW, fv) != steps + LOSS_WINDOW) {
       const int64_t pos = t == trip ? c : roll_ + c;
+      const bool skipped = t == trip && c > count + 1;
+      const int64_t lo = count + 1;
       lost = commit(t, c, static_cast<int>(pos - count - 1));
+      if (skipped) has_behind = true, behind_trip = t, behind_lo = lo, behind_hi = c - 1;
       return true;
     }
   }

@@ -64,6 +64,10 @@ class FreshnessRx {
   bool synced() const { return count >= 0; }
   // Freshness values the sender may have used for a frame carrying `counter`, most likely first.
   int candidates(int counter, uint64_t* out) const;  // returns how many (at most 1 + 2 + 2 + 62)
+  // Counts the last accepted frame jumped over that carry `counter` (at most 2): a genuine frame there means
+  // the jump was a forged frame's chance match. Returns how many.
+  int late(int counter, uint64_t out[LOSS_WINDOW]) const;
+  int back(uint64_t fv);  // a frame found by `late`: back in the genuine stream at its count (lost 0)
   // The latest value already passed that carries `counter`; false when there is none.
   bool reused(int counter, uint64_t& fv) const;
   // An authenticated frame: true and `lost` when accepted, false while pending (an unexpected trip).
@@ -81,6 +85,8 @@ class FreshnessRx {
   bool has_pending = false;
   uint64_t pending = 0;
   int pending_run = 0;
+  bool has_behind = false;
+  int64_t behind_trip = 0, behind_lo = 0, behind_hi = 0;  // counts the last accepted frame skipped
 
  private:
   void in_step(int counter, uint64_t out[LOSS_WINDOW]) const;

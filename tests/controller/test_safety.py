@@ -166,11 +166,29 @@ def test_a_rejected_frame_is_dropped_and_counted_but_a_burst_faults(reason: str)
     assert n + 1 > cfg.cycle.max_rejected_per_s  # more than the allowed rate within one second
 
 
-def test_a_corrupted_operator_command_that_fails_authentication_faults_even_when_ready() -> None:
-    rig = Rig()
-    rig.run(0.05)
+@pytest.mark.parametrize("reason", ["bad_mac", "no_key", "freshness_reused"])
+def test_a_forged_operator_command_among_authentic_ones_is_refused_not_a_fault(reason: str) -> None:
+    """A frame without the key while the operator's authentic frames arrive: counted, no fault (a forger
+    must not take the arm out of service), in READY and while ENABLED."""
     from hil.codec import Reason
 
+    rig = enabled_rig()
+    for _ in range(50):
+        out = rig.step(rejections=[Rejection(Reason(reason), 96, "OPERATOR_CMD", "mac", rig.now)])
+    assert out.record.state == State.ENABLED and out.valve["ACTIVE"] == 1.0 and out.record.rejected == 50
+    assert Fault.AUTH_FAIL not in latched(rig)
+
+
+def test_authentication_failures_with_the_operator_stale_fault_even_when_ready() -> None:
+    """No authentic OPERATOR_CMD within its timeout and frames failing authentication (a wrong key at the
+    console, or a forger alone): AUTH_FAIL, FAULT from READY too."""
+    from hil.codec import Reason
+
+    rig = Rig()
+    rig.run(0.05)
+    rig.silent.add("OPERATOR_CMD")
+    out = rig.run(0.1)
+    assert out.record.state == State.READY  # stale alone: not enabled, nothing to fault
     out = rig.step(rejections=[Rejection(Reason.BAD_MAC, 96, "OPERATOR_CMD", "mac", rig.now)])
     assert out.record.state == State.FAULT and neutral(out)
     assert Fault.AUTH_FAIL in latched(rig)
@@ -270,3 +288,30 @@ def test_a_bus_move_obeys_the_workspace_rules_of_a_zenoh_goal() -> None:
     rig.operator(MOVE_ID=2)
     out = rig.run(0.05)
     assert out.record.move_id == 2 and out.record.move_active
+
+
+# -- bus faults (hil.busguard) ----------------------------------------------------------------------------------------
+def test_bus_fault_faults_an_enabled_controller_and_resets_once_the_bus_is_back() -> None:
+    rig = Rig()
+    rig.enable()
+    assert rig.step().valve["ACTIVE"] == 1.0
+    rig.core.bus_fault = True
+    out = rig.step()
+    assert out.record.state == State.FAULT and neutral(out) and Fault.BUS_FAULT in rig.core.safety.latched
+    rig.operator(FAULT_RESET=1)  # the bus still down: the reset is refused
+    out = rig.run(0.05)
+    assert out.record.state == State.FAULT
+    rig.operator(FAULT_RESET=0)
+    rig.run(0.03)
+    rig.core.bus_fault = False  # the bus is back
+    rig.operator(FAULT_RESET=1)
+    out = rig.run(0.05)
+    assert out.record.state == State.READY and rig.core.safety.latched == Fault(0)
+
+
+def test_bus_fault_blocks_an_enable() -> None:
+    rig = Rig()
+    rig.run(0.05)
+    rig.core.bus_fault = True
+    out = rig.enable()
+    assert out.record.state == State.READY and "bus fault" in out.record.refused

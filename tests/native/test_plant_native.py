@@ -55,7 +55,7 @@ def _hold(e: PlantEngine) -> np.ndarray:
 def drive(cfg: PlantConfig, tmp: Path, steps: int) -> tuple[PlantEngine, PlantEngine, list[int]]:
     """Both engines through the same script; returns them and the accepted bits per step."""
     ref, comp, keys = _pair(cfg, tmp)
-    ctrl = Codec("CTRL", keys=keys)
+    ctrl, oper = Codec("CTRL", keys=keys), Codec("OPER", keys=keys)
     forger = Codec("CTRL", keys={n: bytes(len(k)) for n, k in keys.items()})
     hold = _hold(ref)
     bits = []
@@ -71,7 +71,7 @@ def drive(cfg: PlantConfig, tmp: Path, steps: int) -> tuple[PlantEngine, PlantEn
         if k % 10 == 0:
             msgs.append(ctrl.encode("CTRL_STATUS", {"STATE": 2.0, "LAW": 1.0, "SENSING": 1.0, "MOVE_ID": 0.0,
                         "MOVE_ACTIVE": 0.0, "ESTIMATOR": 0.0, "FAULTS": 0.0, "REJECTED": 0.0, "OVERRUNS": 0.0}))  # fmt: skip
-        if 1800 <= k < 1804:  # forged MACs: AUTH_FAULT after 3 within 1 s, until an ACTIVE=0 command
+        if 1800 <= k < 1804:  # forged MACs: AUTH_FAULT (a report) after 3 within 1 s, for 1 s
             msgs.append(
                 forger.encode("VALVE_CMD", {"ACTIVE": 1.0, "VALVE_J1": 50.0, "VALVE_J2": 0, "VALVE_J3": 0})
             )
@@ -80,7 +80,7 @@ def drive(cfg: PlantConfig, tmp: Path, steps: int) -> tuple[PlantEngine, PlantEn
                 ctrl.encode("VALVE_CMD", {"ACTIVE": 0.0, "VALVE_J1": 0, "VALVE_J2": 0, "VALVE_J3": 0})
             )
         if k == 2300:
-            msgs.append(ctrl.encode("ESTOP", {"ESTOP_ACTIVE": 1.0}))
+            msgs.append(oper.encode("ESTOP", {"ESTOP_ACTIVE": 1.0}))
         if k % 97 == 0 and msgs:  # a corrupted copy of a frame: refused by its CRC
             bad = msgs[0].__copy__()
             bad.data = bytearray(bad.data)
@@ -116,7 +116,9 @@ def test_open_loop_through_every_path(tmp_path: Path) -> None:
     truth = assert_equal_truth(ref, comp)
     # each path of the script visibly taken (so equality is not that of two idle plants)
     assert truth["valves_active"][200] == 1.0 and truth["watchdog"][1550] == 1.0
-    assert truth["auth_fault"][1900] == 1.0 and truth["auth_fault"][2100] == 0.0
+    # AUTH_FAULT reported from the third forged frame on (a report: the valves keep following)
+    assert truth["auth_fault"][1801] == 0.0 and truth["auth_fault"][1900] == 1.0
+    assert truth["valves_active"][1900] == 1.0
     assert truth["estop"][2350] == 1.0 and truth["lockstep_timeout"][2400:2405].all()
     assert np.ptp(truth["q"][100:1500, 8]) > 1e-3, "the shoulder never moved"
     stats = ref.codec_stats()

@@ -99,18 +99,28 @@ def test_no_valid_command_for_20_ms_closes_the_valves_and_flags_it(
             assert b.status[k]["REJECTED"] == k - N_VALID + 1
 
 
-def test_forged_commands_close_the_valves_as_an_authentication_fault(
+def test_forged_commands_are_reported_but_do_not_stop_the_genuine_ones(
     keys: Mapping[str, bytes], other_keys: Mapping[str, bytes]
 ) -> None:
-    """Commands with a wrong key: refused, and the third within a second latches AUTH_FAULT (neutral)."""
+    """Commands with a wrong key: refused; the third within a second raises AUTH_FAULT in PLANT_STATUS, a
+    report that slides (clear a second after the last failure) and closes no valve: the genuine commands
+    keep driving the arm."""
     b = Bench(keys)
     forger = Codec("CTRL", keys=other_keys)
     for _ in range(10):
         b.step(b.cmd)
-    for _ in range(3):
+    for _ in range(2):
         b.core.receive(b.rx.decode(forger.encode("VALVE_CMD", b.cmd)))
         b.step(b.cmd)
-    assert b.core.valves.auth_fault and b.active[-1] == 0.0
+    assert not b.core.valves.auth_fault
+    b.core.receive(b.rx.decode(forger.encode("VALVE_CMD", b.cmd)))
+    b.step(b.cmd)
+    assert b.core.valves.auth_fault and set(b.active[-13:]) == {1.0}
+    steps_1s = round(1.0 / b.core.dt)
+    for _ in range(steps_1s + 20):
+        b.step(b.cmd)
+    assert set(b.active[-steps_1s:]) == {1.0}
+    assert not b.core.valves.auth_fault and b.status[max(b.status)]["AUTH_FAULT"] == 0.0
 
 
 def test_the_trip_is_latched_until_a_valid_neutral_command(keys: Mapping[str, bytes]) -> None:

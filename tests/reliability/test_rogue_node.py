@@ -23,7 +23,7 @@ from cantools.autosar.end_to_end import apply_profile2_crc
 
 from hil.codec import Codec, Frame, Reason, Rejection
 from hil.contract import Contract
-from hil.secoc import FAIL_LIMIT, LOSS_WINDOW, TRIP_WINDOW, generate_keys
+from hil.secoc import CONFIRM, LOSS_WINDOW, TRIP_WINDOW, generate_keys
 
 SECURED = ("VALVE_CMD", "OPERATOR_CMD")
 RECEIVER = {"VALVE_CMD": ("VALVE",), "OPERATOR_CMD": ("CTRL",)}
@@ -88,16 +88,23 @@ def test_rogue_node_gets_nothing_accepted(name: str, keys: dict[str, bytes], oth
                 genuine_accepted += 1
             seen.add(bytes(msg.data))
     print(f"{name}: rogue sent {rogue_sent}, accepted {rogue_accepted}, refused by reason {refused}; "
-          f"genuine accepted {genuine_accepted} of 4000 (the receiver stays locked while the rogue talks)")  # fmt: skip
+          f"genuine accepted {genuine_accepted} of 4000")  # fmt: skip
     assert rogue_sent == 12000
-    assert rogue_accepted == 0
-    assert sum(refused.values()) == rogue_sent  # every one refused, and counted
-    assert rx.auth_state()[name]["locks"] >= 1  # the count-and-latch closed: the safe side
-    assert rx.stats[(name, Reason.BAD_MAC.value)] + rx.stats[(name, Reason.UNSYNCED.value)] > 0
+    # without a lock-out a forger has as many tries as the bus carries; each random MAC with a valid CRC is
+    # one chance in 2**bits per in-step value (LOSS_WINDOW of them): 3000 such frames here, so on VALVE_CMD's
+    # 16 bits 0.09 expected (docs/reliability.md); a chance match acts once and never desynchronises
+    bits = contract.by_name[name].get_signal_by_name("MAC").length
+    assert rogue_accepted <= (1 if bits == 16 else 0)
+    assert sum(refused.values()) == rogue_sent - rogue_accepted  # every other one refused, and counted
+    assert genuine_accepted == 4000  # no lock-out: the genuine commands keep flowing during the burst
+    assert rx.auth_state()[name]["attack"] and rx.auth_state()[name]["attacks"] >= 1  # and it is reported
+    assert rx.stats[(name, Reason.BAD_MAC.value)] > 0 and rx.stats[(name, Reason.FRESHNESS_REUSED.value)] > 0
 
 
 def test_rogue_in_the_closed_loop_gets_nothing_and_the_valves_stay_neutral() -> None:
-    """The rogue's VALVE_CMD/OPERATOR_CMD interleaved with the genuine ones into the lockstep loop."""
+    """The rogue's VALVE_CMD/OPERATOR_CMD interleaved with the genuine ones into the lockstep loop, 5000 in a
+    second, four in five towards the controller: nothing forged is acted on; the controller's bad-frame
+    budget (50 refused frames in 1 s) faults it (BAD_FRAMES), the documented policy for any flood."""
     from hil.bench.fuzz import run_fuzz
     from hil.config.scenario import ScenarioConfig
 
@@ -107,21 +114,26 @@ def test_rogue_in_the_closed_loop_gets_nothing_and_the_valves_stay_neutral() -> 
     print(f"rogue frames {rep.frames_injected}: {dict(rep.by_class)}; refused {dict(rep.rejected_by_reason)}")
     assert rep.frames_injected == 5000 and rep.crashes == 0
     assert rep.corrupt_acted_on == 0 and rep.replay_acted_on_secured == 0
-    assert sum(rep.rejected_by_reason.values()) == rep.frames_injected
+    # every one refused, but verbatim copies of the step's own genuine frame that arrived before it (the
+    # genuine one is then the replay: freshness_reused)
+    copies = sum(n for k, n in rep.genuine_rejected.items() if k.endswith("freshness_reused"))
+    assert sum(rep.rejected_by_reason.values()) + copies == rep.frames_injected
     assert rep.valves_active_steps == 0  # the valve unit never followed a command
-    assert rep.final_state != "ENABLED"
+    assert rep.final_state == "FAULT" and rep.faults & 1 << 6  # BAD_FRAMES
 
 
 def test_acceptance_window_is_narrow() -> None:
     """A forged frame may match one of at most LOSS_WINDOW + TRIP_WINDOW freshness values in step: with a
-    16-bit MAC that is <= 4/65536 = 6.1e-5 per frame, and the latch allows FAIL_LIMIT - 1 tries in a row."""
+    16-bit MAC that is <= 4/65536 = 6.1e-5 per frame, of which only the LOSS_WINDOW in-step ones act at once
+    (2/65536 = 3.1e-5); a match of a next trip's value is pending until CONFIRM frames follow it in sequence,
+    which a forger without the key hits with (4/65536) * (1/65536)**(CONFIRM - 1) ~ 1e-19."""
     from hil.secoc import FreshnessRx, TripStore
 
     rx = FreshnessRx("VALVE_CMD", TripStore(None))
     rx.accept((1 << 32) | 100)
     for c in range(16):
         assert len(list(rx.candidates(c))) == LOSS_WINDOW + TRIP_WINDOW <= 4
-    assert (LOSS_WINDOW + TRIP_WINDOW) * (FAIL_LIMIT - 1) / 2**16 < 1.3e-4
+    assert LOSS_WINDOW / 2**16 < 3.1e-5 and (LOSS_WINDOW + TRIP_WINDOW) / 2**16 * 2.0 ** (-16 * (CONFIRM - 1)) < 1e-18
 
 
 def test_key_file_readable_by_others_refuses_to_start(tmp_path: Path, contract: Contract) -> None:
