@@ -304,7 +304,9 @@ class ControllerCore:
         if ps is None:
             return 0
         f = 0
-        if ps["WATCHDOG_TRIPPED"] or ps["ESTOP_LATCHED"]:  # AUTH_FAULT is a report (plant_emulator.valve_unit)
+        if (
+            ps["WATCHDOG_TRIPPED"] or ps["ESTOP_LATCHED"]
+        ):  # AUTH_FAULT is a report (plant_emulator.valve_unit)
             f |= Bit.PLANT_FAULT
         if ps["LOCKSTEP_TIMEOUT"]:
             f |= Bit.LOCKSTEP

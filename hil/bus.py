@@ -21,6 +21,7 @@ import ipaddress
 import re
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from typing import Any
 
 import can
 import can.interfaces
@@ -54,9 +55,9 @@ class BusSpec:
             text = f"{self.kind}:{self.channel}" + (f":{self.port}" if self.port is not None else "")
         return text + "".join(f",{k}={v}" for k, v in self.options)
 
-    def kwargs(self) -> dict[str, object]:
+    def kwargs(self) -> dict[str, Any]:
         """The options as python-can keyword arguments (numbers as numbers)."""
-        out: dict[str, object] = {}
+        out: dict[str, Any] = {}
         for k, v in self.options:
             try:
                 out[k] = int(v, 0)
@@ -86,7 +87,7 @@ def parse_spec(spec: str) -> BusSpec:
             f"bus spec {spec!r}: {rest!r} is not a network interface name (1-15 of A-Z a-z 0-9 _ . -)"
         )
     if kind == "socketcand":
-        host, p, channel = (rest.rsplit(":", 2) + ["", ""])[:3] if rest.count(":") >= 2 else (rest, "", "")
+        host, p, channel = rest.rsplit(":", 2) if rest.count(":") >= 2 else (rest, "", "")
         if not host or not channel:
             raise BusSpecError(f"bus spec {spec!r}: expected socketcand:host:port:channel")
         return BusSpec(kind, channel, _port(spec, p), host, options)  # type: ignore[arg-type]
@@ -160,7 +161,11 @@ def open_bus(
         return bus
     if s.kind == "virtual":
         return can.Bus(
-            interface="virtual", channel=s.channel, can_filters=filters, receive_own_messages=False, **s.kwargs()
+            interface="virtual",
+            channel=s.channel,
+            can_filters=filters,
+            receive_own_messages=False,
+            **s.kwargs(),
         )
     return _open_adapter(s, filters)
 
@@ -172,7 +177,7 @@ def _open_adapter(s: BusSpec, filters: list[can.typechecking.CanFilter] | None) 
     if s.kind == "socketcand":
         kw.update(host=s.host, port=s.port)
     try:
-        return can.Bus(interface=s.kind, channel=s.channel, can_filters=filters, **kw)  # type: ignore[arg-type]
+        return can.Bus(interface=s.kind, channel=s.channel, can_filters=filters, **kw)
     except ImportError as exc:  # the backend's own library (pyserial, a vendor's Python module)
         raise BusSpecError(
             f"bus spec {s}: the {s.kind} backend cannot be loaded ({_one_line(exc)}): install its library"
@@ -181,7 +186,9 @@ def _open_adapter(s: BusSpec, filters: list[can.typechecking.CanFilter] | None) 
         raise BusSpecError(f"bus spec {s}: {s.kind} is not available here: {_one_line(exc)}") from None
     except Exception as exc:  # the device is missing or refuses (backends raise what they raise: kvaser's
         # NameError without canlib): one line, never a traceback at start-up
-        raise BusSpecError(f"bus spec {s}: cannot open {s.kind} channel {s.channel!r}: {_one_line(exc)}") from None
+        raise BusSpecError(
+            f"bus spec {s}: cannot open {s.kind} channel {s.channel!r}: {_one_line(exc)}"
+        ) from None
 
 
 def _one_line(exc: BaseException) -> str:

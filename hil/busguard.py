@@ -67,7 +67,9 @@ def send_failure_reason(exc: BaseException) -> str:
 class BusGuard:
     """Receive and send through `bus`, catching what the bus does wrong (see the module docstring)."""
 
-    def __init__(self, bus: can.BusABC, name: str = "bus", clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self, bus: can.BusABC, name: str = "bus", clock: Callable[[], float] = time.monotonic
+    ) -> None:
         self.bus = bus
         self.name = name
         self.clock = clock
@@ -106,7 +108,9 @@ class BusGuard:
             return
         bad = state in (can.BusState.PASSIVE, can.BusState.ERROR)
         if bad and not self._state_bad:
-            self._error("bus_off" if state == can.BusState.ERROR else "error_passive", f"bus state {state.name}")
+            self._error(
+                "bus_off" if state == can.BusState.ERROR else "error_passive", f"bus state {state.name}"
+            )
         self._state_bad = bad
 
     # -- the bus -------------------------------------------------------------------------------------------------
@@ -115,7 +119,9 @@ class BusGuard:
         try:
             m = self.bus.recv(timeout=timeout)
         except (can.CanError, OSError) as exc:
-            self._error(send_failure_reason(exc).replace("send_failed", "recv_failed"), " ".join(str(exc).split()))
+            self._error(
+                send_failure_reason(exc).replace("send_failed", "recv_failed"), " ".join(str(exc).split())
+            )
             return None
         if m is not None and m.is_error_frame:
             reason = error_frame_reason(m)

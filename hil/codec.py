@@ -112,7 +112,7 @@ class EncodeError(ValueError):
     """A sender asked for a value the contract does not allow (a bug in the caller, not bus input)."""
 
 
-class NotASender(EncodeError):
+class NotASenderError(EncodeError):
     """A node asked to send a message whose DBC sender it is not (the TX allowlist)."""
 
 
@@ -123,7 +123,9 @@ def check_sends(contract: Contract, nodes: Sequence[str], names: Iterable[str], 
 
     unknown = [n for n in nodes if n not in contract.nodes]
     if unknown:
-        raise ConfigError(f"{what}: node {unknown[0]!r} is not in the DBC (one of {', '.join(contract.nodes)})")
+        raise ConfigError(
+            f"{what}: node {unknown[0]!r} is not in the DBC (one of {', '.join(contract.nodes)})"
+        )
     for name in names:
         info = contract.info.get(name)
         if info is None:
@@ -195,7 +197,9 @@ class Codec:
     def encode(self, name: str, values: Mapping[str, float]) -> can.Message:
         """A ready-to-send frame of message `name`; COUNTER, CRC and MAC are filled here."""
         if name not in self.sends:
-            raise NotASender(f"{self.node} may not send {name} (DBC sender: {_senders(self.contract, name)})")
+            raise NotASenderError(
+                f"{self.node} may not send {name} (DBC sender: {_senders(self.contract, name)})"
+            )
         msg = self.contract.by_name[name]
         sig = dict(values)
         fv = None
@@ -347,11 +351,7 @@ class Codec:
     def auth_state(self) -> dict[str, dict[str, int | bool]]:
         """Per secured message this node receives: in step, under attack now, times an attack was reported,
         failed frames in total, trip (for status and reports)."""
-        return {
-            n: {"synced": rx.synced, "attack": rx.attack, "attacks": rx.attacks, "failures": rx.failures,
-                "trip": rx.trip}  # fmt: skip
-            for n, rx in self._fv_rx.items()
-        }
+        return {n: _auth_state(rx) for n, rx in self._fv_rx.items()}
 
     @property
     def rejected_total(self) -> int:
@@ -362,6 +362,16 @@ class Codec:
         for (_, reason), n in self.stats.items():
             out[reason] += n
         return dict(out)
+
+
+def _auth_state(rx: FreshnessRx) -> dict[str, int | bool]:
+    return {
+        "synced": rx.synced,
+        "attack": rx.attack,
+        "attacks": rx.attacks,
+        "failures": rx.failures,
+        "trip": rx.trip,
+    }
 
 
 def _senders(contract: Contract, name: str) -> str:

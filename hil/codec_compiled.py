@@ -17,8 +17,8 @@ import can
 
 from hil._native import Codec as _NativeCodec
 from hil._native import EncodeError as _NativeEncodeError
-from hil._native import NotASender as _NativeNotASender
-from hil.codec import EncodeError, Frame, NotASender, Reason, Rejection, decode_values
+from hil._native import NotASender as _NativeNotASenderError
+from hil.codec import EncodeError, Frame, NotASenderError, Reason, Rejection, decode_values
 from hil.contract import Contract, default_contract
 from hil.frames import ERROR, EXTENDED, FD, REMOTE
 from hil.secoc import TripStore
@@ -52,7 +52,9 @@ class CompiledCodec:
             self.consumed = frozenset(m for n in nodes for m in self.contract.receives(n))
         self.keys = dict(keys or {})
         self.sends = (
-            frozenset(m for n in nodes for m in self.contract.sends(n)) if nodes else frozenset(self.contract.info)
+            frozenset(m for n in nodes for m in self.contract.sends(n))
+            if nodes
+            else frozenset(self.contract.info)
         )
         self.require_auth = require_auth
         store = trip_store or TripStore(None)
@@ -65,8 +67,8 @@ class CompiledCodec:
         """A ready-to-send frame of message `name`; COUNTER, CRC and MAC are filled here."""
         try:
             fid, data = self._c.encode(name, dict(values))
-        except _NativeNotASender as exc:  # the TX allowlist, refused in C++ with the reference's line
-            raise NotASender(str(exc)) from None
+        except _NativeNotASenderError as exc:  # the TX allowlist, refused in C++ with the reference's line
+            raise NotASenderError(str(exc)) from None
         except _NativeEncodeError as exc:
             raise EncodeError(str(exc)) from None
         return can.Message(arbitration_id=fid, data=data, is_extended_id=False, dlc=len(data))

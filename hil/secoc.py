@@ -198,7 +198,9 @@ class FreshnessRx:
         self.attacks = 0  # times `attack` was raised
         self.pending: int | None = None  # an unexpected trip's last authenticated frame, not yet confirmed
         self.pending_run = 0
-        self.behind: tuple[int, int, int] | None = None  # (trip, first, last) counts the last accepted frame skipped
+        self.behind: tuple[int, int, int] | None = (
+            None  # (trip, first, last) counts the last accepted frame skipped
+        )
 
     @property
     def synced(self) -> bool:
@@ -235,7 +237,9 @@ class FreshnessRx:
         if self.behind is None:
             return []
         trip, lo, hi = self.behind
-        return [(trip << 32) | p for p in range(lo + ((counter - lo) % COUNTER_MODULO), hi + 1, COUNTER_MODULO)]
+        return [
+            (trip << 32) | p for p in range(lo + ((counter - lo) % COUNTER_MODULO), hi + 1, COUNTER_MODULO)
+        ]
 
     def reused(self, counter: int) -> int | None:
         """The latest value already passed that carries `counter` (a replay of one of the last 16 frames)."""
@@ -267,7 +271,9 @@ class FreshnessRx:
         trip, count = fv >> 32, fv & 0xFFFFFFFF
         if self.synced and fv in self._in_step(count % COUNTER_MODULO):
             pos = count if trip == self.trip else self.roll + count
-            skipped = (trip, self.count + 1, count - 1) if trip == self.trip and count > self.count + 1 else None
+            skipped = (
+                (trip, self.count + 1, count - 1) if trip == self.trip and count > self.count + 1 else None
+            )
             lost = self._commit(trip, count, pos - self.count - 1)
             self.behind = skipped
             return lost

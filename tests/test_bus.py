@@ -224,7 +224,10 @@ def test_open_bus_accepts_a_parsed_spec(udp_spec: str) -> None:
         ("kvaser:0", BusSpec("kvaser", "0")),
         ("slcan:/dev/ttyACM0@1000000", BusSpec("slcan", "/dev/ttyACM0@1000000")),
         ("socketcand:192.0.2.7:29536:can0", BusSpec("socketcand", "can0", 29536, "192.0.2.7")),
-        ("pcan:PCAN_USBBUS1,bitrate=500000", BusSpec("pcan", "PCAN_USBBUS1", options=(("bitrate", "500000"),))),
+        (
+            "pcan:PCAN_USBBUS1,bitrate=500000",
+            BusSpec("pcan", "PCAN_USBBUS1", options=(("bitrate", "500000"),)),
+        ),
     ],
 )
 def test_any_python_can_interface_is_a_spec(spec: str, expected: BusSpec) -> None:
@@ -250,12 +253,13 @@ def test_a_backend_that_cannot_be_imported_says_what_to_install(monkeypatch: pyt
         raise ImportError("No module named 'serial'")
 
     monkeypatch.setattr(can, "Bus", missing)
-    with pytest.raises(BusSpecError, match=r"the slcan backend cannot be loaded \(No module named 'serial'\)"):
+    with pytest.raises(
+        BusSpecError, match=r"the slcan backend cannot be loaded \(No module named 'serial'\)"
+    ):
         open_bus("slcan:/dev/ttyACM0@1000000")
 
 
 def test_slcan_backend_is_installed() -> None:
     """pyserial is a dependency: python-can's slcan backend loads (the device is what may be missing)."""
     import serial  # noqa: F401
-
     from can.interfaces.slcan import slcanBus  # noqa: F401

@@ -22,7 +22,7 @@ from cantools.database.can import Message, Signal
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil.codec import Codec, EncodeError, Frame, NotASender, Reason, Rejection
+from hil.codec import Codec, EncodeError, Frame, NotASenderError, Reason, Rejection
 from hil.codec_compiled import CompiledCodec
 from hil.contract import Contract, default_contract
 from hil.secoc import CONFIRM, TripStore, roll_frames
@@ -651,9 +651,11 @@ def test_a_node_encodes_only_what_the_dbc_lets_it_send(name: str) -> None:
         if node in CONTRACT.info[name].senders:
             assert c.encode(name, mid_values(name)).arbitration_id == CONTRACT.info[name].frame_id
         else:
-            with pytest.raises(NotASender) as exc:
+            with pytest.raises(NotASenderError) as exc:
                 c.encode(name, mid_values(name))
-            assert str(exc.value) == f"{node} may not send {name} (DBC sender: {CONTRACT.info[name].senders[0]})"
+            assert (
+                str(exc.value) == f"{node} may not send {name} (DBC sender: {CONTRACT.info[name].senders[0]})"
+            )
     assert Codec(None).encode(name, mid_values(name)).arbitration_id == CONTRACT.info[name].frame_id
 
 

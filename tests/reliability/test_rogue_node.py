@@ -133,7 +133,10 @@ def test_acceptance_window_is_narrow() -> None:
     rx.accept((1 << 32) | 100)
     for c in range(16):
         assert len(list(rx.candidates(c))) == LOSS_WINDOW + TRIP_WINDOW <= 4
-    assert LOSS_WINDOW / 2**16 < 3.1e-5 and (LOSS_WINDOW + TRIP_WINDOW) / 2**16 * 2.0 ** (-16 * (CONFIRM - 1)) < 1e-18
+    assert (
+        LOSS_WINDOW / 2**16 < 3.1e-5
+        and (LOSS_WINDOW + TRIP_WINDOW) / 2**16 * 2.0 ** (-16 * (CONFIRM - 1)) < 1e-18
+    )
 
 
 def test_key_file_readable_by_others_refuses_to_start(tmp_path: Path, contract: Contract) -> None:
