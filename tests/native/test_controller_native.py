@@ -263,3 +263,61 @@ def test_bus_moves_and_goals_are_refused_alike() -> None:
     assert any("move 9 refused: not configured" in r for r in seen), seen
     assert any("move 1 (far) refused" in r and "reach" in r for r in seen), seen
     assert any("move 2 (rush) refused" in r for r in seen), seen
+
+
+def test_bus_fault_and_authentication_rules_alike() -> None:
+    """Both engines keyed, on the rig's frames: forged OPERATOR_CMD frames among the operator's authentic
+    ones refused without a fault; with the operator silent, AUTH_FAIL; a bus fault from the bus edge faults
+    an enabled controller and blocks an enable, FAULT_RESET once it is gone: the same states, latched
+    faults, refusals and rejection counts every cycle."""
+    from controller.engine import make_engine as make
+    from hil.secoc import TripStore
+    from plant_emulator.engine import PLANT_NODES
+    from tests.controller.rig import Rig
+
+    keys = {"VALVE_CMD": bytes(range(32)), "OPERATOR_CMD": bytes(range(1, 33))}
+    cfg = ControllerConfig()
+    rig = Rig(cfg)  # its frames only: the rig's own core is not stepped
+    enc = Codec(PLANT_NODES, keys=keys, trip_store=TripStore(None))
+    forger = Codec("OPER", keys={n: bytes(32) for n in keys})
+    a = make(cfg.model_copy(update={"engine": "python"}), keys, TripStore(None), True)
+    b = make(cfg.model_copy(update={"engine": "compiled"}), keys, TripStore(None), True)
+    seen: list[tuple[State, int, str]] = []
+
+    def step(n: int = 1, forged: bool = False, bus_fault: bool = False) -> None:
+        for _ in range(n):
+            msgs = [enc.encode(f.name, f.values) for f in rig.frames()]
+            if forged:
+                msgs.append(forger.encode("OPERATOR_CMD", dict(rig.op)))
+            blob = pack(msgs)
+            a.bus_fault = b.bus_fault = bus_fault
+            a.step(blob, rig.now)
+            b.step(blob, rig.now)
+            assert (a.state, a.latched, a.refused, a.rejected_total) == (
+                b.state, b.latched, b.refused, b.rejected_total), rig.k  # fmt: skip
+            seen.append((a.state, int(a.latched), a.refused))
+            rig.k += 1
+
+    step(60)
+    rig.operator(ENABLE=1)
+    step(30)
+    step(30, forged=True)  # a forger among the operator's authentic frames: refused, no fault (30 < budget)
+    assert a.state == State.ENABLED and a.rejected_total == 30
+    step(5, bus_fault=True)  # the bus edge reports a fault: FAULT, BUS_FAULT latched
+    assert a.state == State.FAULT and a.latched & (1 << 15)
+    rig.operator(ENABLE=0, FAULT_RESET=1)
+    step(20, bus_fault=True)  # the reset refused while the bus is down
+    assert a.state == State.FAULT
+    rig.operator(FAULT_RESET=0)
+    step(20)
+    rig.operator(FAULT_RESET=1)
+    step(20)  # the bus back: READY
+    assert a.state == State.READY
+    rig.operator(FAULT_RESET=0)
+    step(20, bus_fault=True)
+    rig.operator(ENABLE=1)
+    step(20, bus_fault=True)  # an enable with the bus faulted: refused, with the reason
+    assert a.state == State.READY and "bus fault" in a.refused
+    rig.silent = {"OPERATOR_CMD", "ESTOP"}
+    step(80, forged=True)  # the operator silent, a forger alone: AUTH_FAIL, FAULT from READY
+    assert a.state == State.FAULT and a.latched & (1 << 7)
