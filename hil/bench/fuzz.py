@@ -15,8 +15,9 @@ with a bad CRC, a verbatim copy of one of the last 12 frames of its id (a stale 
 known id with a valid CRC and the next COUNTER but an out-of-range value. `REPLAY_MIX` adds verbatim
 replays of frames 16..64 frames old, which E2E accepts whenever their COUNTER happens to fit (1 in 4):
 on E2E-only ids that is a known limit of the profile, reported on its own. The MAC-level attack on the
-secured ids (random MACs, replays, a rogue key) locks the receivers by design (valves neutral), which would
-end the move: it is the rogue phase (`attack=True`, `ATTACK_MIX`), judged separately.
+secured ids (random MACs, replays, a rogue key) is the rogue phase (`attack=True`, `ATTACK_MIX`), judged
+separately: the receivers refuse it without a lock-out, but at these rates the controller's bad-frame
+budget (BAD_FRAMES) ends the move, by policy.
 """
 
 from __future__ import annotations
