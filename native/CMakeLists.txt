@@ -65,7 +65,7 @@ set_target_properties(hil_native PROPERTIES CXX_VISIBILITY_PRESET hidden C_VISIB
 
 # -- one module per package; NOMINSIZE: nanobind would add -Os after -O3 (6x slower, NATIVE_BUILD.md) -----
 function(mobman_module target package)
-  nanobind_add_module(${target} NOMINSIZE NB_STATIC ${ARGN})
+  nanobind_add_module(${target} NOMINSIZE NOSTRIP NB_STATIC ${ARGN})  # NOSTRIP: symbols for perf, no cost
   target_link_libraries(${target} PRIVATE hil_native)
   # the wheels' libraries next to this module in site-packages: <pkg>/_native.so -> ../cmeel.prefix/lib
   set_target_properties(${target} PROPERTIES OUTPUT_NAME _native INSTALL_RPATH "$ORIGIN/../cmeel.prefix/lib"

@@ -9,8 +9,10 @@
 namespace ctrl {
 
 // filterpy's predict, P = F P F^T + Q: the rows of F that are rows of the identity (the random walks, the
-// constant eps) copy their rows and columns of P exactly, so only the others are multiplied out (14 of 21 here).
+// constant eps) copy their rows and columns of P exactly, so only the others are multiplied out (14 of 21 here),
+// gathered into one n x 21 block so that both products are one matrix product each (not n row products).
 void kf_predict(VecN& x, MatN& P, const MatN& F, const MatN& Q, const Vec6& u, const MatN6& B) {
+  using Rows = Eigen::Matrix<double, Eigen::Dynamic, NX, Eigen::RowMajor, NX, NX>;
   std::array<int, NX> rows;
   int n = 0;
   for (int i = 0; i < NX; ++i) {
@@ -19,16 +21,16 @@ void kf_predict(VecN& x, MatN& P, const MatN& F, const MatN& Q, const Vec6& u, c
     if (!unit) rows[static_cast<size_t>(n++)] = i;
   }
   x = F * x + B * u;
+  Rows Fr(n, NX);
+  for (int k = 0; k < n; ++k) Fr.row(k) = F.row(rows[static_cast<size_t>(k)]);
+  Rows FPr(n, NX);
+  FPr.noalias() = Fr * P;
   MatN FP = P;
-  for (int k = 0; k < n; ++k) {
-    const int i = rows[static_cast<size_t>(k)];
-    FP.row(i).noalias() = F.row(i) * P;
-  }
+  for (int k = 0; k < n; ++k) FP.row(rows[static_cast<size_t>(k)]) = FPr.row(k);
+  Eigen::Matrix<double, NX, Eigen::Dynamic, 0, NX, NX> FPFc(NX, n);
+  FPFc.noalias() = FP * Fr.transpose();
   MatN FPF = FP;
-  for (int k = 0; k < n; ++k) {
-    const int i = rows[static_cast<size_t>(k)];
-    FPF.col(i).noalias() = FP * F.row(i).transpose();
-  }
+  for (int k = 0; k < n; ++k) FPF.col(rows[static_cast<size_t>(k)]) = FPFc.col(k);
   P = FPF + Q;
 }
 
