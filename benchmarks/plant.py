@@ -11,8 +11,8 @@ Reports, as JSON (--out; the keys the issue names are marked *) and a markdown t
   `.cpu`: the thread's CPU time per call (what preemption on a shared machine does not inflate);
 * `codec_us_per_frame.compiled`*: the compiled codec's encode + decode of one frame (hil._native.bench_codec);
 * `dynamics_step`: the reference's `PlantDynamics.step` alone;
-* `rtf.inprocess`*: plant time / wall time of the in-process lockstep loop (compiled plant, the controller
-  core that exists: see `rtf.inprocess_engines`), the paper's move with ideal sensing;
+* `rtf.inprocess`*: plant time / wall time of the in-process lockstep harness (hil.bench.inprocess, the engines
+  of the default configuration: see `rtf.inprocess_engines`), the paper's move with ideal sensing;
 * `rtf.plant_process.{compiled,python}`: `hil-plant run` as a process in lockstep on a private udp_multicast
   group against a minimal responder (one SecOC VALVE_CMD per BENCH_SYNC);
 * `rtf.two_process`*: plant and controller processes in lockstep over udp_multicast (`hil bench run` of the
@@ -52,7 +52,7 @@ from hil.config.plant import PlantConfig  # noqa: E402
 from hil.contract import default_contract  # noqa: E402
 from hil.secoc import generate_keys, load_keys  # noqa: E402
 from plant_emulator.dynamics import PlantDynamics  # noqa: E402
-from plant_emulator.engine import PlantEngine, make_engine  # noqa: E402
+from plant_emulator.engine import make_engine  # noqa: E402
 
 DT = 0.001
 TARGET = {"step_us.compiled.p99": 30.0, "codec_us_per_frame.compiled": 2.0, "rtf.inprocess": 50.0,
@@ -154,52 +154,22 @@ def bench_dynamics(n: int) -> dict[str, float]:
     return _stats(_timed(lambda k: dyn.step(st, demands[k % 500]), n))
 
 
-def _controller_engine() -> tuple[str, Callable[[Any], Any]]:
-    """HOOK for the compiled controller (issue 13): the controller core the in-process loop runs and its
-    engine's name. Today `controller.core.ControllerCore` (Python) unless ControllerConfig names an engine
-    and the controller package offers `make_engine` (then that engine, with the same step API)."""
-    from hil.config.controller import ControllerConfig
-
-    kind = str(getattr(ControllerConfig(), "engine", "python"))
-    try:
-        from controller.engine import make_engine as make_ctrl  # type: ignore[import-not-found]
-
-        return kind, make_ctrl
-    except ImportError:
-        from controller.core import ControllerCore
-
-        return "python", ControllerCore
-
-
-def bench_inprocess(steps: int, tmp: Path) -> dict[str, Any]:
-    """The in-process lockstep loop (plant engine <-> controller through their codecs), plant time / wall."""
+def bench_inprocess(tmp: Path, name: str = "3-jt-ideal.toml") -> dict[str, Any]:
+    """The in-process lockstep harness as the bench runs it (hil.bench.inprocess.run_inprocess: both engines
+    from their default configuration, every cycle's record logged), plant time / wall time."""
+    from controller.record import CycleLog
     from hil.bench.cli import load_scenario
+    from hil.bench.inprocess import run_inprocess
     from hil.bench.run import effective_configs
-    from hil.codec import Rejection
-    from hil.codec_compiled import CompiledCodec
 
-    scn = load_scenario("3-jt-ideal.toml")
+    scn = load_scenario(name)
     plant_cfg, ctrl_cfg = effective_configs(scn, tmp / "inprocess", "virtual:unused")
-    kind, make_ctrl = _controller_engine()
-    plant: PlantEngine = make_engine(plant_cfg, secure=False)
-    ctrl, ccod = make_ctrl(ctrl_cfg), CompiledCodec("CTRL", require_auth=False)
-    steps = min(steps, round(scn.duration / DT))
     t0 = time.perf_counter()
-    rx = b""
-    for k in range(steps):
-        tx = plant.cycle(rx, True) if k else plant.sample(True)
-        got, bad = [], []
-        for m in frames.unpack(tx):
-            item = ccod.decode(m)
-            (bad if isinstance(item, Rejection) else got).append(item)
-        cyc = ctrl.step(got, k * DT, bad)
-        msgs = [ccod.encode("VALVE_CMD", cyc.valve)]
-        if cyc.status is not None:
-            msgs.append(ccod.encode("CTRL_STATUS", cyc.status))
-        rx = frames.pack(msgs)
+    res = run_inprocess(plant_cfg, ctrl_cfg, scn.duration, log=CycleLog())
     wall = time.perf_counter() - t0
-    return {"rtf": steps * DT / wall, "steps": steps, "engines": {"plant": plant.kind, "controller": kind,
-            "codecs": "compiled (controller side: hil.codec_compiled)"}}  # fmt: skip
+    assert res.plant is not None and res.controller is not None
+    return {"rtf": scn.duration / wall, "steps": res.plant.truth.n, "scenario": scn.name,
+            "engines": {"plant": res.plant.kind, "controller": res.controller.name}}  # fmt: skip
 
 
 def bench_plant_process(steps: int, port: int, kind: str, profile: Path | None = None) -> dict[str, Any]:
@@ -315,7 +285,7 @@ def two_process(port: int, tmp: Path) -> dict[str, Any]:
     r = lockstep_factor(f"udp_multicast:239.74.163.254:{port}", tmp)
     r["engines"] = {
         "plant": PlantConfig().engine,
-        "controller": str(getattr(ControllerConfig(), "engine", "python")),
+        "controller": ControllerConfig().engine,
     }
     return r
 
@@ -375,7 +345,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
         steps = bench_cycles(args.steps, args.repeats, args.python_steps, tmp)
-        inproc = bench_inprocess(args.steps, tmp)
+        inproc = bench_inprocess(tmp)
         procs = {kind: bench_plant_process(args.process_steps, args.port, kind, args.profile if kind == "compiled" else None)
                  for kind in ("compiled", "python") if args.process_steps > 1}  # fmt: skip
         two = None if args.no_two_process else two_process(args.port + 2, tmp)

@@ -16,7 +16,9 @@ Frames cross as hil.frames blobs (24-byte records; only the runner that owns a p
     out = engine.step(blob, now)     # all three (lockstep, replay, the in-process bench)
 
 `record` is the last cycle's CycleRecord (built on demand for the compiled engine), `record_raw(seq)` its
-binary telemetry form (hil.telemetry.schema, what the publisher and the daemon's log store).
+binary telemetry form (hil.telemetry.schema, what the publisher and the daemon's log store); after
+`start_log()` the engine keeps every cycle's binary record itself and `take_log()` hands them over in one
+piece (the lockstep bench: no call into the engine per cycle for its record).
 """
 
 from __future__ import annotations
@@ -69,6 +71,8 @@ class ControllerEngine(Protocol):
     @property
     def record(self) -> CycleRecord: ...
     def record_raw(self, seq: int = 0) -> bytes: ...
+    def start_log(self) -> None: ...
+    def take_log(self) -> tuple[bytes, list[tuple[float, str]]]: ...
     def status(self) -> dict[str, float]: ...
     @property
     def state(self) -> State: ...
@@ -135,6 +139,9 @@ class PythonEngine(_Common):
         self._frames: list[Frame] = []
         self._rejections: list[Rejection] = []
         self._sync_step = 0.0
+        self._log: list[bytes] | None = None
+        self._refusals: list[tuple[float, str]] = []
+        self._refused = ""
 
     def receive(self, frames: bytes) -> int:
         flags = 0
@@ -162,7 +169,23 @@ class PythonEngine(_Common):
 
     def finish(self) -> bytes:
         status = self.core.finish()
+        if self._log is not None:
+            r = self.core.record
+            self._log.append(self.record_raw(len(self._log)))
+            if r.refused != self._refused:
+                self._refused = r.refused
+                self._refusals.append((r.t, r.refused))
         return b"" if status is None else pack([self.codec.encode("CTRL_STATUS", status)])
+
+    def start_log(self) -> None:
+        """Record every cycle from now on (taken with `take_log`, for controller.record.CycleLog.extend_raw)."""
+        self._log, self._refusals, self._refused = [], [], ""
+
+    def take_log(self) -> tuple[bytes, list[tuple[float, str]]]:
+        """The binary records since `start_log` (or the last take), and the refusal texts at their changes."""
+        out = (b"".join(self._log or ()), self._refusals)
+        self._log, self._refusals = ([] if self._log is not None else None), []
+        return out
 
     def step(self, frames: bytes, now: float) -> bytes:
         self.receive(frames)
@@ -337,6 +360,7 @@ class CompiledEngine(_Common):
         self.hello = self.core.hello  # type: ignore[method-assign]
         self.neutral = self.core.neutral  # type: ignore[method-assign]
         self.record_raw = self.core.record_raw  # type: ignore[method-assign]
+        self.start_log = self.core.start_log  # type: ignore[method-assign]
 
     def receive(self, frames: bytes) -> int:
         return int(self.core.receive(frames))
@@ -378,6 +402,13 @@ class CompiledEngine(_Common):
 
     def record_raw(self, seq: int = 0) -> bytes:
         return bytes(self.core.record_raw(seq))
+
+    def start_log(self) -> None:
+        self.core.start_log()
+
+    def take_log(self) -> tuple[bytes, list[tuple[float, str]]]:
+        records, refusals = self.core.take_log()
+        return bytes(records), [(float(t), str(x)) for t, x in refusals]
 
     def status(self) -> dict[str, float]:
         return {

@@ -53,6 +53,24 @@ class CycleLog:
             self.refusals.append((_T.unpack_from(raw, 8)[0], refused))
         self.n = i + 1
 
+    def extend_raw(self, records: bytes, refusals: list[tuple[float, str]]) -> None:
+        """Many cycles at once, as an engine's `take_log()` gives them (no compute times: a lockstep bench)."""
+        size = RAW.itemsize
+        k = len(records) // size
+        if k * size != len(records):
+            raise ValueError(f"records: whole {size}-byte records, got {len(records)} bytes")
+        need = self.n + k
+        if need > len(self._compute):
+            grow = need - len(self._compute) + CHUNK
+            self._raw += bytearray(grow * size)
+            self._compute = np.concatenate((self._compute, np.zeros(grow)))
+        self._raw[self.n * size : need * size] = records
+        for t, text in refusals:
+            if text != self._refused:
+                self._refused = text
+                self.refusals.append((t, text))
+        self.n = need
+
     def append(self, r: CycleRecord, compute_us: float = 0.0) -> None:
         from hil.telemetry.schema import pack_raw
 

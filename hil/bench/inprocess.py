@@ -13,7 +13,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.core import ControllerCore, CycleOutput, CycleRecord
+from controller.core import CycleOutput, CycleRecord
+from controller.engine import ControllerEngine
+from controller.engine import make_engine as make_controller_engine
 from controller.record import CycleLog
 from hil.bench.metrics import Metrics
 from hil.bench.verdict import EXIT_FAIL, EXIT_PASS, ControllerRecord, Outcome, RunResult, outcome_of
@@ -22,7 +24,8 @@ from hil.config.controller import ControllerConfig
 from hil.config.plant import PlantConfig
 from hil.config.scenario import ScenarioConfig
 from plant_emulator.core import PlantCore
-from plant_emulator.process import CONSUMES, PLANT_NODES
+from plant_emulator.engine import CONSUMES, PLANT_NODES, PlantEngine
+from plant_emulator.engine import make_engine as make_plant_engine
 
 Array = NDArray[np.float64]
 
@@ -31,8 +34,8 @@ Array = NDArray[np.float64]
 class InprocessResult:
     truth: dict[str, Array]
     records: list[dict[str, Any]] = field(default_factory=list)
-    plant: PlantCore | None = None
-    controller: ControllerCore | None = None
+    plant: PlantEngine | None = None
+    controller: ControllerEngine | None = None
 
 
 def _snapshot(r: CycleRecord) -> dict[str, Any]:
@@ -43,8 +46,8 @@ def _snapshot(r: CycleRecord) -> dict[str, Any]:
 
 
 class Wire:
-    """The bus of the in-process harness: every frame encoded by its sender's codec and checked by its
-    receiver's, as between the two processes (also used by the benchmarks that time one side of it)."""
+    """The Python cores joined through their codecs, frame for frame as between the two processes: for the
+    benchmarks that time one side of the reference engines (the harness itself runs the engine API)."""
 
     def __init__(self, plant: PlantCore) -> None:
         self.plant = plant
@@ -75,27 +78,34 @@ def run_inprocess(
     ctrl_cfg: ControllerConfig,
     duration: float,
     record: bool = False,
-    tamper: Callable[[int, list[Frame]], list[Frame]] | None = None,
+    tamper: Callable[[int, bytes], bytes] | None = None,
     log: CycleLog | None = None,
 ) -> InprocessResult:
-    """Run `duration` seconds of plant time; `tamper(step, frames)` may alter what the controller gets;
-    `log` gets every cycle's record (the daemon's own record, controller.npz)."""
-    plant = PlantCore(plant_cfg)
-    ctrl = ControllerCore(ctrl_cfg)
-    wire = Wire(plant)
+    """Run `duration` seconds of plant time on the engines the configurations name (compiled by default,
+    hil.frames blobs between them as on the wire: the plant's frames of step k, the controller's cycle, its
+    VALVE_CMD (and CTRL_STATUS) back, the plant's step to k+1). `tamper(step, blob)` may alter what the
+    controller gets; `log` gets every cycle's binary record (the daemon's own record, controller.npz: kept by the engine, handed over at the end);
+    `record` keeps every cycle's CycleRecord as a dict (slow on the compiled engine: tests only)."""
+    plant = make_plant_engine(plant_cfg, secure=False)
+    ctrl = make_controller_engine(ctrl_cfg)
     out = InprocessResult(truth={}, plant=plant, controller=ctrl)
     steps = round(duration / plant_cfg.dt)
+    if log is not None:
+        ctrl.start_log()
+    tx = plant.sample(True)
     for k in range(steps):
-        frames, rejections = wire.to_controller()
         if tamper is not None:
-            frames = tamper(k, frames)
-        cyc = ctrl.step(frames, k * plant_cfg.dt, rejections)
-        wire.to_plant(cyc)
+            tx = tamper(k, tx)
+        rx = ctrl.step(tx, k * plant_cfg.dt)
         if record:
-            out.records.append(_snapshot(cyc.record))
-        if log is not None:
-            log.append(cyc.record)
-        plant.advance()
+            out.records.append(_snapshot(ctrl.record))
+        if k + 1 < steps:
+            tx = plant.cycle(rx, True)  # receive, step to t_k+1, the frames due there
+        else:
+            plant.receive(rx)
+            plant.advance()
+    if log is not None:
+        log.extend_raw(*ctrl.take_log())
     out.truth = plant.truth.columns()
     return out
 
@@ -111,7 +121,10 @@ class InprocessRun:
     final_state: str
     truth: dict[str, Array]
     records: list[dict[str, Any]]
-    result: RunResult | None = None  # the verdict as the bench reports it (class, reason, metrics note)
+    result: RunResult | None = None
+    cycles: dict[str, Array] = field(
+        default_factory=dict
+    )  # the controller's record (controller.npz columns)  # the verdict as the bench reports it (class, reason, metrics note)
 
     @property
     def outcome(self) -> Outcome:
@@ -141,8 +154,9 @@ def run_scenario_inprocess(scn: ScenarioConfig, out: Path, record: bool = False,
     assert res.plant is not None and res.controller is not None
     meta = res.plant.meta()
     ref = reference(scn, plant_cfg, np.array(meta["shoulder_V"]))
-    final = State(int(res.controller.safety.state)).name
-    rec = ControllerRecord(log.columns(), log.refusals)
+    final = State(int(res.controller.state)).name
+    cycles = log.columns()
+    rec = ControllerRecord(cycles, log.refusals)
     r = RunResult(scn.name, out, EXIT_FAIL, False, info={"final_state": final, "bus": "none (in process)"})
     judge_run(scn, r, res.truth, ref, rec, final, res.controller.rejected_total)
     r.passed = not r.failures
@@ -158,4 +172,4 @@ def run_scenario_inprocess(scn: ScenarioConfig, out: Path, record: bool = False,
 
             run_figure(res.truth, ref, scn.name, out / "run.png", rec.cols)
         write_metrics(r, scn)
-    return InprocessRun(scn.name, r.passed, r.failures, r.metrics, final, res.truth, res.records, r)
+    return InprocessRun(scn.name, r.passed, r.failures, r.metrics, final, res.truth, res.records, r, cycles)

@@ -4,6 +4,7 @@
 #include <nanobind/nanobind.h>
 #include <nanobind/stl/function.h>
 #include <nanobind/stl/map.h>
+#include <nanobind/stl/pair.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/tuple.h>
 #include <nanobind/stl/vector.h>
@@ -217,6 +218,17 @@ NB_MODULE(_native, m) {
       .def("command", &command, "now"_a, "The cycle up to its command: the VALVE_CMD frame.")
       .def("finish", &finish, "The rest of the cycle: the CTRL_STATUS frame when due, else b''.")
       .def("step", &step, "frames"_a, "now"_a, "receive + command + finish: the frames to send.")
+      .def("start_log", &Engine::start_log, "Record every cycle from now on (controller.record.CycleLog's form).")
+      .def(
+          "take_log",
+          [](Engine& e) {
+            std::vector<uint8_t> records;
+            std::vector<std::pair<double, std::string>> refusals;
+            e.take_log(records, refusals);
+            return std::make_pair(nb::bytes(reinterpret_cast<const char*>(records.data()), records.size()),
+                                  refusals);
+          },
+          "The records since start_log (or the last take_log), and the refusal texts at their changes.")
       .def("hello",
            [](Engine& e) {
              hil::RawFrame f;

@@ -4,6 +4,8 @@
 #pragma once
 
 #include <string>
+#include <utility>
+#include <vector>
 
 #include "controller/core.hpp"
 #include "hil/codec.hpp"
@@ -35,9 +37,25 @@ class Engine {
   }
   // the rest of the cycle; true (and the CTRL_STATUS frame) when a status is due
   bool finish(hil::RawFrame& out) {
-    if (!core_.finish()) return false;
+    const bool due = core_.finish();
+    if (logging_) log_cycle();
+    if (!due) return false;
     hello(out);
     return true;
+  }
+  // the runner's record of every cycle (controller.record.CycleLog: binary records and the refusal text at
+  // each change), kept here while on so that a lockstep bench does not cross into Python for it every cycle
+  void start_log() {
+    logging_ = true;
+    log_.clear();
+    refusals_.clear();
+    last_refused_.clear();
+  }
+  void take_log(std::vector<uint8_t>& records, std::vector<std::pair<double, std::string>>& refusals) {
+    records.swap(log_);
+    refusals.swap(refusals_);
+    log_.clear();
+    refusals_.clear();
   }
   void hello(hil::RawFrame& out) {  // a CTRL_STATUS frame now
     core_.status(values_);
@@ -61,6 +79,21 @@ class Engine {
   ControllerCore core_;
   hil::Decoded dec_;
   hil::Values values_{};
+  bool logging_ = false;
+  std::vector<uint8_t> log_;
+  std::vector<std::pair<double, std::string>> refusals_;
+  std::string last_refused_;
+
+  void log_cycle() {
+    const CycleRecord& r = core_.record();
+    const size_t at = log_.size();
+    log_.resize(at + RAW_RECORD_SIZE);
+    pack_raw(r, static_cast<uint32_t>(at / RAW_RECORD_SIZE), log_.data() + at);
+    if (r.refused != last_refused_) {
+      last_refused_ = r.refused;
+      refusals_.emplace_back(r.t, r.refused);
+    }
+  }
 };
 
 }  // namespace ctrl

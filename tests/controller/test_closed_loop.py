@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from controller.safety import State
@@ -32,9 +33,9 @@ def _run(name: str, tmp: Path, seed: int = 1) -> tuple[Metrics, State]:
     )
     res = run_inprocess(plant, ctrl, scn.duration)
     assert res.plant is not None and res.controller is not None
-    ref = reference(scn, plant, res.plant.mm.shoulder_V())
+    ref = reference(scn, plant, np.array(res.plant.meta()["shoulder_V"]))
     assert ref is not None
-    return compute(res.truth, ref, band=scn.expect.band_mm * 1e-3), res.controller.safety.state
+    return compute(res.truth, ref, band=scn.expect.band_mm * 1e-3), res.controller.state
 
 
 def _meets_spec(m: Metrics) -> None:

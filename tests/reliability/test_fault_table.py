@@ -68,9 +68,8 @@ INPROCESS: dict[str, tuple[str, str, str | None, float | None]] = {
 
 def _run(name: str, tmp: Path) -> tuple[Any, Any, np.ndarray, np.ndarray]:
     scn = load_scenario(FAULTS / f"{name}.toml")
-    r = run_scenario_inprocess(scn, tmp, record=True)
-    states = np.array([x["state"] for x in r.records])
-    faults = np.array([x["faults"] for x in r.records])
+    r = run_scenario_inprocess(scn, tmp)
+    states, faults = r.cycles["state"].astype(int), r.cycles["faults"].astype(int)
     return scn, r, states, faults
 
 
@@ -97,7 +96,7 @@ def test_fault_row_inprocess(row: str, tmp_path: Path) -> None:
         closed = np.flatnonzero((t >= t0) & ~active)
         assert len(closed) and t[closed[0]] - t0 <= neutral_within + 1e-9
     if row == "e-stop":  # ESTOP in the cycle of the press; READY only 40 ms after the last active frame
-        rt = np.array([x["t"] for x in r.records])
+        rt = r.cycles["t"]
         period = default_contract().info["ESTOP"].cycle_time_s
         t_release = next(e.t for e in scn.plant.operator.events if e.estop is False)  # type: ignore[union-attr]
         last_active = np.floor(t_release / period - 1e-9) * period  # the console's last cyclic active frame
