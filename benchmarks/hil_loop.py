@@ -88,8 +88,11 @@ def scenario(
         base["plant"]["sensors"]["bench_frames"] = False
     base.update(name=name, clock=clock, duration=duration, telemetry=telemetry)
     base["controller"]["engine"] = engine
-    if RT_PRIORITY:  # the daemon's [daemon.realtime] as deployed (deploy/hil-controller.service)
-        base["controller"]["daemon"]["realtime"] = {"sched_fifo_priority": RT_PRIORITY, "mlockall": True}
+    if RT_PRIORITY:  # the daemon's [daemon.realtime] as deployed (deploy/hil-controller.service), and the
+        # emulated hardware's runner likewise (a real valve unit and sensors keep their own time)
+        rt = {"sched_fifo_priority": RT_PRIORITY, "mlockall": True}
+        base["controller"]["daemon"]["realtime"] = rt
+        base["plant"].setdefault("clock", {})["realtime"] = rt
     base["expect"].update(final_state=None, max_rejected=False, max_error_mm=False, steady_state_mm=False,
                           settling_s=False)  # fmt: skip
     if duration < base["move"]["at"] + 3.0:

@@ -23,11 +23,11 @@ from typing import Any, ClassVar, Protocol
 
 import can
 
-from controller import realtime
 from controller.engine import RX_ENCODER, RX_SYNC, ControllerEngine, engine_from_security
 from controller.goals import GoalInbox
 from controller.record import CycleLog
 from controller.safety import Fault, State
+from hil import realtime
 from hil.bus import BusSpecError, open_bus
 from hil.config.base import exit_on_config_error, load_toml
 from hil.config.controller import ControllerConfig
@@ -231,7 +231,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         goals = GoalInbox()
         telemetry = start_publisher(cfg, cfg.telemetry, goals=goals)
-    rt = realtime.apply(cfg.daemon.realtime)
+    rt = realtime.apply(cfg.daemon.realtime, log)
     try:
         bus = open_bus(cfg.daemon.bus, receive=engine.consumed)
     except BusSpecError as exc:

@@ -23,7 +23,7 @@ from typing import Any
 import can
 import numpy as np
 
-from hil import frames
+from hil import frames, realtime
 from hil.bus import BusSpecError, open_bus
 from hil.config.base import exit_on_config_error, load_toml
 from hil.config.plant import PlantConfig
@@ -113,6 +113,10 @@ class Runner:
             log.error("no controller on %s within %.0f s (no CTRL_STATUS seen)", self.cfg.bus,
                       self.cfg.clock.start_timeout)  # fmt: skip
             return EXIT_NO_CONTROLLER
+        rt = realtime.apply(self.cfg.clock.realtime, log)
+        log.info("real-time settings: %s, mlockall %s", rt["sched"]["policy"], rt["mlockall"]["applied"])
+        gc = realtime.LoopGC()  # the runner's own garbage collected between steps, never inside one
+        gc.start()
         dt = self.engine.dt
         t_next = time.monotonic()
         while not self._done():
@@ -129,6 +133,7 @@ class Runner:
             if self.truth_pub is not None:
                 self.truth_pub.offer(self.engine.truth, self.engine.t)
             t_next = deadline
+            gc.after_cycle(t_next, False)
             lag = time.monotonic() - t_next
             if lag > dt:
                 # a whole period late: count it, then catch up (the next steps run back to back) so plant
@@ -137,6 +142,7 @@ class Runner:
                 self.engine.overruns += 1
                 if lag > MAX_CATCHUP_S:
                     t_next = time.monotonic()
+        gc.stop()
         return 0
 
 

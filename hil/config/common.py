@@ -13,6 +13,15 @@ from hil.config.types import RateHz
 DEFAULT_BUS = "udp_multicast:239.74.163.2"
 
 
+class RealtimeConfig(ConfigModel):
+    """A loop process's real-time settings (hil.realtime.apply); each needs a privilege (CAP_SYS_NICE,
+    LimitMEMLOCK=) and is reported, not fatal, when the system refuses it."""
+
+    sched_fifo_priority: Annotated[int, Field(ge=1, le=99)] | None = None
+    cpu_affinity: tuple[Annotated[int, Field(ge=0)], ...] | None = None
+    mlockall: bool = False
+
+
 class SecurityConfig(ConfigModel):
     """SecOC authentication of VALVE_CMD and OPERATOR_CMD (see hil.secoc)."""
 

@@ -12,7 +12,7 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from hil.config.base import ConfigModel
-from hil.config.common import DEFAULT_BUS, SecurityConfig, TelemetryConfig
+from hil.config.common import DEFAULT_BUS, RealtimeConfig, SecurityConfig, TelemetryConfig
 from hil.config.plant import SuspensionConfig
 from hil.config.types import NonNeg, Pos, Vec3, Vec3NonNeg, Vec3Pos
 from hil.model.model import ModelConfig
@@ -107,12 +107,6 @@ class MoveConfig(ConfigModel):
 class SafetyConfig(ConfigModel):
     operator_heartbeat: bool = True  # an ENABLED controller faults when OPERATOR_CMD stops
     plant_status_required: bool = True  # an ENABLED controller faults when PLANT_STATUS stops
-
-
-class RealtimeConfig(ConfigModel):
-    sched_fifo_priority: Annotated[int, Field(ge=1, le=99)] | None = None
-    cpu_affinity: tuple[Annotated[int, Field(ge=0)], ...] | None = None
-    mlockall: bool = False
 
 
 class DaemonConfig(ConfigModel):

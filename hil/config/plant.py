@@ -8,7 +8,7 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from hil.config.base import ConfigModel
-from hil.config.common import DEFAULT_BUS, SecurityConfig, TelemetryConfig
+from hil.config.common import DEFAULT_BUS, RealtimeConfig, SecurityConfig, TelemetryConfig
 from hil.config.types import NonNeg, Pos, RateHz, Seconds, Vec2, Vec3, Vec3NonNeg, Vec3Pos
 from hil.model.model import ModelConfig
 
@@ -128,6 +128,7 @@ class ClockConfig(ConfigModel):
     start_timeout: Seconds = 120.0  # s of wall time to wait for the controller's first CTRL_STATUS (lockstep)
     lockstep_timeout: Seconds = 2.0  # s of wall time to wait for the controller's command in a step
     lockstep_absent_timeout: Seconds = 0.002  # s, after a timeout: how long later steps wait
+    realtime: RealtimeConfig = RealtimeConfig()  # the real-time runner's SCHED_FIFO, affinity, mlockall
 
 
 class WatchdogConfig(ConfigModel):

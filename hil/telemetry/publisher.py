@@ -92,7 +92,7 @@ class Telemetry:
         self._latest_refused = ""
         self._started = time.time()
         # what the daemon's process runs with (engine, SCHED_FIFO, affinity, mlockall, the loop's GC): set by
-        # the daemon after start-up (controller.realtime), shown by the status queryable
+        # the daemon after start-up (hil.realtime), shown by the status queryable
         self.runtime: dict[str, Any] = {}
         self._raw = (
             declare_publisher(session, keys.raw, RAW_ENCODING, loop_hz, tcfg.history_s)

@@ -1,6 +1,6 @@
 """The daemon's loop (controller.daemon.Daemon.cycle) on both engines: the command goes out before the rest of
 the cycle runs, and an enabled loop leaves no cyclic garbage, so the garbage collector can stay off in it
-(controller.realtime.LoopGC) without memory growing."""
+(hil.realtime.LoopGC) without memory growing."""
 
 from __future__ import annotations
 

@@ -1,7 +1,9 @@
-"""Real-time settings of the daemon's process: SCHED_FIFO, CPU affinity, mlockall — each optional, each
-reported with a clear warning (not an error) when the system does not permit it — and the garbage collector
-kept out of the enabled loop. `apply` returns what took effect; the daemon publishes it in its status
-queryable (hil.telemetry.publisher, `runtime`) and logs it at start."""
+"""Real-time settings of a loop's process: SCHED_FIFO, CPU affinity, mlockall — each optional, each reported
+with a clear warning (not an error) when the system does not permit it — and the garbage collector kept out
+of the loop. Shared by the controller daemon (its enabled loop) and the plant emulator's real-time runner
+(the emulated hardware must keep its own 1 kHz too, or the bench measures the emulator). `apply` returns what
+took effect; the daemon publishes it in its status queryable (hil.telemetry.publisher, `runtime`) and both
+log it at start."""
 
 from __future__ import annotations
 
@@ -12,15 +14,14 @@ import logging
 import os
 from typing import Any
 
-from hil.config.controller import RealtimeConfig
+from hil.config.common import RealtimeConfig
 
-log = logging.getLogger("hil-controller")
 MCL_CURRENT, MCL_FUTURE = 1, 2
 POLICIES = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR"}
 
 
-def apply(cfg: RealtimeConfig) -> dict[str, Any]:
-    """Apply what is configured; returns the report (`warnings` among it, each also logged)."""
+def apply(cfg: RealtimeConfig, log: logging.Logger | None = None) -> dict[str, Any]:
+    """Apply what is configured; returns the report (`warnings` among it, each also logged to `log`)."""
     warnings: list[str] = []
     report: dict[str, Any] = {}
     if cfg.cpu_affinity:
@@ -59,7 +60,7 @@ def apply(cfg: RealtimeConfig) -> dict[str, Any]:
             locked = True
     report["mlockall"] = {"requested": cfg.mlockall, "applied": locked}
     for w in warnings:
-        log.warning(w)
+        (log or logging.getLogger("hil")).warning(w)
     report["warnings"] = warnings
     return report
 
