@@ -11,8 +11,9 @@ Reports, as JSON (--out; the keys the issue names are marked *) and a markdown t
   `.cpu`: the thread's CPU time per call (what preemption on a shared machine does not inflate);
 * `codec_us_per_frame.compiled`*: the compiled codec's encode + decode of one frame (hil._native.bench_codec);
 * `dynamics_step`: the reference's `PlantDynamics.step` alone;
-* `rtf.inprocess`*: plant time / wall time of the in-process lockstep harness (hil.bench.inprocess, the engines
-  of the default configuration: see `rtf.inprocess_engines`), the paper's move with ideal sensing;
+* `rtf.inprocess`*: plant time / wall time of the in-process lockstep harness's steps (hil.bench.inprocess, the
+  engines of the default configuration: see `rtf.inprocess_engines`; `rtf.inprocess_with_startup` counts the
+  engines' construction too), the paper's move with ideal sensing;
 * `rtf.plant_process.{compiled,python}`: `hil-plant run` as a process in lockstep on a private udp_multicast
   group against a minimal responder (one SecOC VALVE_CMD per BENCH_SYNC);
 * `rtf.two_process`*: plant and controller processes in lockstep over udp_multicast (`hil bench run` of the
@@ -168,7 +169,8 @@ def bench_inprocess(tmp: Path, name: str = "3-jt-ideal.toml") -> dict[str, Any]:
     res = run_inprocess(plant_cfg, ctrl_cfg, scn.duration, log=CycleLog())
     wall = time.perf_counter() - t0
     assert res.plant is not None and res.controller is not None
-    return {"rtf": scn.duration / wall, "steps": res.plant.truth.n, "scenario": scn.name,
+    return {"rtf": scn.duration / res.stepping_s, "rtf_with_startup": scn.duration / wall,
+            "steps": res.plant.truth.n, "scenario": scn.name,
             "engines": {"plant": res.plant.kind, "controller": res.controller.name}}  # fmt: skip
 
 
@@ -359,6 +361,7 @@ def main() -> int:
         "dynamics_step": bench_dynamics(min(args.steps, 2000)),
         "rtf": {
             "inprocess": inproc["rtf"],
+            "inprocess_with_startup": inproc["rtf_with_startup"],
             "inprocess_engines": inproc["engines"],
             "plant_process": procs,
             "two_process": None if two is None else two["realtime_factor_stepping"],

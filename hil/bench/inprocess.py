@@ -5,6 +5,7 @@ encode -> plant). Fast enough for tests and tuning; the bench proper runs two pr
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +37,7 @@ class InprocessResult:
     records: list[dict[str, Any]] = field(default_factory=list)
     plant: PlantEngine | None = None
     controller: ControllerEngine | None = None
+    stepping_s: float = 0.0  # wall time of the steps alone (the engines' construction excluded)
 
 
 def _snapshot(r: CycleRecord) -> dict[str, Any]:
@@ -92,6 +94,7 @@ def run_inprocess(
     steps = round(duration / plant_cfg.dt)
     if log is not None:
         ctrl.start_log()
+    t0 = time.perf_counter()
     tx = plant.sample(True)
     for k in range(steps):
         if tamper is not None:
@@ -104,6 +107,7 @@ def run_inprocess(
         else:
             plant.receive(rx)
             plant.advance()
+    out.stepping_s = time.perf_counter() - t0
     if log is not None:
         log.extend_raw(*ctrl.take_log())
     out.truth = plant.truth.columns()
@@ -139,8 +143,6 @@ def run_scenario_inprocess(scn: ScenarioConfig, out: Path, record: bool = False,
     truth.npz, controller.npz, metrics.json, run.png with `plots`). For tests and tuning: fast,
     deterministic, the same cores and codecs as the two-process bench, so the metrics agree with it to the
     bit in lockstep, and the same verdict (hil.bench.verdict)."""
-    import time
-
     from controller.safety import State
     from hil.bench.run import effective_configs, judge_run, run_info
     from hil.bench.tomlio import write_config
