@@ -5,6 +5,7 @@ encode -> plant). Fast enough for tests and tuning; the bench proper runs two pr
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -13,7 +14,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.core import ControllerCore, CycleOutput, CycleRecord
+from controller.core import CycleOutput, CycleRecord
+from controller.engine import ControllerEngine
+from controller.engine import make_engine as make_controller_engine
 from controller.record import CycleLog
 from hil.bench.metrics import Metrics
 from hil.bench.verdict import EXIT_FAIL, EXIT_PASS, ControllerRecord, Outcome, RunResult, outcome_of
@@ -22,7 +25,8 @@ from hil.config.controller import ControllerConfig
 from hil.config.plant import PlantConfig
 from hil.config.scenario import ScenarioConfig
 from plant_emulator.core import PlantCore
-from plant_emulator.process import CONSUMES, PLANT_NODES
+from plant_emulator.engine import CONSUMES, PLANT_NODES, PlantEngine
+from plant_emulator.engine import make_engine as make_plant_engine
 
 Array = NDArray[np.float64]
 
@@ -31,8 +35,9 @@ Array = NDArray[np.float64]
 class InprocessResult:
     truth: dict[str, Array]
     records: list[dict[str, Any]] = field(default_factory=list)
-    plant: PlantCore | None = None
-    controller: ControllerCore | None = None
+    plant: PlantEngine | None = None
+    controller: ControllerEngine | None = None
+    stepping_s: float = 0.0  # wall time of the steps alone (the engines' construction excluded)
 
 
 def _snapshot(r: CycleRecord) -> dict[str, Any]:
@@ -43,8 +48,8 @@ def _snapshot(r: CycleRecord) -> dict[str, Any]:
 
 
 class Wire:
-    """The bus of the in-process harness: every frame encoded by its sender's codec and checked by its
-    receiver's, as between the two processes (also used by the benchmarks that time one side of it)."""
+    """The Python cores joined through their codecs, frame for frame as between the two processes: for the
+    benchmarks that time one side of the reference engines (the harness itself runs the engine API)."""
 
     def __init__(self, plant: PlantCore) -> None:
         self.plant = plant
@@ -75,27 +80,36 @@ def run_inprocess(
     ctrl_cfg: ControllerConfig,
     duration: float,
     record: bool = False,
-    tamper: Callable[[int, list[Frame]], list[Frame]] | None = None,
+    tamper: Callable[[int, bytes], bytes] | None = None,
     log: CycleLog | None = None,
 ) -> InprocessResult:
-    """Run `duration` seconds of plant time; `tamper(step, frames)` may alter what the controller gets;
-    `log` gets every cycle's record (the daemon's own record, controller.npz)."""
-    plant = PlantCore(plant_cfg)
-    ctrl = ControllerCore(ctrl_cfg)
-    wire = Wire(plant)
+    """Run `duration` seconds of plant time on the engines the configurations name (compiled by default,
+    hil.frames blobs between them as on the wire: the plant's frames of step k, the controller's cycle, its
+    VALVE_CMD (and CTRL_STATUS) back, the plant's step to k+1). `tamper(step, blob)` may alter what the
+    controller gets; `log` gets every cycle's binary record (the daemon's own record, controller.npz: kept by the engine, handed over at the end);
+    `record` keeps every cycle's CycleRecord as a dict (slow on the compiled engine: tests only)."""
+    plant = make_plant_engine(plant_cfg, secure=False)
+    ctrl = make_controller_engine(ctrl_cfg)
     out = InprocessResult(truth={}, plant=plant, controller=ctrl)
     steps = round(duration / plant_cfg.dt)
+    if log is not None:
+        ctrl.start_log()
+    t0 = time.perf_counter()
+    tx = plant.sample(True)
     for k in range(steps):
-        frames, rejections = wire.to_controller()
         if tamper is not None:
-            frames = tamper(k, frames)
-        cyc = ctrl.step(frames, k * plant_cfg.dt, rejections)
-        wire.to_plant(cyc)
+            tx = tamper(k, tx)
+        rx = ctrl.step(tx, k * plant_cfg.dt)
         if record:
-            out.records.append(_snapshot(cyc.record))
-        if log is not None:
-            log.append(cyc.record)
-        plant.advance()
+            out.records.append(_snapshot(ctrl.record))
+        if k + 1 < steps:
+            tx = plant.cycle(rx, True)  # receive, step to t_k+1, the frames due there
+        else:
+            plant.receive(rx)
+            plant.advance()
+    out.stepping_s = time.perf_counter() - t0
+    if log is not None:
+        log.extend_raw(*ctrl.take_log())
     out.truth = plant.truth.columns()
     return out
 
@@ -111,7 +125,10 @@ class InprocessRun:
     final_state: str
     truth: dict[str, Array]
     records: list[dict[str, Any]]
-    result: RunResult | None = None  # the verdict as the bench reports it (class, reason, metrics note)
+    result: RunResult | None = None
+    cycles: dict[str, Array] = field(
+        default_factory=dict
+    )  # the controller's record (controller.npz columns)  # the verdict as the bench reports it (class, reason, metrics note)
 
     @property
     def outcome(self) -> Outcome:
@@ -126,8 +143,6 @@ def run_scenario_inprocess(scn: ScenarioConfig, out: Path, record: bool = False,
     truth.npz, controller.npz, metrics.json, run.png with `plots`). For tests and tuning: fast,
     deterministic, the same cores and codecs as the two-process bench, so the metrics agree with it to the
     bit in lockstep, and the same verdict (hil.bench.verdict)."""
-    import time
-
     from controller.safety import State
     from hil.bench.run import effective_configs, judge_run, run_info
     from hil.bench.tomlio import write_config
@@ -141,8 +156,9 @@ def run_scenario_inprocess(scn: ScenarioConfig, out: Path, record: bool = False,
     assert res.plant is not None and res.controller is not None
     meta = res.plant.meta()
     ref = reference(scn, plant_cfg, np.array(meta["shoulder_V"]))
-    final = State(int(res.controller.safety.state)).name
-    rec = ControllerRecord(log.columns(), log.refusals)
+    final = State(int(res.controller.state)).name
+    cycles = log.columns()
+    rec = ControllerRecord(cycles, log.refusals)
     r = RunResult(scn.name, out, EXIT_FAIL, False, info={"final_state": final, "bus": "none (in process)"})
     judge_run(scn, r, res.truth, ref, rec, final, res.controller.rejected_total)
     r.passed = not r.failures
@@ -158,4 +174,4 @@ def run_scenario_inprocess(scn: ScenarioConfig, out: Path, record: bool = False,
 
             run_figure(res.truth, ref, scn.name, out / "run.png", rec.cols)
         write_metrics(r, scn)
-    return InprocessRun(scn.name, r.passed, r.failures, r.metrics, final, res.truth, res.records, r)
+    return InprocessRun(scn.name, r.passed, r.failures, r.metrics, final, res.truth, res.records, r, cycles)
