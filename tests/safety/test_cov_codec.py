@@ -1,0 +1,244 @@
+"""hil/codec.py's check path, the cases tests/test_codec.py does not reach: range checks of float and
+scale-0 signals and at the rounding edge of integer ones, a payload cantools cannot decode, an
+authentic secured frame out of range, the rejection counters, and the codec a program builds from its
+[security] section. Expected values come from the DBC and hand calculations (HMAC from hashlib).
+
+Targeted tests of hil/codec.py for `make coverage` and `make mutate` (tools/safety_quality.py).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+from cantools.database.can import Signal
+from cantools.database.conversion import BaseConversion
+
+from hil.codec import (
+    COUNTER_MODULO,
+    PROTOCOL_SIGNALS,
+    RESYNC_RUN,
+    Codec,
+    EncodeError,
+    Frame,
+    Reason,
+    Rejection,
+    _Range,
+    codec_from_security,
+    decode_values,
+    security_parts,
+)
+from hil.config.base import ConfigError
+from hil.config.common import SecurityConfig
+from hil.contract import Contract, default_contract
+from hil.secoc import TripStore, generate_keys
+
+CONTRACT = default_contract()
+
+
+def valve(j1: float = 0.0, active: float = 1.0) -> dict[str, float]:
+    return {"ACTIVE": active, "VALVE_J1": j1, "VALVE_J2": 0.0, "VALVE_J3": 0.0}
+
+
+def keys_for(*names: str) -> dict[str, bytes]:
+    return {n: hashlib.sha256(f"mobman-hil test key {n}".encode()).digest() for n in names}
+
+
+def accepted(r: Frame | Rejection) -> Frame:
+    assert isinstance(r, Frame), r
+    return r
+
+
+def rejected(r: Frame | Rejection, reason: Reason) -> Rejection:
+    assert isinstance(r, Rejection) and r.reason is reason, r
+    return r
+
+
+def test_protocol_constants_are_the_contract() -> None:
+    assert COUNTER_MODULO == 2 ** CONTRACT.by_name["VALVE_CMD"].get_signal_by_name("COUNTER").length == 16
+    assert PROTOCOL_SIGNALS == {"CRC", "COUNTER", "MAC"}
+    assert RESYNC_RUN == 3
+
+
+# -- ranges -------------------------------------------------------------------------------------------------
+def test_a_float_signal_is_range_checked_physically() -> None:
+    s = Signal("X", 0, 32, conversion=BaseConversion.factory(scale=1, offset=0, is_float=True), minimum=-1.5, maximum=2.5)
+    r = _Range.of(s)
+    assert (r.raw_lo, r.raw_hi) == (None, None)
+    assert r.contains(-1.5) and r.contains(2.5) and r.contains(0.0)
+    assert not r.contains(-1.5000001) and not r.contains(2.5000001)
+
+
+def test_a_scale_zero_signal_is_range_checked_physically() -> None:
+    s = Signal("Y", 0, 8, conversion=BaseConversion.factory(scale=0, offset=3), minimum=2, maximum=4)
+    r = _Range.of(s)
+    assert (r.raw_lo, r.raw_hi) == (None, None)
+    assert r.contains(3.0) and r.contains(2.0) and r.contains(4.0) and not r.contains(4.5) and not r.contains(1.5)
+
+
+def test_an_integer_signal_is_range_checked_in_raw_counts() -> None:
+    """VALVE_J1: 0.1 % per count, [-100, 100] %: counts -1000..1000, one count beyond is out."""
+    r = _Range.of(CONTRACT.by_name["VALVE_CMD"].get_signal_by_name("VALVE_J1"))
+    assert (r.raw_lo, r.raw_hi) == (-1000, 1000)
+    assert r.contains(100.0) and r.contains(-100.0)
+    assert r.contains(1000 * 0.1) and r.contains(100.04)  # the limit's count, whatever the float product
+    assert not r.contains(100.1) and not r.contains(-100.1) and not r.contains(100.06)
+
+
+def test_negative_scale_limits_are_ordered() -> None:
+    s = Signal("Z", 0, 8, is_signed=True, conversion=BaseConversion.factory(scale=-0.5, offset=1), minimum=-2, maximum=3)
+    r = _Range.of(s)
+    assert (r.raw_lo, r.raw_hi) == (-4, 6)  # (3 - 1) / -0.5 = -4, (-2 - 1) / -0.5 = 6
+    assert r.contains(-2.0) and r.contains(3.0) and not r.contains(3.5) and not r.contains(-2.5)
+
+
+# -- encode ------------------------------------------------------------------------------------------------
+def test_encode_refuses_a_value_outside_the_contract() -> None:
+    tx = Codec("CTRL", keys=keys_for("VALVE_CMD"))
+    with pytest.raises(EncodeError, match=r"^VALVE_CMD: ") as info:
+        tx.encode("VALVE_CMD", valve(j1=120.0))
+    assert info.value.__cause__ is None and info.value.__suppress_context__
+
+
+def status() -> dict[str, float]:
+    """CTRL_STATUS with every application signal at its minimum."""
+    return {s.name: float(s.minimum or 0) for s in CONTRACT.by_name["CTRL_STATUS"].signals if s.name not in PROTOCOL_SIGNALS}
+
+
+def test_unsecured_counter_runs_modulo_16_per_message() -> None:
+    tx = Codec("CTRL")
+    rx = Codec(None, require_auth=False)
+    counters = []
+    for _ in range(COUNTER_MODULO + 2):
+        f = accepted(rx.decode(tx.encode("CTRL_STATUS", status())))
+        counters.append(int(f.values["COUNTER"]))
+        assert f.lost == 0
+    assert counters == [*range(16), 0, 1]
+    assert accepted(rx.decode(tx.encode("VALVE_CMD", valve()))).values["COUNTER"] == 0  # its own counter
+
+
+def test_the_mac_is_hmac_sha256_of_data_id_payload_and_freshness() -> None:
+    """SecOC by hand: HMAC-SHA256(key, data id (16 bit) | authentic payload | freshness (64 bit)), first 16 bits."""
+    keys = keys_for("VALVE_CMD")
+    tx = Codec("CTRL", keys=keys)
+    for k in range(3):
+        m = tx.encode("VALVE_CMD", valve(j1=10.0 * k))
+        fv = (1 << 32) | k  # trip 1 (a fresh store), count k
+        data = bytes(m.data)
+        auth = (32).to_bytes(2, "big") + data[:6] + fv.to_bytes(8, "big")
+        mac = int.from_bytes(hmac.new(keys["VALVE_CMD"], auth, hashlib.sha256).digest()[:2], "big")
+        assert int.from_bytes(data[6:8], "little") == mac
+        assert data[1] & 0x0F == k  # the COUNTER is the freshness value's low bits
+
+
+# -- decode: the cases that need a crafted frame ---------------------------------------------------------------
+def test_a_payload_cantools_cannot_decode_is_a_rejection_not_an_exception(monkeypatch: pytest.MonkeyPatch) -> None:
+    contract = Contract()
+    tx, rx = Codec("OPER", contract=contract), Codec("CTRL", contract=contract, require_auth=False)
+    m = tx.encode("ESTOP", {"ESTOP_ACTIVE": 1})
+
+    def broken(*_a: Any, **_k: Any) -> None:
+        raise ValueError("no such choice")
+
+    monkeypatch.setattr(contract.by_name["ESTOP"], "decode", broken)
+    r = rejected(rx.decode(m), Reason.DECODE_ERROR)
+    assert (r.name, r.detail, r.frame_id) == ("ESTOP", "no such choice", 16)
+    assert rx.stats[("ESTOP", "decode_error")] == 1 and not rx.accepted
+
+
+def secured_frame(tx: Codec, values: dict[str, float]) -> can.Message:
+    """A VALVE_CMD with a valid CRC and MAC whatever its values (the encoder would refuse out of range)."""
+    msg = tx.contract.by_name["VALVE_CMD"]
+    fv = tx._fv_tx["VALVE_CMD"].next()
+    sig = {**values, "COUNTER": fv & 0xF, "CRC": 0, "MAC": 0}
+    data = tx._e2e["VALVE_CMD"].apply(msg.encode(sig, strict=False))
+    sig["CRC"], sig["MAC"] = data[0], tx._mac(msg, bytes(data), fv)
+    return can.Message(arbitration_id=msg.frame_id, data=msg.encode(sig, strict=False), is_extended_id=False)
+
+
+def test_an_authentic_secured_frame_out_of_range_is_rejected_and_leaves_no_trace() -> None:
+    keys = keys_for("VALVE_CMD")
+    tx, rx = Codec("CTRL", keys=keys), Codec("VALVE", keys=keys)
+    accepted(rx.decode(secured_frame(tx, valve(j1=10.0))))
+    r = rejected(rx.decode(secured_frame(tx, valve(j1=102.3))), Reason.OUT_OF_RANGE)
+    assert r.detail == "VALVE_J1=102.3 outside [-100, 100]"
+    f = accepted(rx.decode(secured_frame(tx, valve(j1=-20.0))))
+    assert f.values["VALVE_J1"] == pytest.approx(-20.0)
+    assert rx.accepted["VALVE_CMD"] == 2 and rx.stats[("VALVE_CMD", "out_of_range")] == 1
+
+
+def test_secured_frames_in_sequence_lose_nothing() -> None:
+    keys = keys_for("VALVE_CMD")
+    tx, rx = Codec("CTRL", keys=keys), Codec("VALVE", keys=keys)
+    for _ in range(20):
+        assert accepted(rx.decode(tx.encode("VALVE_CMD", valve()))).lost == 0
+    assert not rx.lost and rx.accepted["VALVE_CMD"] == 20
+
+
+# -- what the codec reports ------------------------------------------------------------------------------------
+def test_auth_state_per_secured_message_received() -> None:
+    keys = keys_for("VALVE_CMD", "OPERATOR_CMD")
+    tx, rx = Codec("CTRL", keys=keys), Codec("VALVE", keys=keys)
+    assert rx.auth_state() == {"VALVE_CMD": {"synced": False, "locked": False, "locks": 0, "trip": 0}}
+    for _ in range(2):
+        accepted(rx.decode(tx.encode("VALVE_CMD", valve())))
+    assert rx.auth_state() == {"VALVE_CMD": {"synced": True, "locked": False, "locks": 0, "trip": 1}}
+    assert Codec("VALVE").auth_state() == {}  # no key, nothing authenticated
+
+
+def test_rejection_totals_leave_out_frames_not_meant_for_this_node() -> None:
+    tx = Codec(("CTRL", "OPER"))
+    rx = Codec("VALVE", require_auth=False)
+    rejected(rx.decode(tx.encode("CTRL_STATUS", status())), Reason.NOT_CONSUMED)
+    rejected(rx.decode(tx.encode("CTRL_STATUS", status())), Reason.NOT_CONSUMED)
+    rejected(rx.decode(can.Message(arbitration_id=0x7FF, data=b"\0", is_extended_id=False)), Reason.UNKNOWN_ID)
+    m = tx.encode("ESTOP", {"ESTOP_ACTIVE": 0})
+    accepted(rx.decode(m))
+    rejected(rx.decode(m), Reason.COUNTER_REPEATED)
+    assert rx.rejected_total == 2  # the unknown id and the repeat
+    assert rx.rejected_by_reason() == {"not_consumed": 2, "unknown_id": 1, "counter_repeated": 1}
+    assert rx.stats[("0x7FF", "unknown_id")] == 1 and rx.stats[("CTRL_STATUS", "not_consumed")] == 2
+
+
+def test_decode_values_is_what_a_receiver_sees() -> None:
+    tx = Codec("CTRL", keys=keys_for("VALVE_CMD"))
+    seen = tx.decode_values("VALVE_CMD", {"VALVE_J1": 12.34, "ACTIVE": 1})
+    assert seen["VALVE_J1"] == pytest.approx(12.3) and seen["ACTIVE"] == 1.0
+    assert seen["VALVE_J2"] == 0.0 and seen["VALVE_J3"] == 0.0  # missing signals read 0
+    assert set(seen) == {s.name for s in CONTRACT.by_name["VALVE_CMD"].signals}
+    assert decode_values(CONTRACT, "ESTOP", {"ESTOP_ACTIVE": 1})["ESTOP_ACTIVE"] == 1.0
+    assert "VALVE_CMD" not in tx._rx_counter and tx._tx_counter == {}  # nothing of the codec moved
+
+
+# -- the codec a program builds from [security] ------------------------------------------------------------------
+def test_secoc_mode_loads_the_keys_and_persists_the_trips(tmp_path: Path) -> None:
+    key_file = generate_keys(tmp_path / "keys.toml", ["VALVE_CMD", "OPERATOR_CMD"])
+    sec = SecurityConfig(mode="secoc", key_file=key_file, state_dir=tmp_path / "state")
+    keys, store, require_auth = security_parts(sec, "ctrl.json")
+    assert set(keys) == {"VALVE_CMD", "OPERATOR_CMD"} and all(len(k) == 32 for k in keys.values())
+    assert store.path == tmp_path / "state" / "ctrl.json" and require_auth
+    tx = codec_from_security(sec, "CTRL", "ctrl.json")
+    rx = codec_from_security(sec, "VALVE", "valve.json", consume=["VALVE_CMD"])
+    assert tx.require_auth and rx.consumed == {"VALVE_CMD"}
+    for _ in range(2):
+        accepted(rx.decode(tx.encode("VALVE_CMD", valve())))
+    assert TripStore(tmp_path / "state" / "ctrl.json").get("VALVE_CMD") == 1
+    assert TripStore(tmp_path / "state" / "valve.json").get("VALVE_CMD") == 1
+
+
+def test_off_mode_has_no_keys_and_requires_no_authentication() -> None:
+    keys, store, require_auth = security_parts(SecurityConfig(mode="off"), "ctrl.json")
+    assert keys == {} and store.path is None and not require_auth
+    rx = codec_from_security(SecurityConfig(mode="off"), "CTRL", "ctrl.json")
+    assert not rx.require_auth and rx.keys == {}
+
+
+def test_a_key_file_others_can_read_is_a_config_error(tmp_path: Path) -> None:
+    key_file = generate_keys(tmp_path / "keys.toml", ["VALVE_CMD"])
+    key_file.chmod(0o644)
+    with pytest.raises(ConfigError, match="accessible by group or others"):
+        security_parts(SecurityConfig(mode="secoc", key_file=key_file), "ctrl.json")
