@@ -16,7 +16,7 @@ GUEST_TIMEOUT ?= 2400
 GUEST_PYTEST := env HIL_REQUIRE_SOCKETCAN=1 PYTHONDONTWRITEBYTECODE=1 \
 	$(BIN)/pytest -v -rs --color=no -p no:cacheprovider -m socketcan tests/socketcan
 
-.PHONY: setup test lint socketcan-guest demo bench bench-guest clean
+.PHONY: setup test lint coverage mutate mutate-changed socketcan-guest demo bench bench-guest clean
 
 setup: $(STAMP)
 
@@ -46,6 +46,20 @@ lint: setup
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy hil controller plant_emulator
 
+# The safety code (tools/safety_quality.py TARGETS): 100 % branch coverage by its targeted tests, else exit 1.
+coverage: setup
+	nice -n 10 $(BIN)/python tools/safety_quality.py coverage
+
+# Mutation testing of every safety module against its targeted tests (mutmut 2): writes docs/mutation.md;
+# fails below 95 % of the non-equivalent mutants killed. About an hour on a shared 2-core machine.
+mutate: setup
+	nice -n 10 $(BIN)/python tools/safety_quality.py mutate
+
+# Only the safety modules (or their targeted tests) changed against the merge base with BASE (default: main,
+# or the previous commit on main); report in build/safety_quality/mutation.md. The CI lane.
+mutate-changed: setup
+	nice -n 10 $(BIN)/python tools/safety_quality.py mutate --changed $(BASE)
+
 # The tests marked `socketcan`, inside the guest. Fails if none ran (pytest exit 5) or any was skipped.
 socketcan-guest: setup
 	@test -n "$(VCAN_GUEST)" || { echo "vcan-guest not found: set VCAN_GUEST=/path/to/vcan-guest" >&2; exit 1; }
@@ -73,4 +87,4 @@ bench-guest: setup
 		--out $(CURDIR)/results/bench/hil_loop-vcan-emulated.json
 
 clean:
-	rm -rf $(VENV) build .pytest_cache .hypothesis .mypy_cache .ruff_cache
+	rm -rf $(VENV) build .pytest_cache .hypothesis .mypy_cache .ruff_cache .mutmut-cache .coverage

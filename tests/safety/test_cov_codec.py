@@ -60,13 +60,20 @@ def rejected(r: Frame | Rejection, reason: Reason) -> Rejection:
 
 def test_protocol_constants_are_the_contract() -> None:
     assert COUNTER_MODULO == 2 ** CONTRACT.by_name["VALVE_CMD"].get_signal_by_name("COUNTER").length == 16
-    assert PROTOCOL_SIGNALS == {"CRC", "COUNTER", "MAC"}
+    assert {"CRC", "COUNTER", "MAC"} == PROTOCOL_SIGNALS
     assert RESYNC_RUN == 3
 
 
 # -- ranges -------------------------------------------------------------------------------------------------
 def test_a_float_signal_is_range_checked_physically() -> None:
-    s = Signal("X", 0, 32, conversion=BaseConversion.factory(scale=1, offset=0, is_float=True), minimum=-1.5, maximum=2.5)
+    s = Signal(
+        "X",
+        0,
+        32,
+        conversion=BaseConversion.factory(scale=1, offset=0, is_float=True),
+        minimum=-1.5,
+        maximum=2.5,
+    )
     r = _Range.of(s)
     assert (r.raw_lo, r.raw_hi) == (None, None)
     assert r.contains(-1.5) and r.contains(2.5) and r.contains(0.0)
@@ -77,7 +84,13 @@ def test_a_scale_zero_signal_is_range_checked_physically() -> None:
     s = Signal("Y", 0, 8, conversion=BaseConversion.factory(scale=0, offset=3), minimum=2, maximum=4)
     r = _Range.of(s)
     assert (r.raw_lo, r.raw_hi) == (None, None)
-    assert r.contains(3.0) and r.contains(2.0) and r.contains(4.0) and not r.contains(4.5) and not r.contains(1.5)
+    assert (
+        r.contains(3.0)
+        and r.contains(2.0)
+        and r.contains(4.0)
+        and not r.contains(4.5)
+        and not r.contains(1.5)
+    )
 
 
 def test_an_integer_signal_is_range_checked_in_raw_counts() -> None:
@@ -90,7 +103,15 @@ def test_an_integer_signal_is_range_checked_in_raw_counts() -> None:
 
 
 def test_negative_scale_limits_are_ordered() -> None:
-    s = Signal("Z", 0, 8, is_signed=True, conversion=BaseConversion.factory(scale=-0.5, offset=1), minimum=-2, maximum=3)
+    s = Signal(
+        "Z",
+        0,
+        8,
+        is_signed=True,
+        conversion=BaseConversion.factory(scale=-0.5, offset=1),
+        minimum=-2,
+        maximum=3,
+    )
     r = _Range.of(s)
     assert (r.raw_lo, r.raw_hi) == (-4, 6)  # (3 - 1) / -0.5 = -4, (-2 - 1) / -0.5 = 6
     assert r.contains(-2.0) and r.contains(3.0) and not r.contains(3.5) and not r.contains(-2.5)
@@ -106,7 +127,11 @@ def test_encode_refuses_a_value_outside_the_contract() -> None:
 
 def status() -> dict[str, float]:
     """CTRL_STATUS with every application signal at its minimum."""
-    return {s.name: float(s.minimum or 0) for s in CONTRACT.by_name["CTRL_STATUS"].signals if s.name not in PROTOCOL_SIGNALS}
+    return {
+        s.name: float(s.minimum or 0)
+        for s in CONTRACT.by_name["CTRL_STATUS"].signals
+        if s.name not in PROTOCOL_SIGNALS
+    }
 
 
 def test_unsecured_counter_runs_modulo_16_per_message() -> None:
@@ -136,7 +161,9 @@ def test_the_mac_is_hmac_sha256_of_data_id_payload_and_freshness() -> None:
 
 
 # -- decode: the cases that need a crafted frame ---------------------------------------------------------------
-def test_a_payload_cantools_cannot_decode_is_a_rejection_not_an_exception(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_payload_cantools_cannot_decode_is_a_rejection_not_an_exception(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     contract = Contract()
     tx, rx = Codec("OPER", contract=contract), Codec("CTRL", contract=contract, require_auth=False)
     m = tx.encode("ESTOP", {"ESTOP_ACTIVE": 1})
@@ -195,7 +222,9 @@ def test_rejection_totals_leave_out_frames_not_meant_for_this_node() -> None:
     rx = Codec("VALVE", require_auth=False)
     rejected(rx.decode(tx.encode("CTRL_STATUS", status())), Reason.NOT_CONSUMED)
     rejected(rx.decode(tx.encode("CTRL_STATUS", status())), Reason.NOT_CONSUMED)
-    rejected(rx.decode(can.Message(arbitration_id=0x7FF, data=b"\0", is_extended_id=False)), Reason.UNKNOWN_ID)
+    rejected(
+        rx.decode(can.Message(arbitration_id=0x7FF, data=b"\0", is_extended_id=False)), Reason.UNKNOWN_ID
+    )
     m = tx.encode("ESTOP", {"ESTOP_ACTIVE": 0})
     accepted(rx.decode(m))
     rejected(rx.decode(m), Reason.COUNTER_REPEATED)
@@ -211,7 +240,7 @@ def test_decode_values_is_what_a_receiver_sees() -> None:
     assert seen["VALVE_J2"] == 0.0 and seen["VALVE_J3"] == 0.0  # missing signals read 0
     assert set(seen) == {s.name for s in CONTRACT.by_name["VALVE_CMD"].signals}
     assert decode_values(CONTRACT, "ESTOP", {"ESTOP_ACTIVE": 1})["ESTOP_ACTIVE"] == 1.0
-    assert "VALVE_CMD" not in tx._rx_counter and tx._tx_counter == {}  # nothing of the codec moved
+    assert tx._rx_counter == {} and tx._tx_counter == {}  # nothing of the codec moved
 
 
 # -- the codec a program builds from [security] ------------------------------------------------------------------

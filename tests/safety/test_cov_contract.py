@@ -26,7 +26,9 @@ def raw_attr(name: str) -> dict[int, str]:
 
 def raw_messages() -> dict[str, tuple[int, int, str]]:
     """name -> (frame id, DLC, sender) from the `BO_` lines."""
-    return {n: (int(i), int(dlc), s) for i, n, dlc, s in re.findall(r"^BO_ (\d+) (\w+): (\d+) (\w+)$", TEXT, re.M)}
+    return {
+        n: (int(i), int(dlc), s) for i, n, dlc, s in re.findall(r"^BO_ (\d+) (\w+): (\d+) (\w+)$", TEXT, re.M)
+    }
 
 
 def raw_receivers() -> dict[str, set[str]]:
@@ -49,7 +51,7 @@ def c() -> Contract:
 # -- the e-stop release rule ------------------------------------------------------------------------------
 def test_release_time_is_two_console_periods() -> None:
     estop_id = raw_messages()["ESTOP"][0]
-    assert ESTOP_RELEASE_S == pytest.approx(2 * int(raw_attr("GenMsgCycleTime")[estop_id]) / 1000.0)
+    assert pytest.approx(2 * int(raw_attr("GenMsgCycleTime")[estop_id]) / 1000.0) == ESTOP_RELEASE_S
 
 
 def test_estop_latch_sets_at_once_and_releases_only_after_the_release_time() -> None:
@@ -124,20 +126,28 @@ def test_receives_and_sends_per_node(c: Contract) -> None:
 
 def test_autosar_properties_match_the_dbc_attributes(c: Contract) -> None:
     ids, e2e_len = raw_attr("E2EDataIDList"), raw_attr("E2EPayloadLength")
-    sec_len, sec_id, sec_bits = raw_attr("SecOCPayloadLength"), raw_attr("SecOCDataID"), raw_attr("SecOCAuthTxBitLength")
+    sec_len, sec_id, sec_bits = (
+        raw_attr("SecOCPayloadLength"),
+        raw_attr("SecOCDataID"),
+        raw_attr("SecOCAuthTxBitLength"),
+    )
     for name, (fid, dlc, _) in raw_messages().items():
         autosar = c.by_name[name].autosar
         assert autosar is not None and autosar.e2e is not None, name
         assert autosar.e2e.category == "Profile2"
         assert autosar.e2e.data_ids == [int(x, 16) for x in ids[fid].split(",")], name
-        assert autosar.e2e.payload_length == int(e2e_len.get(fid, dlc)) and autosar.e2e.payload_length > 0, name
+        assert autosar.e2e.payload_length == int(e2e_len.get(fid, dlc)) and autosar.e2e.payload_length > 0, (
+            name
+        )
         if fid not in sec_len or not int(sec_len[fid]):
             assert autosar.secoc is None, name
             continue
         s = autosar.secoc
         assert s is not None, name
         assert (s.payload_length, s.data_id, s.auth_tx_bit_length) == (
-            int(sec_len[fid]), int(sec_id[fid]), int(sec_bits[fid])
+            int(sec_len[fid]),
+            int(sec_id[fid]),
+            int(sec_bits[fid]),
         ), name
         assert (s.freshness_bit_length, s.freshness_tx_bit_length) == (FRESHNESS_BITS, 4) == (64, 4)
         assert (s.auth_algorithm_name, s.freshness_algorithm_name) == ("HMAC-SHA256", "trip+count")
@@ -153,7 +163,9 @@ def write_without(tmp_path: Path, drop: str, add: str = "") -> Path:
 
 def test_a_message_without_data_ids_is_refused(tmp_path: Path) -> None:
     path = write_without(tmp_path, 'BA_ "E2EDataIDList" BO_ 48 ')
-    with pytest.raises(ValueError, match=rf"{re.escape(str(path))}: message JOINT_ENCODERS has no E2EDataIDList"):
+    with pytest.raises(
+        ValueError, match=rf"{re.escape(str(path))}: message JOINT_ENCODERS has no E2EDataIDList"
+    ):
         Contract(path)
 
 

@@ -64,7 +64,11 @@ def test_the_timeout_factor_scales_and_the_cycle_time_floors_it() -> None:
 def test_required_inputs(sensing: Sensing, inputs: tuple[str, ...], heartbeat: bool, plant: bool) -> None:
     cfg = ControllerConfig(safety=SafetyConfig(operator_heartbeat=heartbeat, plant_status_required=plant))
     core = ControllerCore(cfg)
-    expected = ("JOINT_ENCODERS", *inputs) + (("OPERATOR_CMD",) if heartbeat else ()) + (("PLANT_STATUS",) if plant else ())
+    expected = (
+        ("JOINT_ENCODERS", *inputs)
+        + (("OPERATOR_CMD",) if heartbeat else ())
+        + (("PLANT_STATUS",) if plant else ())
+    )
     assert core._required(sensing) == expected
     assert core._required(sensing) == expected  # the second call (cached) says the same
 
@@ -76,7 +80,10 @@ def see(core: ControllerCore, names: tuple[str, ...], t: float) -> None:
 
 def test_input_faults_are_the_stale_inputs_of_the_mode(core: ControllerCore) -> None:
     core.clock.t_last.clear()
-    assert core._input_faults(Sensing.FIXED_BASE, 1.0) == Fault.ENC_TIMEOUT | Fault.OPER_TIMEOUT | Fault.PLANT_TIMEOUT
+    assert (
+        core._input_faults(Sensing.FIXED_BASE, 1.0)
+        == Fault.ENC_TIMEOUT | Fault.OPER_TIMEOUT | Fault.PLANT_TIMEOUT
+    )
     see(core, core._required(Sensing.IDEAL), 1.0)
     assert core._input_faults(Sensing.IDEAL, 1.0) == 0
     assert core._input_faults(Sensing.IDEAL, 1.0035) == Fault.ENC_TIMEOUT | Fault.BENCH_TIMEOUT

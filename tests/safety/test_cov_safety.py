@@ -84,6 +84,7 @@ T0 = 0.1  # 0.1 + 0.03 - 0.1 is 0.030000000000000013 in floats: the tolerance ke
         (TIMEOUT / 2, True),
         (TIMEOUT, True),  # exactly the timeout old: still fresh
         (TIMEOUT + 1e-9, True),  # within the 1 ns float tolerance
+        (TIMEOUT + 1.5e-9, False),
         (TIMEOUT + 3e-9, False),
         (TIMEOUT + 1e-6, False),
         (2 * TIMEOUT, False),
@@ -114,7 +115,9 @@ def test_an_input_never_seen_is_stale_and_the_last_arrival_counts() -> None:
     clock = InputClock({"JOINT_ENCODERS": 0.003, "PLANT_STATUS": 0.03})
     assert not clock.fresh("JOINT_ENCODERS", 0.0)
     assert clock.stale(("JOINT_ENCODERS", "PLANT_STATUS"), 0.0) == ["JOINT_ENCODERS", "PLANT_STATUS"]
-    assert clock.stale_faults(("JOINT_ENCODERS", "PLANT_STATUS"), 0.0) == Fault.ENC_TIMEOUT | Fault.PLANT_TIMEOUT
+    assert (
+        clock.stale_faults(("JOINT_ENCODERS", "PLANT_STATUS"), 0.0) == Fault.ENC_TIMEOUT | Fault.PLANT_TIMEOUT
+    )
     clock.seen("JOINT_ENCODERS", 0.0)
     clock.seen("JOINT_ENCODERS", 0.010)  # a later frame restarts its timeout
     assert clock.fresh("JOINT_ENCODERS", 0.012)
@@ -134,7 +137,9 @@ def test_an_input_without_its_own_fault_bit_still_faults() -> None:
 DT = 0.001
 
 
-def limiter(cmd_max: tuple[float, ...] = (50.0, 60.0, 70.0), rate: float = 10000.0, after: float = 0.25):
+def limiter(
+    cmd_max: tuple[float, ...] = (50.0, 60.0, 70.0), rate: float = 10000.0, after: float = 0.25
+) -> CommandLimiter:
     return CommandLimiter(LimitsConfig(cmd_max=cmd_max, cmd_rate_max=rate, saturation_fault_after=after), DT)
 
 
@@ -148,6 +153,25 @@ def test_the_absolute_limit_clamps_each_valve_to_its_own_maximum() -> None:
     assert not lim.clamped and lim.clamped_since is None
     lim.apply(np.array([50.0 + 5e-10, -60.0, -70.0]), 2 * DT)  # clamped by less than 1e-9: not clamping
     assert not lim.clamped
+    lim.apply(np.array([50.0 + 1.5e-9, -60.0, -70.0]), 3 * DT)  # by more: clamping
+    assert lim.clamped
+
+
+def test_the_clamping_tolerance_is_exclusive() -> None:
+    """Clamped by exactly 1e-9 (2e-9 against a 1e-9 limit: the same float on both sides) is not clamping."""
+    lim = limiter(cmd_max=(1e-9, 1.0, 1.0), rate=1e9)
+    out, _ = lim.apply(np.array([2e-9, 0.0, 0.0]), 0.0)
+    assert abs(out[0] - 2e-9) == 1e-9 and not lim.clamped
+
+
+def test_a_new_limiter_has_clamped_nothing_and_refuses_a_wrong_length_command() -> None:
+    lim = limiter()
+    assert not lim.clamped and lim.clamped_since is None
+    np.testing.assert_array_equal(lim.prev, [0.0, 0.0, 0.0])  # the rate limit starts from neutral
+    with pytest.raises(ValueError):  # one command per valve, never silently truncated
+        lim.apply(np.array([1.0, 2.0]), 0.0)
+    with pytest.raises(ValueError):
+        lim.apply(np.array([1.0, 2.0, 3.0, 4.0]), 0.0)
 
 
 def test_the_rate_limit_is_rate_times_cycle_both_ways() -> None:
@@ -198,6 +222,16 @@ def test_reset_starts_the_rate_limit_from_the_held_torque_within_the_limits() ->
 # -- operator requests -----------------------------------------------------------------------------------
 def op(enable: int = 0, reset: int = 0, law: int = 1, sensing: int = 0, move: int = 0) -> dict[str, float]:
     return {"ENABLE": enable, "FAULT_RESET": reset, "LAW": law, "SENSING": sensing, "MOVE_ID": move}
+
+
+def test_nothing_is_requested_before_the_first_operator_frame() -> None:
+    """Edges are detected since the daemon started: none pending at start, ENABLE and FAULT_RESET low."""
+    req = Requests()
+    assert not (req.enable or req.reset or req.estop)
+    assert not (req.enable_edge or req.reset_edge or req.move_edge or req.enable_low_seen)
+    assert req.move_id == 0
+    req.operator_frame(op(move=1))  # the first move id is a new move
+    assert req.move_edge
 
 
 def test_enable_edge_needs_a_low_frame_seen_first() -> None:
@@ -317,7 +351,10 @@ def test_enable_in_fault_is_refused_with_the_latched_faults() -> None:
     d = Drive().enabled()
     d.step(Fault.TRACKING_ERROR, enable=0)
     assert d.step(enable=1) == State.FAULT
-    assert d.sm.refused == f"enable refused in FAULT (latched faults {Fault.TRACKING_ERROR!r}: FAULT_RESET first)"
+    assert (
+        d.sm.refused
+        == f"enable refused in FAULT (latched faults {Fault.TRACKING_ERROR!r}: FAULT_RESET first)"
+    )
 
 
 def test_estop_from_every_state_and_release_with_enable_low() -> None:
@@ -379,3 +416,48 @@ def test_a_fault_and_enable_low_in_the_same_cycle_is_a_fault() -> None:
     d = Drive().enabled()
     assert d.step(Fault.OPER_TIMEOUT, enable=0) == State.FAULT
     assert d.sm.latched == Fault.OPER_TIMEOUT
+
+
+def test_nothing_is_refused_before_a_request_and_a_fault_alone_refuses_nothing() -> None:
+    d = Drive()
+    assert d.sm.refused == "" and d.sm.latched == NO_FAULT
+    d.enabled()
+    d.step(Fault.ENC_TIMEOUT, enable=1)
+    assert d.step(Fault.ENC_TIMEOUT) == State.FAULT
+    assert d.sm.refused == ""  # no enable request in FAULT: no refusal
+    d.estop(True)
+    assert d.step() == State.ESTOP and d.sm.refused == ""
+
+
+def test_estop_released_before_any_operator_frame_is_ready() -> None:
+    """ENABLE counts as low until an OPERATOR_CMD says otherwise."""
+    d = Drive()
+    d.estop(True)
+    assert d.step() == State.ESTOP
+    d.t += ESTOP_RELEASE_S
+    d.estop(False)
+    assert d.step() == State.READY
+
+
+def test_an_auth_failure_in_ready_adds_to_what_is_already_latched() -> None:
+    d = Drive().enabled()
+    d.step(Fault.CMD_SATURATED, enable=0)
+    d.estop(True)
+    d.step()
+    d.t += ESTOP_RELEASE_S
+    d.estop(False)
+    assert d.step() == State.READY and d.sm.latched == Fault.CMD_SATURATED
+    assert d.step(Fault.AUTH_FAIL) == State.FAULT
+    assert d.sm.latched == Fault.CMD_SATURATED | Fault.AUTH_FAIL
+
+
+def test_a_core_before_any_operator_frame_is_ready_in_jt_and_ideal_sensing() -> None:
+    """What the operator has not asked for yet: the default law (JT) and sensing (IDEAL), not enabled."""
+    from controller.core import ControllerCore
+    from hil.config.controller import ControllerConfig
+
+    core = ControllerCore(ControllerConfig())
+    out = core.step([], 0.0)
+    assert out.valve["ACTIVE"] == 0.0 and core.state == State.READY
+    status = core.status()
+    assert (status["LAW"], status["SENSING"], status["STATE"]) == (1.0, 0.0, float(State.READY))

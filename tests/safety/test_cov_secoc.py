@@ -43,7 +43,8 @@ def test_the_documented_windows_and_limits() -> None:
 
 
 @pytest.mark.parametrize(
-    ("cycle_s", "frames"), [(0.001, 992), (0.010, 96), (0.020, 48), (0.5, 16), (2.0, 16), (-1.0, 1008), (0.0, 1008)]
+    ("cycle_s", "frames"),
+    [(0.001, 992), (0.010, 96), (0.020, 48), (0.5, 16), (2.0, 16), (-1.0, 1008), (0.0, 1008)],
 )
 def test_the_roll_is_a_whole_number_of_counter_periods_near_a_second(cycle_s: float, frames: int) -> None:
     assert roll_frames(cycle_s) == frames and frames % 16 == 0 and frames >= 16
@@ -66,7 +67,9 @@ def write_keys(tmp_path: Path, body: str) -> Path:
 
 
 def test_a_128_bit_key_is_enough_and_one_byte_less_is_refused(tmp_path: Path) -> None:
-    assert load_keys(write_keys(tmp_path, f'[keys]\nVALVE_CMD = "{"ab" * 16}"\n')) == {"VALVE_CMD": b"\xab" * 16}
+    assert load_keys(write_keys(tmp_path, f'[keys]\nVALVE_CMD = "{"ab" * 16}"\n')) == {
+        "VALVE_CMD": b"\xab" * 16
+    }
     with pytest.raises(KeyFileError, match=r"\[keys\] VALVE_CMD: key shorter than 128 bits"):
         load_keys(write_keys(tmp_path, f'[keys]\nVALVE_CMD = "{"ab" * 15}"\n'))
 

@@ -22,7 +22,7 @@ def cmd(active: float = 1.0, j: tuple[float, float, float] = (10.0, -20.0, 30.0)
 
 
 def unit(**cfg: float) -> ValveUnit:
-    return ValveUnit(WatchdogConfig(**cfg))  # type: ignore[arg-type]
+    return ValveUnit(WatchdogConfig(**cfg))
 
 
 def test_defaults_are_the_documented_watchdog() -> None:
@@ -157,7 +157,9 @@ def test_status_reports_each_latch_and_saturates_the_counters() -> None:
         "VALVES_ACTIVE": 1.0, "WATCHDOG_TRIPPED": 1.0, "ESTOP_LATCHED": 1.0, "AUTH_FAULT": 0.0,
         "LOCKSTEP_TIMEOUT": 1.0, "REJECTED": 255.0, "OVERRUNS": 127.0,
     }  # fmt: skip
-    assert v.status(False, False, 127)["OVERRUNS"] == 127.0 and v.status(False, False, 126)["OVERRUNS"] == 126.0
+    assert (
+        v.status(False, False, 127)["OVERRUNS"] == 127.0 and v.status(False, False, 126)["OVERRUNS"] == 126.0
+    )
     v2 = unit()
     rejections(v2, Reason.BAD_CRC, [0.0] * 254)
     assert v2.status(False, False, 0)["REJECTED"] == 254.0

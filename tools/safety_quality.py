@@ -1,0 +1,447 @@
+"""Branch coverage and mutation testing of the safety code, each module against its own targeted tests.
+
+    python tools/safety_quality.py coverage                 # 100 % branch per module, else exit 1
+    python tools/safety_quality.py mutate                   # every module -> docs/mutation.md
+    python tools/safety_quality.py mutate --changed [BASE]  # only the modules a change touched (CI lane)
+
+Why a script and not one-off commands: the lead re-runs both after each change to a safety rule, and CI
+runs them. The table `TARGETS` is the one place that says what the safety code is and which tests pin it.
+
+Mutation testing uses mutmut 2.x (pinned in pyproject.toml). mutmut 3 runs the tests against a copy of the
+tree in mutants/, but this project's editable install (scikit-build-core, `editable.mode = "redirect"`)
+puts a finder first on sys.meta_path that maps `hil.codec` & co. to the checkout's own files, so a copy
+would never be imported and every mutant would survive. mutmut 2 mutates the file in place (with a .bak
+beside it) and runs the test command; the command here disables bytecode writing so a mutant's .pyc can
+never be taken for the original's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import datetime
+import hashlib
+import json
+import os
+import re
+import shlex
+import sqlite3
+import subprocess
+import sys
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+EQUIVALENT = REPO / "tools" / "mutation_equivalent.toml"
+REPORT = REPO / "docs" / "mutation.md"
+WORK = REPO / "build" / "safety_quality"
+TARGET_SCORE = 95.0  # percent of the non-equivalent mutants killed
+# the compiled engines' parametrisations: they test native/, which the equality tests hold to these modules
+DESELECT = "not compiled"
+
+
+@dataclass(frozen=True)
+class Target:
+    path: str  # the module, relative to the repo
+    tests: tuple[str, ...]  # its targeted tests, fastest (and most specific) first: pytest -x stops early
+    functions: tuple[str, ...] = ()  # only these (Class.method) of the module are safety code
+    deselect: str = (
+        ""  # a -k expression of slow tests left out (they run in `make test`): fast CI and survivors
+    )
+
+
+TARGETS = (
+    Target("controller/safety.py", ("tests/safety/test_cov_safety.py", "tests/controller/test_safety.py")),
+    Target(
+        "controller/core.py",  # the input timeouts, fault collection and joint limits live in the core
+        ("tests/safety/test_cov_core.py", "tests/controller/test_safety.py"),
+        (
+            "ControllerCore._required",
+            "ControllerCore._input_faults",
+            "ControllerCore._plant_faults",
+            "ControllerCore._outside_limits",
+        ),
+    ),
+    Target("hil/contract.py", ("tests/safety/test_cov_contract.py", "tests/test_contract.py")),
+    Target(
+        "hil/codec.py",
+        ("tests/safety/test_cov_codec.py", "tests/test_codec.py"),
+        # the fuzzers (hypothesis, seconds each), which reach nothing the rest does not
+        deselect="not never_raises and not bit_flip and not roundtrip",
+    ),
+    Target(
+        "plant_emulator/valve_unit.py",
+        ("tests/safety/test_cov_valve_unit.py", "tests/plant/test_plant_watchdog.py"),
+    ),
+    Target("hil/secoc.py", ("tests/safety/test_cov_secoc.py", "tests/test_secoc.py")),
+)
+PRAGMA = re.compile(r"#\s*pragma:\s*no\s*cover\b(?P<reason>.*)$")
+
+
+def pytest_args(tests: tuple[str, ...], deselect: str = "") -> list[str]:
+    k = f"{DESELECT} and {deselect}" if deselect else DESELECT
+    return ["-p", "no:cacheprovider", "--hypothesis-seed=0", "-k", k, *tests]
+
+
+def function_lines(path: str, functions: tuple[str, ...]) -> list[tuple[int, int]]:
+    """(first, last) line of each named function (Class.method), from the module's AST."""
+    tree = ast.parse((REPO / path).read_text())
+    found: dict[str, tuple[int, int]] = {}
+    for cls in (c for c in tree.body if isinstance(c, ast.ClassDef)):
+        for node in cls.body:
+            if isinstance(node, ast.FunctionDef):
+                assert node.end_lineno is not None
+                found[f"{cls.name}.{node.name}"] = (node.lineno, node.end_lineno)
+    missing = [f for f in functions if f not in found]
+    if missing:
+        sys.exit(f"{path}: no function {', '.join(missing)} (update TARGETS in {Path(__file__).name})")
+    return [found[f] for f in functions]
+
+
+# -- coverage ------------------------------------------------------------------------------------------
+def unexplained_pragmas() -> list[str]:
+    """Every `# pragma: no cover` in the safety code must say why next to it."""
+    bad = []
+    for t in TARGETS:
+        for n, line in enumerate((REPO / t.path).read_text().splitlines(), 1):
+            m = PRAGMA.search(line)
+            if m and len(m.group("reason").strip(" -:()")) < 10:
+                bad.append(f"{t.path}:{n}: '# pragma: no cover' without its reason")
+    return bad
+
+
+def coverage() -> int:
+    WORK.mkdir(parents=True, exist_ok=True)
+    report = WORK / "coverage.json"
+    tests = tuple(dict.fromkeys(f for t in TARGETS for f in t.tests))
+    mods = [f"--cov={t.path[:-3].replace('/', '.')}" for t in dict((t.path, t) for t in TARGETS).values()]
+    cmd = [
+        str(BIN / "python"),
+        "-m",
+        "pytest",
+        "-q",
+        *mods,
+        "--cov-branch",
+        "--cov-report=",
+        f"--cov-report=json:{report}",
+        *pytest_args(tests, " and ".join(t.deselect for t in TARGETS if t.deselect)),
+    ]
+    print("$", shlex.join(cmd), flush=True)
+    if subprocess.run(cmd, cwd=REPO).returncode != 0:
+        print("coverage: the targeted tests failed", file=sys.stderr)
+        return 1
+    files = json.loads(report.read_text())["files"]
+    failures = unexplained_pragmas()
+    for t in TARGETS:
+        data = files[t.path]
+        parts = (
+            [(t.path, data)]
+            if not t.functions
+            else [(f"{t.path}:{f}", data["functions"][f]) for f in t.functions]
+        )
+        for label, d in parts:
+            s = d["summary"]
+            total = s["num_statements"] + s["num_branches"]
+            covered = s["covered_lines"] + s["covered_branches"]
+            print(f"  {label:60s} {covered:4d}/{total:4d} lines+branches  {s['percent_covered']:6.2f} %")
+            if covered < total:
+                failures.append(
+                    f"{label}: missing lines {d['missing_lines']}, branches {d['missing_branches']}"
+                )
+    for f in failures:
+        print(f"coverage: {f}", file=sys.stderr)
+    print(
+        "coverage: "
+        + ("FAILED (100 % branch coverage of the safety code)" if failures else "100 % branch, every module")
+    )
+    return 1 if failures else 0
+
+
+# -- mutation ------------------------------------------------------------------------------------------
+def changed_targets(base: str | None) -> list[Target]:
+    """The targets whose module or targeted tests differ from the merge base with `base` (default: the
+    previous commit when on main, else main), plus uncommitted changes."""
+
+    def git(*a: str) -> str:
+        return subprocess.run(
+            ["git", *a], cwd=REPO, capture_output=True, text=True, check=True
+        ).stdout.strip()
+
+    if base is None:
+        branch = git("rev-parse", "--abbrev-ref", "HEAD")
+        base = "HEAD~1" if branch in ("main", "HEAD") else "main"
+    try:
+        ref = git("merge-base", "HEAD", base)
+    except subprocess.CalledProcessError:
+        ref = base
+    changed = set(git("diff", "--name-only", ref).splitlines()) | set(
+        git("diff", "--name-only", "HEAD").splitlines()
+    )
+    print(f"mutate: changes against {base} ({ref[:12]}): {len(changed)} file(s)")
+    return [t for t in TARGETS if t.path in changed or changed & set(t.tests)]
+
+
+def patch_for(t: Target) -> Path:
+    """A patch that 'adds' exactly the named functions' lines: mutmut's --use-patch-file mutates only them."""
+    lines = (REPO / t.path).read_text().splitlines()
+    hunks = []
+    for a, b in function_lines(t.path, t.functions):
+        hunks.append(f"@@ -{a - 1},0 +{a},{b - a + 1} @@\n" + "".join(f"+{x}\n" for x in lines[a - 1 : b]))
+    p = WORK / (t.path.replace("/", "_") + ".patch")
+    p.write_text(f"--- a/{t.path}\n+++ b/{t.path}\n" + "".join(hunks))
+    return p
+
+
+def cache_of(t: Target) -> Path:
+    return WORK / (t.path.replace("/", "_") + ".mutmut-cache")
+
+
+def source_hash(t: Target) -> str:
+    return hashlib.sha256((REPO / t.path).read_bytes()).hexdigest()[:12]
+
+
+def run_mutmut(t: Target, sock: Path) -> int:
+    """One module: a fresh mutmut cache, kept as build/safety_quality/<module>.mutmut-cache with the run's
+    date and the source's hash beside it (the report is assembled from these)."""
+    runner = shlex.join(
+        [
+            str(BIN / "python"),
+            str(REPO / "tools" / "mutation_runner.py"),
+            "run",
+            str(sock),
+            "--",
+            "-x",
+            "-q",
+            *pytest_args(t.tests, t.deselect),
+        ]
+    )
+    cmd = [
+        str(BIN / "mutmut"),
+        "run",
+        "--paths-to-mutate",
+        t.path,
+        "--tests-dir",
+        "tests",
+        "--runner",
+        runner,
+        "--no-progress",
+        "--simple-output",
+        "--test-time-base",
+        "10",
+    ]
+    if t.functions:
+        cmd += ["--use-patch-file", str(patch_for(t))]
+    (REPO / ".mutmut-cache").unlink(missing_ok=True)  # a fresh score, never a cached one
+    started = datetime.datetime.now(datetime.UTC)
+    print("$", shlex.join(cmd), flush=True)
+    rc = subprocess.run(cmd, cwd=REPO, stdout=subprocess.DEVNULL).returncode
+    minutes = (datetime.datetime.now(datetime.UTC) - started).total_seconds() / 60
+    os.replace(REPO / ".mutmut-cache", cache_of(t))
+    meta = {
+        "date": f"{started:%Y-%m-%d %H:%M} UTC",
+        "minutes": round(minutes, 1),
+        "source": source_hash(t),
+        "fatal": bool(rc & 1),
+    }
+    cache_of(t).with_suffix(".json").write_text(json.dumps(meta))
+    print(f"  {t.path}: {minutes:.1f} min", flush=True)
+    return rc & 1  # 2/4/8: survivors, timeouts, slow kills (read from the cache); 1: fatal
+
+
+@dataclass
+class Mutant:
+    path: str
+    line_number: int  # 0-based, as mutmut counts
+    index: int
+    status: str
+    original: str = ""
+    mutated: str = ""
+
+    def key(self) -> tuple[str, str, str]:
+        return (self.path, self.original.strip(), self.mutated.strip())
+
+
+def read_cache(t: Target) -> list[Mutant]:
+    from mutmut import Context, RelativeMutationID, mutate
+
+    db = sqlite3.connect(cache_of(t))
+    rows = db.execute(
+        "SELECT f.filename, l.line, l.line_number, m.`index`, m.status FROM Mutant m"
+        " JOIN Line l ON m.line = l.id JOIN SourceFile f ON l.sourcefile = f.id"
+    ).fetchall()
+    db.close()
+    source = (REPO / t.path).read_text()
+    out = []
+    for filename, line, number, index, status in rows:
+        if filename != t.path:
+            continue
+        m = Mutant(filename, number, index, status, original=line)
+        if status not in KILLED:
+            ctx = Context(
+                source=source, filename=filename, mutation_id=RelativeMutationID(line, index, number)
+            )
+            mutated, _ = mutate(ctx)
+            m.mutated = mutated.split("\n")[number]
+        out.append(m)
+    return sorted(out, key=lambda m: (m.line_number, m.index))
+
+
+KILLED = ("ok_killed", "ok_suspicious", "bad_timeout")
+
+
+def load_equivalent() -> dict[tuple[str, str, str], str]:
+    data = tomllib.loads(EQUIVALENT.read_text()) if EQUIVALENT.exists() else {}
+    return {
+        (e["file"], e["line"].strip(), e["mutant"].strip()): e["reason"] for e in data.get("equivalent", [])
+    }
+
+
+def mutate_cmd(args: argparse.Namespace) -> int:
+    leftovers = [t.path for t in TARGETS if (REPO / (t.path + ".bak")).exists()]
+    if leftovers:
+        sys.exit(f"mutate: {leftovers}: a .bak of an interrupted run is there; restore it (mv X.bak X) first")
+    targets = list(TARGETS) if args.changed is None else changed_targets(args.changed or None)
+    if args.only:
+        targets = [t for t in targets if t.path in args.only]
+    if args.report_only:
+        targets = []
+    elif not targets:
+        print("mutate: no safety module (or its targeted tests) changed: nothing to mutate, skipped")
+        return 0
+    WORK.mkdir(parents=True, exist_ok=True)
+    fatal = 0
+    if targets:
+        print("mutate:", ", ".join(t.path for t in targets))
+        sock = WORK / "fork.sock"
+        server = subprocess.Popen(
+            [str(BIN / "python"), str(REPO / "tools" / "mutation_runner.py"), "serve", str(sock)],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            assert server.stdout is not None and "serving" in server.stdout.readline(), (
+                "the fork server did not start"
+            )
+            for t in targets:
+                fatal |= run_mutmut(t, sock)
+        finally:
+            server.terminate()
+            server.wait()
+            sock.unlink(missing_ok=True)
+    # the CI lane reports on what it ran; `make mutate` (and --only, --report-only) on every module run so far
+    shown = targets if args.changed is not None else [t for t in TARGETS if cache_of(t).exists()]
+    lines, survivors, ok = summarise(shown, load_equivalent())
+    head = [
+        "# Mutation testing of the safety code",
+        "",
+        f"`make mutate` (`python tools/safety_quality.py mutate`; one module: `--only MODULE`), mutmut "
+        f"{mutmut_version()}: each module against its targeted tests, `pytest -x -q -k '{DESELECT} ...' <tests>` "
+        "(table `TARGETS` in tools/safety_quality.py), on a 2-core machine shared with other jobs. The CI lane "
+        "(`make mutate-changed`) runs the modules a change touched.",
+        "",
+        "Score = killed / (mutants - equivalent). Killed counts mutants the tests failed on, timed out on "
+        "(a mutant that hangs the tests is caught) or failed on slowly. Equivalent mutants (the behaviour "
+        "cannot change) are listed with the reason in tools/mutation_equivalent.toml. "
+        f"Target: at least {TARGET_SCORE:g} % per module.",
+        "",
+    ]
+    text = "\n".join(head + lines) + "\n"
+    out = WORK / "mutation.md" if args.changed is not None else REPORT
+    out.write_text(text)
+    print(text)
+    print(f"mutate: report {out.relative_to(REPO)}")
+    if fatal:
+        print("mutate: mutmut failed (the unmutated tests must pass first)", file=sys.stderr)
+        return 1
+    if not ok:
+        print(
+            f"mutate: below {TARGET_SCORE:g} % killed in a module, or survivors: {len(survivors)}",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+def summarise(
+    targets: list[Target], equivalent: dict[tuple[str, str, str], str]
+) -> tuple[list[str], list[Mutant], bool]:
+    lines = [
+        "| module | run | minutes | mutants | killed | equivalent | survived | not run | score |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    survivors: list[Mutant] = []
+    listed: list[tuple[Mutant, str]] = []
+    ok = True
+    for t in targets:
+        meta = json.loads(cache_of(t).with_suffix(".json").read_text())
+        ms = read_cache(t)
+        killed = sum(m.status in KILLED for m in ms)
+        eq = [(m, equivalent[m.key()]) for m in ms if m.status == "bad_survived" and m.key() in equivalent]
+        surv = [m for m in ms if m.status == "bad_survived" and m.key() not in equivalent]
+        other = [m for m in ms if m.status not in (*KILLED, "bad_survived")]
+        denom = len(ms) - len(eq)
+        score = 100.0 * killed / denom if denom else 100.0
+        ok = ok and score >= TARGET_SCORE and not other and bool(ms) and not meta["fatal"]
+        label = t.path + (f" ({', '.join(f.split('.')[-1] for f in t.functions)})" if t.functions else "")
+        when = meta["date"] + ("" if meta["source"] == source_hash(t) else " (source changed since)")
+        lines.append(
+            f"| {label} | {when} | {meta['minutes']:g} | {len(ms)} | {killed} | {len(eq)} | {len(surv)} | "
+            f"{len(other)} | {score:.1f} % |"
+        )
+        survivors += surv
+        listed += eq
+    lines += ["", "## Surviving mutants", ""]
+    lines += [
+        f"- `{m.path}:{m.line_number + 1}` `{m.original.strip()}` -> `{m.mutated.strip()}`" for m in survivors
+    ]
+    lines += ["none"] if not survivors else []
+    lines += ["", "## Equivalent mutants", ""]
+    lines += [
+        f"- `{m.path}:{m.line_number + 1}` `{m.original.strip()}` -> `{m.mutated.strip()}`: {why}"
+        for m, why in listed
+    ]
+    lines += ["none"] if not listed else []
+    return lines, survivors, ok
+
+
+def mutmut_version() -> str:
+    from importlib.metadata import version
+
+    return version("mutmut")
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("coverage", help="100 %% branch coverage of every safety module, else exit 1")
+    m = sub.add_parser("mutate", help="mutation testing; writes docs/mutation.md (full run)")
+    m.add_argument(
+        "--changed",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="BASE",
+        help="only the modules changed against the merge base with BASE (default: main, or HEAD~1 on main)",
+    )
+    m.add_argument(
+        "--only",
+        nargs="*",
+        default=[],
+        metavar="MODULE",
+        help="only these modules (the report keeps the others' last runs)",
+    )
+    m.add_argument(
+        "--report-only",
+        action="store_true",
+        help="rewrite docs/mutation.md from the last runs (after editing the equivalent list)",
+    )
+    args = p.parse_args()
+    os.chdir(REPO)
+    return coverage() if args.cmd == "coverage" else mutate_cmd(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
