@@ -160,35 +160,59 @@ def coverage() -> int:
 
 
 # -- mutation ------------------------------------------------------------------------------------------
-def changed_targets(base: str | None) -> list[Target]:
-    """The targets whose module or targeted tests differ from the merge base with `base` (default: the
-    previous commit when on main, else main), plus uncommitted changes."""
+def changed_targets(base: str | None) -> list[tuple[Target, set[int]]]:
+    """The targets whose module differs from the merge base with `base` (default: the previous commit when
+    on main, a merge's whole branch; else main), working tree included, with the changed lines (those the
+    diff adds, and the line after a deletion), within the target's functions if it names some."""
 
     def git(*a: str) -> str:
-        return subprocess.run(
-            ["git", *a], cwd=REPO, capture_output=True, text=True, check=True
-        ).stdout.strip()
+        return subprocess.run(["git", *a], cwd=REPO, capture_output=True, text=True, check=True).stdout
 
     if base is None:
-        branch = git("rev-parse", "--abbrev-ref", "HEAD")
+        branch = git("rev-parse", "--abbrev-ref", "HEAD").strip()
         base = "HEAD~1" if branch in ("main", "HEAD") else "main"
     try:
-        ref = git("merge-base", "HEAD", base)
+        ref = git("merge-base", "HEAD", base).strip()
     except subprocess.CalledProcessError:
         ref = base
-    changed = set(git("diff", "--name-only", ref).splitlines()) | set(
-        git("diff", "--name-only", "HEAD").splitlines()
-    )
+    changed = set(git("diff", "--name-only", ref).splitlines())
     print(f"mutate: changes against {base} ({ref[:12]}): {len(changed)} file(s)")
-    return [t for t in TARGETS if t.path in changed or changed & set(t.tests)]
+    out = []
+    for t in TARGETS:
+        if t.path not in changed:
+            if changed & set(t.tests):
+                print(f"mutate: only the tests of {t.path} changed: `make mutate` (or --only) runs it whole")
+            continue
+        lines: set[int] = set()
+        for c, d in re.findall(
+            r"^@@ -\S+ \+(\d+)(?:,(\d+))? @@", git("diff", "-U0", ref, "--", t.path), re.M
+        ):
+            n = 1 if d == "" else int(d)
+            lines |= set(range(int(c), int(c) + max(n, 1)))
+        if t.functions:
+            lines &= {n for a, b in function_lines(t.path, t.functions) for n in range(a, b + 1)}
+        if lines:
+            out.append((t, lines))
+        else:
+            print(f"mutate: {t.path}: nothing changed in {', '.join(t.functions)}")
+    return out
 
 
-def patch_for(t: Target) -> Path:
-    """A patch that 'adds' exactly the named functions' lines: mutmut's --use-patch-file mutates only them."""
-    lines = (REPO / t.path).read_text().splitlines()
-    hunks = []
-    for a, b in function_lines(t.path, t.functions):
-        hunks.append(f"@@ -{a - 1},0 +{a},{b - a + 1} @@\n" + "".join(f"+{x}\n" for x in lines[a - 1 : b]))
+def patch_for(t: Target, only: set[int] | None = None) -> Path:
+    """A patch that 'adds' exactly these lines (default: the target's functions): mutmut's --use-patch-file
+    mutates only lines a patch adds."""
+    text = (REPO / t.path).read_text().splitlines()
+    if only is None:
+        only = {n for a, b in function_lines(t.path, t.functions) for n in range(a, b + 1)}
+    hunks: list[str] = []
+    run: list[int] = []
+    for n in [*sorted(only), -1]:
+        if run and n != run[-1] + 1:
+            a, b = run[0], run[-1]
+            hunks.append(f"@@ -{a - 1},0 +{a},{b - a + 1} @@\n" + "".join(f"+{x}\n" for x in text[a - 1 : b]))
+            run = []
+        if 1 <= n <= len(text):
+            run.append(n)
     p = WORK / (t.path.replace("/", "_") + ".patch")
     p.write_text(f"--- a/{t.path}\n+++ b/{t.path}\n" + "".join(hunks))
     return p
@@ -202,7 +226,7 @@ def source_hash(t: Target) -> str:
     return hashlib.sha256((REPO / t.path).read_bytes()).hexdigest()[:12]
 
 
-def run_mutmut(t: Target, sock: Path) -> int:
+def run_mutmut(t: Target, sock: Path, only: set[int] | None = None) -> int:
     """One module: a fresh mutmut cache, kept as build/safety_quality/<module>.mutmut-cache with the run's
     date and the source's hash beside it (the report is assembled from these)."""
     runner = shlex.join(
@@ -231,8 +255,8 @@ def run_mutmut(t: Target, sock: Path) -> int:
         "--test-time-base",
         "10",
     ]
-    if t.functions:
-        cmd += ["--use-patch-file", str(patch_for(t))]
+    if t.functions or only is not None:
+        cmd += ["--use-patch-file", str(patch_for(t, only))]
     (REPO / ".mutmut-cache").unlink(missing_ok=True)  # a fresh score, never a cached one
     started = datetime.datetime.now(datetime.UTC)
     print("$", shlex.join(cmd), flush=True)
@@ -302,7 +326,12 @@ def mutate_cmd(args: argparse.Namespace) -> int:
     leftovers = [t.path for t in TARGETS if (REPO / (t.path + ".bak")).exists()]
     if leftovers:
         sys.exit(f"mutate: {leftovers}: a .bak of an interrupted run is there; restore it (mv X.bak X) first")
-    targets = list(TARGETS) if args.changed is None else changed_targets(args.changed or None)
+    lines: dict[str, set[int]] = {}
+    if args.changed is None:
+        targets = list(TARGETS)
+    else:  # the CI lane: the changed lines of the changed modules
+        picked = changed_targets(args.changed or None)
+        targets, lines = [t for t, _ in picked], {t.path: ls for t, ls in picked}
     if args.only:
         targets = [t for t in targets if t.path in args.only]
     if args.report_only:
@@ -326,21 +355,21 @@ def mutate_cmd(args: argparse.Namespace) -> int:
                 "the fork server did not start"
             )
             for t in targets:
-                fatal |= run_mutmut(t, sock)
+                fatal |= run_mutmut(t, sock, lines.get(t.path))
         finally:
             server.terminate()
             server.wait()
             sock.unlink(missing_ok=True)
     # the CI lane reports on what it ran; `make mutate` (and --only, --report-only) on every module run so far
     shown = targets if args.changed is not None else [t for t in TARGETS if cache_of(t).exists()]
-    lines, survivors, ok = summarise(shown, load_equivalent())
+    body, survivors, ok = summarise(shown, load_equivalent())
     head = [
         "# Mutation testing of the safety code",
         "",
         f"`make mutate` (`python tools/safety_quality.py mutate`; one module: `--only MODULE`), mutmut "
         f"{mutmut_version()}: each module against its targeted tests, `pytest -x -q -k '{DESELECT} ...' <tests>` "
         "(table `TARGETS` in tools/safety_quality.py), on a 2-core machine shared with other jobs. The CI lane "
-        "(`make mutate-changed`) runs the modules a change touched.",
+        "(`make mutate-changed`) mutates the lines a change touched in these modules.",
         "",
         "Score = killed / (mutants - equivalent). Killed counts mutants the tests failed on, timed out on "
         "(a mutant that hangs the tests is caught) or failed on slowly. Equivalent mutants (the behaviour "
@@ -348,7 +377,7 @@ def mutate_cmd(args: argparse.Namespace) -> int:
         f"Target: at least {TARGET_SCORE:g} % per module.",
         "",
     ]
-    text = "\n".join(head + lines) + "\n"
+    text = "\n".join(head + body) + "\n"
     out = WORK / "mutation.md" if args.changed is not None else REPORT
     out.write_text(text)
     print(text)

@@ -271,3 +271,70 @@ def test_a_key_file_others_can_read_is_a_config_error(tmp_path: Path) -> None:
     key_file.chmod(0o644)
     with pytest.raises(ConfigError, match="accessible by group or others"):
         security_parts(SecurityConfig(mode="secoc", key_file=key_file), "ctrl.json")
+
+
+# -- configuration of a codec -----------------------------------------------------------------------------------
+def test_reason_names_are_the_counted_keys() -> None:
+    """Stats and reports count by these strings (docs/reliability.md: bad_crc, unsynced, bad_mac, ...)."""
+    assert {r.value for r in Reason} == {r.name.lower() for r in Reason}
+    assert all(r.value == r.name.lower() for r in Reason)
+
+
+def test_the_default_counter_window_is_four() -> None:
+    for delta, ok in ((4, True), (5, False)):
+        tx, rx = Codec("OPER"), Codec("CTRL", require_auth=False)  # the default max_counter_delta
+        accepted(rx.decode(tx.encode("ESTOP", {"ESTOP_ACTIVE": 0})))
+        for _ in range(delta - 1):
+            tx.encode("ESTOP", {"ESTOP_ACTIVE": 0})
+        r = rx.decode(tx.encode("ESTOP", {"ESTOP_ACTIVE": 0}))
+        assert isinstance(r, Frame) is ok, delta
+        if ok:
+            assert r.lost == 3
+
+
+def test_what_a_codec_consumes() -> None:
+    everything = set(CONTRACT.info)
+    assert Codec(None).consumed == everything and Codec(None).node is None
+    both = Codec(("CTRL", "VALVE"))
+    assert both.node == "CTRL+VALVE"
+    assert both.consumed == set(CONTRACT.receives("CTRL")) | set(CONTRACT.receives("VALVE"))
+    assert Codec("CTRL", consume=["ESTOP"]).consumed == {"ESTOP"}
+    assert Codec(["CTRL"]).consumed == set(CONTRACT.receives("CTRL")) == Codec("CTRL").consumed
+    r = rejected(
+        Codec(("ENC", "INCL")).decode(Codec("CTRL").encode("CTRL_STATUS", status())), Reason.NOT_CONSUMED
+    )
+    assert r.detail == "ENC+INCL does not read CTRL_STATUS"
+
+
+def test_a_secured_message_without_a_key() -> None:
+    """No key: NO_KEY when authentication is required, else the counter decides (SecOC off)."""
+    tx = Codec("CTRL")  # no key: MAC 0, plain counter
+    strict, lax = Codec("VALVE"), Codec("VALVE", require_auth=False)
+    m = tx.encode("VALVE_CMD", valve())
+    r = rejected(strict.decode(m), Reason.NO_KEY)
+    assert r.detail == "no key for VALVE_CMD"
+    assert accepted(lax.decode(m)).values["MAC"] == 0
+    rejected(lax.decode(m), Reason.COUNTER_REPEATED)
+
+
+def test_a_keyed_receiver_authenticates_even_when_not_required() -> None:
+    keys = keys_for("VALVE_CMD")
+    rx = Codec("VALVE", keys=keys, require_auth=False)
+    rejected(rx.decode(Codec("CTRL").encode("VALVE_CMD", valve())), Reason.UNSYNCED)  # unkeyed sender
+    rx2 = Codec("VALVE", keys=keys)
+    forged = Codec("CTRL", keys=keys_for("OTHER"))  # a key for another message only: VALVE_CMD unkeyed
+    rejected(rx2.decode(forged.encode("VALVE_CMD", valve())), Reason.UNSYNCED)
+
+
+def test_bad_frames_never_touch_the_counters() -> None:
+    tx, rx = Codec("OPER"), Codec("CTRL", require_auth=False)
+    accepted(rx.decode(tx.encode("ESTOP", {"ESTOP_ACTIVE": 0})))
+    good = tx.encode("ESTOP", {"ESTOP_ACTIVE": 0})
+    bad_crc = can.Message(
+        arbitration_id=16, data=bytes([good.data[0] ^ 1, *good.data[1:]]), is_extended_id=False
+    )
+    rejected(rx.decode(bad_crc), Reason.BAD_CRC)
+    short = can.Message(arbitration_id=16, data=bytes(good.data[:1]), is_extended_id=False)
+    r = rejected(rx.decode(short), Reason.WRONG_DLC)
+    assert r.detail == "1 bytes, expected 2"
+    assert accepted(rx.decode(good)).lost == 0
