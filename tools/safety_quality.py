@@ -25,6 +25,7 @@ import json
 import os
 import re
 import shlex
+import shutil
 import sqlite3
 import subprocess
 import sys
@@ -175,7 +176,11 @@ def changed_targets(base: str | None) -> list[tuple[Target, set[int]]]:
         ref = git("merge-base", "HEAD", base).strip()
     except subprocess.CalledProcessError:
         ref = base
-    changed = set(git("diff", "--name-only", ref).splitlines())
+    try:
+        changed = set(git("diff", "--name-only", ref).splitlines())
+    except subprocess.CalledProcessError:  # a shallow clone without the base: nothing to compare with
+        print(f"mutate: cannot diff against {base} (a shallow clone?): the changed lines are unknown")
+        return []
     print(f"mutate: changes against {base} ({ref[:12]}): {len(changed)} file(s)")
     out = []
     for t in TARGETS:
@@ -226,7 +231,7 @@ def source_hash(t: Target) -> str:
     return hashlib.sha256((REPO / t.path).read_bytes()).hexdigest()[:12]
 
 
-def run_mutmut(t: Target, sock: Path, only: set[int] | None = None) -> int:
+def run_mutmut(t: Target, sock: Path, only: set[int] | None = None, again: bool = False) -> int:
     """One module: a fresh mutmut cache, kept as build/safety_quality/<module>.mutmut-cache with the run's
     date and the source's hash beside it (the report is assembled from these)."""
     runner = shlex.join(
@@ -257,14 +262,26 @@ def run_mutmut(t: Target, sock: Path, only: set[int] | None = None) -> int:
     ]
     if t.functions or only is not None:
         cmd += ["--use-patch-file", str(patch_for(t, only))]
-    (REPO / ".mutmut-cache").unlink(missing_ok=True)  # a fresh score, never a cached one
+    (REPO / ".mutmut-cache").unlink(missing_ok=True)  # a fresh score, never a cached one ...
+    previous = (
+        json.loads(cache_of(t).with_suffix(".json").read_text()) if again and cache_of(t).exists() else None
+    )
+    if previous is not None and previous["source"] == source_hash(t):
+        # ... unless --again: the module unchanged, the mutants killed last time stay killed (mutmut keeps a
+        # killed status across test changes) and only the others run against the tests as they are now
+        shutil.copy(cache_of(t), REPO / ".mutmut-cache")
+    else:
+        previous = None
     started = datetime.datetime.now(datetime.UTC)
     print("$", shlex.join(cmd), flush=True)
     rc = subprocess.run(cmd, cwd=REPO, stdout=subprocess.DEVNULL).returncode
     minutes = (datetime.datetime.now(datetime.UTC) - started).total_seconds() / 60
     os.replace(REPO / ".mutmut-cache", cache_of(t))
+    if previous is not None:
+        minutes += previous["minutes"]
     meta = {
-        "date": f"{started:%Y-%m-%d %H:%M} UTC",
+        "date": f"{started:%Y-%m-%d %H:%M} UTC"
+        + (" (the survivors of " + previous["date"] + ")" if previous else ""),
         "minutes": round(minutes, 1),
         "source": source_hash(t),
         "fatal": bool(rc & 1),
@@ -355,7 +372,7 @@ def mutate_cmd(args: argparse.Namespace) -> int:
                 "the fork server did not start"
             )
             for t in targets:
-                fatal |= run_mutmut(t, sock, lines.get(t.path))
+                fatal |= run_mutmut(t, sock, lines.get(t.path), args.again)
         finally:
             server.terminate()
             server.wait()
@@ -461,6 +478,11 @@ def main() -> int:
         default=[],
         metavar="MODULE",
         help="only these modules (the report keeps the others' last runs)",
+    )
+    m.add_argument(
+        "--again",
+        action="store_true",
+        help="re-test only the mutants the module's last run did not kill (its source unchanged, tests only added)",
     )
     m.add_argument(
         "--report-only",

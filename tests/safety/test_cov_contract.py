@@ -56,9 +56,9 @@ def test_release_time_is_two_console_periods() -> None:
 
 def test_estop_latch_sets_at_once_and_releases_only_after_the_release_time() -> None:
     latch = EstopLatch()
-    assert not latch.active
+    assert latch.active is False  # a bool: the valve unit reports it as float(active)
     latch.frame(False, 0.0)  # a release frame with no e-stop before it: nothing to release, stays off
-    assert not latch.active
+    assert latch.active is False
     latch.frame(True, 1.0)
     assert latch.active  # at once
     latch.frame(False, 1.02)
@@ -76,14 +76,20 @@ def test_estop_latch_sets_at_once_and_releases_only_after_the_release_time() -> 
 
 @pytest.mark.parametrize(
     ("after", "released"),
-    [(ESTOP_RELEASE_S - 1e-9, True), (ESTOP_RELEASE_S, True), (ESTOP_RELEASE_S - 3e-9, False), (0.02, False)],
+    [
+        (ESTOP_RELEASE_S - 1e-9, True),
+        (ESTOP_RELEASE_S, True),
+        (ESTOP_RELEASE_S - 1.5e-9, False),
+        (ESTOP_RELEASE_S - 3e-9, False),
+        (0.02, False),
+    ],
 )
 def test_estop_release_edge(after: float, released: bool) -> None:
     """Released from exactly ESTOP_RELEASE_S after the last active frame (1 ns float tolerance) on."""
     latch = EstopLatch()
     latch.frame(True, 0.0)
     latch.frame(False, after)
-    assert latch.active is not released
+    assert latch.active is (not released)  # a bool: the valve unit reports it as float(active)
 
 
 # -- where the DBC comes from -----------------------------------------------------------------------------
@@ -164,7 +170,8 @@ def write_without(tmp_path: Path, drop: str, add: str = "") -> Path:
 def test_a_message_without_data_ids_is_refused(tmp_path: Path) -> None:
     path = write_without(tmp_path, 'BA_ "E2EDataIDList" BO_ 48 ')
     with pytest.raises(
-        ValueError, match=rf"{re.escape(str(path))}: message JOINT_ENCODERS has no E2EDataIDList"
+        ValueError,
+        match=rf"^{re.escape(str(path))}: message JOINT_ENCODERS has no E2EDataIDList \(every frame is protected\)$",
     ):
         Contract(path)
 
@@ -189,3 +196,20 @@ def test_the_default_contract_is_loaded_once() -> None:
 
     assert default_contract() is default_contract()
     assert default_contract().path == DBC
+
+
+def test_a_dbc_with_overlapping_signals_is_refused(tmp_path: Path) -> None:
+    """Loaded strictly: a signal laid over another (ACTIVE over COUNTER's last bit) is an error, not a frame."""
+    path = tmp_path / "overlap.dbc"
+    path.write_text(TEXT.replace(" SG_ ACTIVE : 12|1@1+", " SG_ ACTIVE : 11|1@1+", 1))
+    assert path.read_text() != TEXT
+    with pytest.raises(Exception, match=r"(?i)overlap"):
+        Contract(path)
+
+
+def test_the_message_info_cannot_be_changed(c: Contract) -> None:
+    """One contract is shared by every codec of a process: its facts are frozen."""
+    import dataclasses
+
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        c.info["VALVE_CMD"].cycle_time_s = 1.0  # type: ignore[misc]

@@ -160,3 +160,21 @@ def test_the_valve_units_reported_faults(flags: dict[str, float], fault: Fault) 
     assert core._plant_faults() == 0  # no status yet: nothing reported
     core.latest["PLANT_STATUS"] = {**PLANT_OK, **flags}
     assert core._plant_faults() == fault
+
+
+def test_the_input_faults_add_up() -> None:
+    """Stale inputs, a faulted estimator and a joint beyond its limit all reported at once."""
+    core = ControllerCore(ControllerConfig())
+    core.est = FakeEstimator(Health.FAULT)  # type: ignore[assignment]
+    core._beyond_limits = True
+    assert core._input_faults(Sensing.LIMITED, 1.0) == (
+        Fault.ENC_TIMEOUT | Fault.INCL_TIMEOUT | Fault.USND_TIMEOUT | Fault.OPER_TIMEOUT | Fault.PLANT_TIMEOUT
+        | Fault.ESTIMATOR_FAULT | Fault.JOINT_LIMIT
+    )  # fmt: skip
+
+
+def test_a_joint_vector_of_the_wrong_length_is_an_error(core: ControllerCore) -> None:
+    with pytest.raises(ValueError):
+        core._outside_limits(np.zeros(2))
+    with pytest.raises(ValueError):
+        core._outside_limits(np.zeros(4))
