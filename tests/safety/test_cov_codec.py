@@ -289,7 +289,7 @@ def test_the_default_counter_window_is_four() -> None:
         r = rx.decode(tx.encode("ESTOP", {"ESTOP_ACTIVE": 0}))
         assert isinstance(r, Frame) is ok, delta
         if ok:
-            assert r.lost == 3
+            assert accepted(r).lost == 3
 
 
 def test_what_a_codec_consumes() -> None:
@@ -338,3 +338,107 @@ def test_bad_frames_never_touch_the_counters() -> None:
     r = rejected(rx.decode(short), Reason.WRONG_DLC)
     assert r.detail == "1 bytes, expected 2"
     assert accepted(rx.decode(good)).lost == 0
+
+
+# -- what a decoded frame and a rejection carry -------------------------------------------------------------------
+def test_frames_and_rejections_are_values_that_cannot_be_changed() -> None:
+    import dataclasses
+
+    f = Frame("ESTOP", {"ESTOP_ACTIVE": 1.0}, 2.5)
+    assert f.lost == 0  # a frame made elsewhere (replay, tests) reports no gap
+    r = Rejection(Reason.BAD_CRC, 16, "ESTOP", "x", 2.5)
+    rng = _Range.of(CONTRACT.by_name["VALVE_CMD"].get_signal_by_name("VALVE_J1"))
+    for obj, field in ((f, "lost"), (r, "detail"), (rng, "hi")):
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            setattr(obj, field, 1)
+
+
+def test_a_signal_without_both_limits_has_no_range() -> None:
+    from hil.codec import _has_range
+
+    conv = BaseConversion.factory(scale=1, offset=0)
+    assert _has_range(Signal("A", 0, 8, conversion=conv, minimum=0, maximum=5))
+    assert not _has_range(Signal("B", 0, 8, conversion=conv, minimum=0, maximum=None))
+    assert not _has_range(Signal("C", 0, 8, conversion=conv, minimum=None, maximum=5))
+    assert not _has_range(Signal("D", 0, 8, conversion=conv))
+
+
+def test_frames_and_rejections_keep_the_receive_time() -> None:
+    tx, rx = Codec("OPER"), Codec("CTRL", require_auth=False)
+    m = tx.encode("ESTOP", {"ESTOP_ACTIVE": 0})
+    m.timestamp = 12.25
+    assert accepted(rx.decode(m)).timestamp == 12.25
+    m.timestamp = 12.5
+    assert rejected(rx.decode(m), Reason.COUNTER_REPEATED).timestamp == 12.5
+
+
+def raw(fid: int, data: bytes, **kw: Any) -> can.Message:
+    return can.Message(arbitration_id=fid, data=data, is_extended_id=kw.pop("is_extended_id", False), **kw)
+
+
+def test_each_rejection_says_what_was_wrong() -> None:
+    """The detail line an operator reads in the journal, for every reason."""
+    keys = keys_for("VALVE_CMD")
+    rx = Codec("VALVE", keys=keys)
+    tx = Codec("CTRL", keys=keys)
+    assert rejected(rx.decode(raw(0x20, bytes(8), is_extended_id=True)), Reason.BAD_FRAME_TYPE).detail == (
+        "not a classic data frame"
+    )
+    assert rejected(rx.decode(raw(0x7F0, bytes(8))), Reason.UNKNOWN_ID).detail == "id 0x7F0 is not in the DBC"
+    assert rejected(rx.decode(raw(0x20, bytes(8))), Reason.BAD_CRC).detail == "E2E profile 2 CRC mismatch"
+    m = tx.encode("VALVE_CMD", valve())
+    forged = Codec("CTRL", keys=keys_for("OTHER")).encode("VALVE_CMD", valve())
+    assert rejected(rx.decode(forged), Reason.UNSYNCED).detail == "no later trip authenticates"
+    accepted(rx.decode(m))
+    assert rejected(rx.decode(forged), Reason.BAD_MAC).detail == "authenticator mismatch"
+    for _ in range(2):
+        rx.decode(forged)  # three failures: locked
+    assert rejected(rx.decode(tx.encode("VALVE_CMD", valve())), Reason.AUTH_LOCKED).detail == (
+        "receiver locked after MAC failures"
+    )
+    otx, orx = Codec("OPER"), Codec("CTRL", require_auth=False)
+    e = otx.encode("ESTOP", {"ESTOP_ACTIVE": 0})
+    accepted(orx.decode(e))
+    assert rejected(orx.decode(e), Reason.COUNTER_REPEATED).detail == "counter 0 repeated"
+    for _ in range(6):
+        otx.encode("ESTOP", {"ESTOP_ACTIVE": 0})
+    jump = otx.encode("ESTOP", {"ESTOP_ACTIVE": 0})
+    assert rejected(orx.decode(jump), Reason.COUNTER_JUMP).detail == "counter 0 -> 7"
+
+
+def test_a_sender_restarting_at_counter_zero_is_followed_after_three_in_sequence() -> None:
+    tx, rx = Codec("OPER"), Codec("CTRL", require_auth=False)
+    for _ in range(11):
+        accepted(rx.decode(tx.encode("ESTOP", {"ESTOP_ACTIVE": 0})))  # counters 0..10
+    restarted = Codec("OPER")  # counts from 0 again: 6 ahead of 10, a jump
+    rejected(rx.decode(restarted.encode("ESTOP", {"ESTOP_ACTIVE": 0})), Reason.COUNTER_JUMP)  # 0
+    rejected(rx.decode(restarted.encode("ESTOP", {"ESTOP_ACTIVE": 0})), Reason.COUNTER_JUMP)  # 1
+    f = accepted(rx.decode(restarted.encode("ESTOP", {"ESTOP_ACTIVE": 0})))  # 2: three in sequence
+    assert f.values["COUNTER"] == 2 and f.lost == 0
+
+
+def test_losses_add_up_per_message() -> None:
+    tx, rx = Codec("OPER"), Codec("CTRL", require_auth=False)
+    accepted(rx.decode(tx.encode("ESTOP", {"ESTOP_ACTIVE": 0})))
+    for gap in (2, 3):
+        for _ in range(gap):
+            tx.encode("ESTOP", {"ESTOP_ACTIVE": 0})
+        assert accepted(rx.decode(tx.encode("ESTOP", {"ESTOP_ACTIVE": 0}))).lost == gap
+    assert rx.lost["ESTOP"] == 5
+
+
+def test_rejections_by_reason_add_up_over_messages() -> None:
+    rx = Codec("CTRL", require_auth=False)
+    rx.decode(raw(0x10, bytes(2)))  # ESTOP, bad CRC
+    rx.decode(raw(0x30, bytes(8)))  # JOINT_ENCODERS, bad CRC
+    rx.decode(raw(0x30, bytes(8)))
+    assert rx.rejected_by_reason() == {"bad_crc": 3}
+    assert rx.rejected_total == 3
+
+
+def test_decode_values_refuses_what_the_contract_does_not_allow_and_gives_numbers() -> None:
+    with pytest.raises(Exception, match="VALVE_J1"):
+        decode_values(CONTRACT, "VALVE_CMD", {"VALVE_J1": 150.0})
+    seen = decode_values(CONTRACT, "OPERATOR_CMD", {"LAW": 1, "SENSING": 4, "ENABLE": 1})
+    assert (seen["LAW"], seen["SENSING"], seen["ENABLE"]) == (1.0, 4.0, 1.0)  # enums as their numbers
+    assert all(type(v) is float for v in seen.values())

@@ -83,7 +83,7 @@ def test_a_key_file_without_a_keys_table_is_refused(tmp_path: Path) -> None:
 
 # -- trip store and sender ---------------------------------------------------------------------------------
 def test_trip_store_writes_the_json_file_atomically(tmp_path: Path) -> None:
-    path = tmp_path / "sub" / "trips.json"
+    path = tmp_path / "state" / "sub" / "trips.json"  # directories made as needed
     store = TripStore(path)
     store.set("VALVE_CMD", 7)
     store.set("OPERATOR_CMD", 2)
@@ -211,3 +211,63 @@ def test_the_authenticator_is_the_full_hmac_sha256_of_the_authentication_data() 
     for key in (b"k" * 16, b"j" * 32):
         assert authenticator(key)(msg, data, 5) == hmac.new(key, data, hashlib.sha256).digest()
     assert authenticator(b"k" * 16)(msg, data, 5) != authenticator(b"k" * 16)(msg, data + b"\0", 5)
+
+
+# -- the one line a user sees for a bad key file -----------------------------------------------------------
+@pytest.mark.parametrize(
+    ("body", "mode", "line"),
+    [
+        (None, 0o600, "{p}: key file not found"),
+        (
+            '[keys]\nVALVE_CMD = "00"\n',
+            0o640,
+            "{p}: key file is accessible by group or others (mode 640); run 'chmod 600 {p}'",
+        ),
+        (
+            '[keys]\nVALVE_CMD = "00"\n',
+            0o604,
+            "{p}: key file is accessible by group or others (mode 604); run 'chmod 600 {p}'",
+        ),
+        ("keys = [", 0o600, "{p}: not valid TOML: "),
+        ('keys = "x"\n', 0o600, "{p}: 'keys' must be a table ([keys] NAME = \"hex\")"),
+        ('[keys]\nVALVE_CMD = "zz"\n', 0o600, "{p}: [keys] VALVE_CMD: not a hex string"),
+        ('[keys]\nVALVE_CMD = "0011"\n', 0o600, "{p}: [keys] VALVE_CMD: key shorter than 128 bits"),
+        ("[keys]\n", 0o600, "{p}: no [keys] entries"),
+    ],
+    ids=["missing", "group", "others", "toml", "not-table", "not-hex", "short", "empty"],
+)
+def test_each_bad_key_file_is_refused_with_its_one_line(
+    tmp_path: Path, body: str | None, mode: int, line: str
+) -> None:
+    p = tmp_path / "keys.toml"
+    if body is not None:
+        p.write_text(body)
+        p.chmod(mode)
+    with pytest.raises(KeyFileError) as info:
+        load_keys(p)
+    text = str(info.value)
+    expected = line.format(p=p)
+    assert text.startswith(expected) and (text == expected or expected.endswith(": "))
+    assert "\n" not in text and info.value.__cause__ is None  # one line, no chained traceback
+
+
+def test_an_unreadable_key_file_is_refused_with_its_one_line(tmp_path: Path) -> None:
+    p = tmp_path / "keys.toml"
+    p.write_bytes(b'[keys]\nVALVE_CMD = "\xff\xfe"\n')
+    p.chmod(0o600)
+    with pytest.raises(KeyFileError) as info:
+        load_keys(p)
+    assert str(info.value).startswith(f"{p}: cannot read key file: ")
+    assert info.value.__cause__ is None and info.value.__suppress_context__
+
+
+def test_generate_keys_makes_the_directories_and_replaces_an_older_longer_file(tmp_path: Path) -> None:
+    from hil.secoc import generate_keys
+
+    p = tmp_path / "a" / "b" / "keys.toml"
+    generate_keys(p, ["VALVE_CMD", "OPERATOR_CMD", "ESTOP"])
+    first = load_keys(p)
+    generate_keys(p, ["VALVE_CMD"])  # shorter than the file it replaces: nothing of the old one may remain
+    second = load_keys(p)
+    assert set(second) == {"VALVE_CMD"} and second["VALVE_CMD"] != first["VALVE_CMD"]
+    assert len(second["VALVE_CMD"]) == 32 and (p.stat().st_mode & 0o777) == 0o600
