@@ -224,7 +224,11 @@ def patch_for(t: Target, only: set[int] | None = None) -> Path:
 
 
 def cache_of(t: Target) -> Path:
-    return WORK / (t.path.replace("/", "_") + ".mutmut-cache")
+    """Where a module's last run is kept (the CI lane's partial runs apart from the full ones)."""
+    return WORK / (t.path.replace("/", "_") + ("-changed" if CHANGED_ONLY else "") + ".mutmut-cache")
+
+
+CHANGED_ONLY = False  # set by `mutate --changed`
 
 
 def source_hash(t: Target) -> str:
@@ -347,6 +351,8 @@ def mutate_cmd(args: argparse.Namespace) -> int:
     if args.changed is None:
         targets = list(TARGETS)
     else:  # the CI lane: the changed lines of the changed modules
+        global CHANGED_ONLY
+        CHANGED_ONLY = True
         picked = changed_targets(args.changed or None)
         targets, lines = [t for t, _ in picked], {t.path: ls for t, ls in picked}
     if args.only:
@@ -430,7 +436,8 @@ def summarise(
         other = [m for m in ms if m.status not in (*KILLED, "bad_survived")]
         denom = len(ms) - len(eq)
         score = 100.0 * killed / denom if denom else 100.0
-        ok = ok and score >= TARGET_SCORE and not other and bool(ms) and not meta["fatal"]
+        # a changed line may have no mutants (a comment); a whole module without any is a broken run
+        ok = ok and score >= TARGET_SCORE and not other and (bool(ms) or CHANGED_ONLY) and not meta["fatal"]
         label = t.path + (f" ({', '.join(f.split('.')[-1] for f in t.functions)})" if t.functions else "")
         when = meta["date"] + ("" if meta["source"] == source_hash(t) else " (source changed since)")
         lines.append(
