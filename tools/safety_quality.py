@@ -360,7 +360,7 @@ def mutate_cmd(args: argparse.Namespace) -> int:
     if args.report_only:
         targets = []
     elif not targets:
-        print("mutate: no safety module (or its targeted tests) changed: nothing to mutate, skipped")
+        print("mutate: no line of a safety module changed: nothing to mutate, skipped")
         return 0
     WORK.mkdir(parents=True, exist_ok=True)
     fatal = 0
