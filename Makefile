@@ -55,8 +55,8 @@ coverage: setup
 mutate: setup
 	nice -n 10 $(BIN)/python tools/safety_quality.py mutate
 
-# Only the safety modules (or their targeted tests) changed against the merge base with BASE (default: main,
-# or the previous commit on main); report in build/safety_quality/mutation.md. The CI lane.
+# Only the lines of the safety modules changed against the merge base with BASE (default: main, or the
+# previous commit on main); report in build/safety_quality/mutation.md. The CI lane.
 mutate-changed: setup
 	nice -n 10 $(BIN)/python tools/safety_quality.py mutate --changed $(BASE)
 
