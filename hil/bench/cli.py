@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
 import time
 from importlib import resources
@@ -93,6 +95,96 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0 if rep.exact else 1
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """Exit 0: the sweep ran (its pass rate is in summary.md), 2: a bad sweep file or arguments (nothing ran)."""
+    from hil.bench import sweep_report as rep
+    from hil.bench import sweep_run as sr
+    from hil.bench.sweep import load_sweep
+
+    if args.engine == "dask" and not args.scheduler:
+        raise ConfigError("--engine dask needs --scheduler ADDRESS (e.g. tcp://10.0.0.5:8786)")
+    if args.scheduler and args.engine != "dask":
+        raise ConfigError("--scheduler is for --engine dask")
+    sweep = load_sweep(args.sweep, args.samples)
+    command = f"hil bench sweep {args.sweep}"
+    if args.only is not None:
+        return _sweep_only(sweep, args.only, args.out)
+    out = _results_dir(args.out, f"sweep-{sweep.cfg.sweep.name}")
+    done = sr.read_journal(out)
+    if done and not args.resume:
+        raise ConfigError(f"{out} already holds {len(done)} samples of a sweep: --resume to continue it, "
+                          "or another --out")  # fmt: skip
+    stamp = sweep.fingerprint()
+    fp = out / "sweep.json"
+    if args.resume and fp.exists() and json.loads(fp.read_text()).get("fingerprint") != stamp:
+        raise ConfigError(f"{out} holds the samples of another sweep (its file or base scenario changed): "
+                          "--resume continues only the same sweep")  # fmt: skip
+    out.mkdir(parents=True, exist_ok=True)
+    fp.write_text(json.dumps({"fingerprint": stamp, "sweep": str(sweep.path)}))
+    indices = [i for i in range(sweep.samples) if i not in done]
+    todo, values = [], {}
+    for task, v in sr.tasks(sweep, indices):
+        todo.append(task)
+        values[task[0]] = v
+    workers = args.workers or os.cpu_count() or 1
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(todo), unit="sample", desc=sweep.cfg.sweep.name, disable=args.quiet, smoothing=0.1)
+    rows = {i: r for i, r in done.items() if i < sweep.samples}
+    t0 = time.monotonic()
+    with (out / sr.JOURNAL).open("a") as journal:
+
+        def on_row(r: dict[str, object]) -> None:
+            i = int(r["index"])  # type: ignore[call-overload]
+            row = {"index": i, **values[i], **{k: v for k, v in r.items() if k != "index"}}
+            rows[i] = row
+            journal.write(sr.row_json(row) + "\n")
+            journal.flush()
+            bar.update(1)
+            bar.set_postfix_str(f"{sum(x['verdict'] == 'PASS' for x in rows.values())}/{len(rows)} pass")
+
+        if args.engine == "dask":
+            sr.run_dask(todo, args.scheduler, on_row)
+        else:
+            sr.run_local(todo, workers, on_row)
+    bar.close()
+    wall = time.monotonic() - t0
+    table = [rep.normalise(rows[i]) for i in sorted(rows)]
+    info = {"engine": args.engine if args.engine == "local" else f"dask at {args.scheduler}",
+            "workers": workers if args.engine == "local" else "the cluster's", "ran": len(todo),
+            "wall_s": wall, "rate": len(todo) / wall if wall > 0 else 0.0, "resumed": len(done)}  # fmt: skip
+    rep.write_table(table, sweep, out)
+    if not args.no_plots:
+        rep.figures(table, sweep, out)
+    lim = rep.limits(sweep)
+    rep.emit_scenarios(sweep, [r["index"] for r in rep.worst(table, lim)], out)
+    (out / "summary.md").write_text(rep.summary(table, sweep, out, command, info))
+    k = sum(r["verdict"] == "PASS" for r in table)
+    lo, hi = rep.wilson(k, len(table))
+    print(f"{sweep.cfg.sweep.name}: {k}/{len(table)} pass ({100 * k / max(len(table), 1):.1f} %, 95 % "
+          f"{100 * lo:.1f}-{100 * hi:.1f} %), {len(todo)} samples in {wall:.1f} s = {info['rate']:.2f} "
+          f"samples/s; results in {out}")  # fmt: skip
+    return 0
+
+
+def _sweep_only(sweep: object, index: int, base: str | None) -> int:
+    """One sample alone, in this process as the sweep ran it: its verdict, and its scenario as a TOML."""
+    from hil.bench import sweep_report as rep
+    from hil.bench.sweep import Sweep
+    from hil.bench.sweep_run import METRICS, run_sample
+
+    assert isinstance(sweep, Sweep)
+    s = sweep.sample(index)
+    out = Path(base) if base else Path("results") / f"sweep-{sweep.cfg.sweep.name}-only"
+    (path,) = rep.emit_scenarios(sweep, [index], out)
+    r = run_sample(index, sweep.scenario(s).model_dump(mode="json"))
+    print(f"{sweep.cfg.sweep.name} sample {index}: {r['verdict']} {r.get('reason') or ''}".rstrip())
+    print("  " + ", ".join(f"{k} = {v!r}" for k, v in s.values.items()))
+    print("  " + " | ".join(f"{m} {r[m]:.4g}" for m in METRICS))
+    print(f"  scenario: {path} (hil bench run {path})")
+    return 0 if r["verdict"] == "PASS" else 1
+
+
 def cmd_list(_: argparse.Namespace) -> int:
     for p in sorted(scenario_dir().rglob("*.toml")):
         scn = load_toml(ScenarioConfig, p)
@@ -132,6 +224,21 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     rp.add_argument("run", help="a results folder of `hil bench run` (with can.blf and controller.toml)")
     rp.add_argument("--engine", choices=("compiled", "python"), help="default: the run's (controller.toml)")
     rp.set_defaults(fn=cmd_replay)
+    sw = bs.add_parser("sweep", help="one scenario over a spread of model errors, noise, poses: a pass rate",
+                       description="Run a sweep file's samples (each a deterministic lockstep run in one "
+                       "process) and write samples.parquet/.csv, summary.md and the figures to --out.")  # fmt: skip
+    sw.add_argument("sweep", help="sweep TOML (or the name of a shipped one, e.g. model-errors.toml)")
+    sw.add_argument("--out", help="results folder (default: results/<time>-sweep-<name>)")
+    sw.add_argument("--workers", type=int, default=0, help="local processes (default: one per CPU)")
+    sw.add_argument("--samples", type=int, help="override the file's sample count (a quick look)")
+    sw.add_argument("--engine", choices=("local", "dask"), default="local",
+                    help="local: a process pool; dask: a distributed cluster (--scheduler)")  # fmt: skip
+    sw.add_argument("--scheduler", help="the Dask scheduler's address, e.g. tcp://10.0.0.5:8786")
+    sw.add_argument("--resume", action="store_true", help="run only the samples not yet in --out")
+    sw.add_argument("--only", type=int, metavar="INDEX", help="run sample INDEX alone and report it")
+    sw.add_argument("--no-plots", action="store_true")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.set_defaults(fn=cmd_sweep)
     ls = bs.add_parser("list", help="the shipped scenarios")
     ls.set_defaults(fn=cmd_list)
 
