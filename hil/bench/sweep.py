@@ -141,10 +141,12 @@ class SweepHeader(ConfigModel):
 class SweepConfig(ConfigModel):
     sweep: SweepHeader
     base: dict[str, Any] = Field(default_factory=dict)
-    param: Annotated[tuple[ParamConfig, ...], Field(min_length=1)]
+    param: tuple[ParamConfig, ...] = ()
 
     @model_validator(mode="after")
     def _consistent(self) -> SweepConfig:
+        if not self.param:
+            raise ValueError("no [[param]]: a sweep varies at least one scenario field")
         names = [p.name for p in self.param]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:

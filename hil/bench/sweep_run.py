@@ -73,12 +73,13 @@ def run_sample(index: int, data: dict[str, Any]) -> Row:
     """One sample, judged; never raises (an exception is the row's ERROR and its reason)."""
     from hil.bench.run import judge_run
     from hil.bench.verdict import EXIT_FAIL, RunResult, outcome_of, reference
+    from hil.config.base import parse_config
     from hil.config.scenario import ScenarioConfig
 
     t0 = time.perf_counter()
     row: Row = {"index": index, **{m: float("nan") for m in METRICS}, "settled": False}
     try:
-        scn = ScenarioConfig.model_validate(data)
+        scn = parse_config(ScenarioConfig, data, f"sample {index}")
         truth, meta, rec, ctrl = lockstep(scn)
         final = rec.final_state
         ref = reference(scn, scn.plant, np.array(meta["shoulder_V"]))
