@@ -20,7 +20,7 @@ from hil.bench.sweep import Sweep
 from hil.bench.sweep_run import METRICS, Row
 
 ORDER = {"ERROR": 0, "FAULT": 1, "REFUSED": 2, "FAIL": 3, "PASS": 4}
-TAIL = ("settled", "judged", "verdict", "reason", "final_state", "wall_s")
+TAIL = ("settled", "judged", "verdict", "reason", "final_state", "wall_s", "cpu_s")
 JUDGED = (
     "PASS",
     "FAIL",
@@ -50,7 +50,7 @@ def columns(sweep: Sweep) -> list[str]:
 
 def normalise(r: Row) -> Row:
     """A journal row as a table row: JSON nulls back to NaN, `judged` from its class."""
-    out = {k: (float("nan") if v is None and k in (*METRICS, "wall_s") else v) for k, v in r.items()}
+    out = {k: (float("nan") if v is None and k in (*METRICS, "wall_s", "cpu_s") else v) for k, v in r.items()}
     out["judged"] = out["verdict"] in JUDGED
     return out
 
@@ -68,7 +68,7 @@ def write_table(rows: list[Row], sweep: Sweep, out: Path) -> tuple[Path, Path]:
 
     cols = columns(sweep)
     data = {c: [r.get(c) for r in rows] for c in cols}
-    for m in (*METRICS, "wall_s"):
+    for m in (*METRICS, "wall_s", "cpu_s"):
         data[m] = [float("nan") if v is None else float(v) for v in data[m]]
     table = pa.table({c: pa.array(v) for c, v in data.items()})
     pq.write_table(table, out / "samples.parquet")
@@ -112,6 +112,8 @@ def summary(rows: list[Row], sweep: Sweep, out: Path, command: str, info: dict[s
               f"{info.get('ran', n)} samples run here in {info.get('wall_s', 0.0):.1f} s = "
               f"{info.get('rate', 0.0):.2f} samples/s" + (f" ({info['resumed']} resumed from the output)"
                                                             if info.get("resumed") else ""),
+              f"- CPU time per sample: median {_median(rows, 'cpu_s'):.3f} s (its own thread CPU time; "
+              f"with N idle cores a sweep runs at about N / that samples/s)",
               "", "## Pass rate", "",
               f"**{k} / {n} pass = {100.0 * k / max(n, 1):.1f} %** (95 % Wilson interval "
               f"{100 * lo:.1f} – {100 * hi:.1f} %)", ""]  # fmt: skip
@@ -150,6 +152,12 @@ def summary(rows: list[Row], sweep: Sweep, out: Path, command: str, info: dict[s
     if figs:
         lines += ["", "## Figures", "", *(f"![{f}]({f})" for f in figs)]
     return "\n".join(lines) + "\n"
+
+
+def _median(rows: list[Row], key: str) -> float:
+    v = np.array([r.get(key) for r in rows if r.get(key) is not None], dtype=float)
+    v = v[np.isfinite(v)]
+    return float(np.median(v)) if len(v) else float("nan")
 
 
 def _describe(p: Any) -> str:

@@ -76,7 +76,7 @@ def run_sample(index: int, data: dict[str, Any]) -> Row:
     from hil.config.base import parse_config
     from hil.config.scenario import ScenarioConfig
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     row: Row = {"index": index, **{m: float("nan") for m in METRICS}, "settled": False}
     try:
         scn = parse_config(ScenarioConfig, data, f"sample {index}")
@@ -99,12 +99,13 @@ def run_sample(index: int, data: dict[str, Any]) -> Row:
             "final_state": "",
         }
     row["wall_s"] = time.perf_counter() - t0
+    row["cpu_s"] = time.thread_time() - c0  # its own CPU time: what it costs on a quiet machine
     return row
 
 
 def crashed(index: int, why: str) -> Row:
     return {"index": index, **{m: float("nan") for m in METRICS}, "settled": False, "verdict": "ERROR",
-            "reason": why, "final_state": "", "wall_s": float("nan")}  # fmt: skip
+            "reason": why, "final_state": "", "wall_s": float("nan"), "cpu_s": float("nan")}  # fmt: skip
 
 
 def tasks(sweep: Sweep, indices: Iterable[int]) -> Iterator[tuple[Task, dict[str, Any]]]:

@@ -72,7 +72,7 @@ def _write(tmp: Path, text: str = SWEEP) -> Path:
 def _table(out: Path) -> list[dict[str, Any]]:
     t = pq.read_table(out / "samples.parquet").to_pylist()
     for r in t:
-        r.pop("wall_s")
+        r.pop("wall_s"), r.pop("cpu_s")
     return t
 
 
