@@ -82,7 +82,13 @@ def _ratio(r: Row, lim: dict[str, float]) -> float:
 
 
 def worst(rows: list[Row], lim: dict[str, float], n: int = WORST) -> list[Row]:
-    return sorted(rows, key=lambda r: (ORDER.get(r["verdict"], 0), -_ratio(r, lim), r["index"]))[:n]
+    """Up to n/2 of the samples whose metrics are not judged (ERROR, FAULT, REFUSED: the earliest classes
+    first), then the judged ones with the largest metric / limit, n in all."""
+    ranked = sorted(rows, key=lambda r: (ORDER.get(r["verdict"], 0), -_ratio(r, lim), r["index"]))
+    other = [r for r in ranked if not r["judged"]]
+    judged = [r for r in ranked if r["judged"]]
+    head = other[: max(n // 2, n - len(judged))]
+    return head + judged[: n - len(head)]
 
 
 def _fmt(v: Any) -> str:
@@ -138,14 +144,17 @@ def summary(rows: list[Row], sweep: Sweep, out: Path, command: str, info: dict[s
         lines.append(f"| {LABELS[m]} | {_fmt(lim.get(m, float('nan')))} | {pct} | {v.max():.4g} | {len(v)} |")
     names = [p.name for p in sweep.params]
     lines += ["", f"## The {min(WORST, n)} worst samples", "",
-              "Ranked by class, then by the largest metric / limit. Re-run one alone with its command (in "
+              "The samples not judged (ERROR, FAULT, REFUSED: their errors are not a move's, shown –), then the "
+              "judged ones with the largest metric / limit. Re-run one alone with its command (in "
               "process, as the sweep ran it) or its scenario on the two-process bench (`hil bench run`).", "",
               "| # | " + " | ".join(names) + " | max error mm | steady mm | settling s | verdict | re-run |",
               "|---|" + "---|" * (len(names) + 5)]  # fmt: skip
     for r in worst(rows, lim):
         i = r["index"]
         scn = f"scenarios/{cfg.name}-{i:04d}.toml"
-        cells = [_fmt(r.get(p)) for p in names] + [_fmt(r.get(m)) for m in METRICS[:3]]
+        cells = [_fmt(r.get(p)) for p in names] + [
+            _fmt(r.get(m)) if r["judged"] else "–" for m in METRICS[:3]
+        ]
         verdict = f"{r['verdict']} {r.get('reason') or ''}".strip().replace("|", "/")
         lines.append(f"| {i} | " + " | ".join(cells) + f" | {verdict} | `{command} --only {i}`, `{scn}` |")
     figs = [f for f in ("histograms.png", "map.png") if (out / f).exists()]

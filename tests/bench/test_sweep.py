@@ -4,6 +4,7 @@ the same table from the in-process loop, the process pool and a Dask cluster, re
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -233,3 +234,12 @@ def test_only_reruns_one_sample_and_writes_its_scenario(
     assert text.startswith("t sample 2: ") and rc == (0 if "PASS" in text.splitlines()[0] else 1)
     sw = load_sweep(f)
     assert load_scenario(tmp_path / "o" / "scenarios" / "t-0002.toml") == sw.scenario(sw.sample(2))
+
+
+def test_the_readme_and_docs_sweep_commands_name_shipped_sweeps() -> None:
+    root = Path(__file__).resolve().parents[2]
+    text = (root / "README.md").read_text() + (root / "docs" / "sweeps.md").read_text()
+    named = {n for n in re.findall(r"hil bench sweep (\S+\.toml)", text) if not n.startswith("my-")}
+    assert named == {"model-errors.toml", "sensor-faults.toml"}
+    for n in named:
+        load_sweep(n)
