@@ -300,6 +300,10 @@ def load_sweep(path: str | Path, samples: int | None = None) -> Sweep:
         raise ConfigError(f"{p}: [sweep] scenario {cfg.sweep.scenario!r} has [[events]] (process kills): a "
                           "sweep runs every sample in one process, lockstep")  # fmt: skip
     data = scn.model_dump(mode="json")
+    if (
+        "bus" not in scn.model_fields_set
+    ):  # so a sample's scenario on the two-process bench gets a bus of its own
+        del data["bus"]
     data["security"] = False  # in process, no bus: nothing to authenticate
     data["clock"] = "lockstep"
     _merge(data, cfg.base)

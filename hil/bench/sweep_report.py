@@ -244,5 +244,5 @@ def emit_scenarios(sweep: Sweep, indices: list[int], out: Path) -> list[Path]:
     paths = []
     for i in indices:
         scn = sweep.scenario(sweep.sample(i))
-        paths.append(write_config(scn, d / f"{scn.name}.toml"))
+        paths.append(write_config(scn, d / f"{scn.name}.toml", exclude_unset=True))  # all but `bus`
     return paths

@@ -17,6 +17,7 @@ def _drop_none(x: Any) -> Any:
     return x
 
 
-def write_config(cfg: BaseModel, path: Path) -> Path:
-    path.write_text(tomli_w.dumps(_drop_none(cfg.model_dump(mode="json"))))
+def write_config(cfg: BaseModel, path: Path, exclude_unset: bool = False) -> Path:
+    """`exclude_unset`: leave out what the configuration took by default (e.g. a scenario's `bus`)."""
+    path.write_text(tomli_w.dumps(_drop_none(cfg.model_dump(mode="json", exclude_unset=exclude_unset))))
     return path

@@ -3,10 +3,12 @@ the same table from the in-process loop, the process pool and a Dask cluster, re
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -243,3 +245,24 @@ def test_the_readme_and_docs_sweep_commands_name_shipped_sweeps() -> None:
     assert named == {"model-errors.toml", "sensor-faults.toml"}
     for n in named:
         load_sweep(n)
+
+
+@pytest.mark.slow
+def test_a_sample_on_the_two_process_bench_gives_the_sweeps_row(tmp_path: Path) -> None:
+    """The scenario a sweep emits for a sample, run by `hil bench run` (plant and controller as two processes
+    in lockstep over udp_multicast): the metrics of the sweep's row, bit for bit."""
+    f = _write(tmp_path)
+    sw = load_sweep(f)
+    ((i, data), _), = tasks(sw, [1])  # fmt: skip
+    row = run_sample(i, data)
+    from hil.bench.sweep_report import emit_scenarios
+
+    (scn,) = emit_scenarios(sw, [1], tmp_path)
+    assert "bus" not in tomllib.loads(scn.read_text())  # the bench takes a bus of its own
+    out = tmp_path / "run"
+    p = subprocess.run([sys.executable, "-m", "hil.cli", "bench", "run", str(scn), "--out", str(out), "--quiet",
+                        "--no-plots"], capture_output=True, text=True, timeout=600)  # fmt: skip
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["verdict"] == row["verdict"], p.stdout + p.stderr
+    for k, v in m["metrics"].items():
+        assert row[k] == v, k
