@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import copy
 import hashlib
-import itertools
 import json
 import re
 from dataclasses import dataclass
@@ -196,10 +195,12 @@ class Sweep:
         values: dict[str, Scalar] = {}
         grids = [p for p in self.params if p.is_grid]
         if grids:
-            points = [p.grid() for p in grids]
-            size = int(np.prod([len(x) for x in points]))
-            point = next(itertools.islice(itertools.product(*points), index % size, None))
-            values |= {p.name: v for p, v in zip(grids, point, strict=True)}
+            # grid point index mod size, row-major (the last grid parameter fastest), as itertools.product
+            rest = index
+            for p in reversed(grids):
+                g = p.grid()
+                rest, k = divmod(rest, len(g))
+                values[p.name] = g[k]
         rng = np.random.default_rng([self.cfg.sweep.seed, index])
         for p in self.params:
             if not p.is_grid:

@@ -70,10 +70,20 @@ def write_table(rows: list[Row], sweep: Sweep, out: Path) -> tuple[Path, Path]:
     data = {c: [r.get(c) for r in rows] for c in cols}
     for m in (*METRICS, "wall_s", "cpu_s"):
         data[m] = [float("nan") if v is None else float(v) for v in data[m]]
-    table = pa.table({c: pa.array(v) for c, v in data.items()})
+    table = pa.table({c: _column(v) for c, v in data.items()})
     pq.write_table(table, out / "samples.parquet")
     pacsv.write_csv(table, out / "samples.csv")
     return out / "samples.parquet", out / "samples.csv"
+
+
+def _column(v: list[Any]) -> Any:
+    """One Arrow column; a parameter whose values mix strings and numbers (a `choice`) as strings."""
+    import pyarrow as pa
+
+    try:
+        return pa.array(v)
+    except (pa.ArrowInvalid, pa.ArrowTypeError):
+        return pa.array([str(x) for x in v])
 
 
 def _ratio(r: Row, lim: dict[str, float]) -> float:

@@ -266,3 +266,25 @@ def test_a_sample_on_the_two_process_bench_gives_the_sweeps_row(tmp_path: Path) 
     assert m["verdict"] == row["verdict"], p.stdout + p.stderr
     for k, v in m["metrics"].items():
         assert row[k] == v, k
+
+
+def test_grids_form_their_product_and_choices_mix_types(tmp_path: Path) -> None:
+    import itertools
+
+    from hil.bench.sweep_report import _column
+
+    text = SWEEP.replace(
+        'dist = "uniform"\nlow = 0.85\nhigh = 1.15', 'dist = "grid"\nlow = 0.9\nhigh = 1.1\nn = 3'
+    )
+    text += '\n[[param]]\nname = "profile"\nfields = ["controller.moves[0].profile"]\ndist = "choice"\n'
+    text += 'values = ["one_minus_cos", "half_sine"]\n'
+    sw = load_sweep(_write(tmp_path, text))
+    grid = [(s.values["mass_scale"], s.values["payload_kg"]) for s in map(sw.sample, range(12))]
+    assert grid == list(itertools.product([0.9, 1.0, 1.1], [0.0, 25.0])) * 2
+    assert {sw.scenario(sw.sample(i)).controller.moves[0].profile for i in range(12)} == {
+        "one_minus_cos",
+        "half_sine",
+    }
+    only_grids = text.split('[[param]]\nname = "noise_seed"')[0].replace("samples = 4\n", "")
+    assert load_sweep(_write(tmp_path, only_grids)).samples == 6  # no count: one sample per grid point
+    assert _column(["a", 1.0]).to_pylist() == ["a", "1.0"]
