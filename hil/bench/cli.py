@@ -1,4 +1,4 @@
-"""`hil bench ...`: run scenarios, the paper's suite, and log replay."""
+"""`hil bench ...`: run scenarios, the paper's suite, sweeps over many variations, and log replay."""
 
 from __future__ import annotations
 
@@ -105,6 +105,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise ConfigError("--engine dask needs --scheduler ADDRESS (e.g. tcp://10.0.0.5:8786)")
     if args.scheduler and args.engine != "dask":
         raise ConfigError("--scheduler is for --engine dask")
+    if args.resume and not args.out:
+        raise ConfigError("--resume needs the --out of the sweep to continue")
     sweep = load_sweep(args.sweep, args.samples)
     command = f"hil bench sweep {args.sweep}"
     if args.only is not None:

@@ -179,7 +179,13 @@ def run_dask(todo: list[Task], scheduler: str, on_row: Callable[[Row], None]) ->
     repeatedly: distributed's KilledWorker) is a row with that reason."""
     from distributed import Client, as_completed
 
-    with Client(scheduler, timeout="30s") as client:  # type: ignore[no-untyped-call]
+    from hil.config.base import ConfigError
+
+    try:
+        client = Client(scheduler, timeout="30s")  # type: ignore[no-untyped-call]
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ConfigError(f"--scheduler {scheduler}: cannot connect: {exc}".splitlines()[0]) from None
+    with client:
         futs = {client.submit(run_sample, i, d, pure=False, key=f"hil-sweep-sample-{i}-{time.time_ns()}"): i
                 for i, d in todo}  # fmt: skip
         for f in as_completed(futs):  # type: ignore[no-untyped-call]

@@ -288,3 +288,17 @@ def test_grids_form_their_product_and_choices_mix_types(tmp_path: Path) -> None:
     only_grids = text.split('[[param]]\nname = "noise_seed"')[0].replace("samples = 4\n", "")
     assert load_sweep(_write(tmp_path, only_grids)).samples == 6  # no count: one sample per grid point
     assert _column(["a", 1.0]).to_pylist() == ["a", "1.0"]
+
+
+@pytest.mark.parametrize(
+    ("extra", "must_name"),
+    [(["--engine", "dask"], "--scheduler"), (["--scheduler", "tcp://127.0.0.1:9"], "--engine dask"),
+     (["--resume"], "--out"), (["--samples", "0"], "--samples")],
+)  # fmt: skip
+def test_bad_arguments_are_one_line_and_exit_2(
+    extra: list[str], must_name: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "sweep", str(_write(tmp_path)), *extra])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert exc.value.code == 2 and len(err) == 1 and must_name in err[0]
