@@ -174,11 +174,16 @@ class Daemon:
     def run_lockstep(self) -> None:
         synced = False
         hello = self.cfg.cycle.hello_period
+        next_hello = time.monotonic()
         while self.running:
-            msg = self.guard.recv(timeout=hello if not synced else 0.5)
+            # the hello goes out on its own clock until the first BENCH_SYNC: other nodes' frames (an
+            # operator console's cyclic OPERATOR_CMD) must not keep it back by waking the receive
+            if not synced and time.monotonic() >= next_hello:
+                self._send(self.engine.hello())
+                next_hello = time.monotonic() + hello
+            wait = max(0.0, next_hello - time.monotonic()) if not synced else 0.5
+            msg = self.guard.recv(timeout=wait)
             if msg is None:
-                if not synced:
-                    self._send(self.engine.hello())
                 continue
             if self.engine.receive(pack((msg,))) & RX_SYNC:
                 synced = True
