@@ -1,6 +1,8 @@
 """hil/secoc.py rule by rule: the documented windows and limits (module docstring, docs/reliability.md),
-the sender's roll, the receiver's count-and-latch (a failure window, not a lifetime count; unlock after a
-run; probation; out of step after 16 failures in a row), and the key file's 128-bit floor.
+the sender's roll, the receiver's rules without a lock-out (a failure changes only the counters; the attack
+report over a sliding window; an unexpected trip pending until CONFIRM frames in sequence; the wide search
+only after SEARCH_AFTER failures; back to the genuine stream after a forged chance match; replays), and the
+key file's 128-bit floor.
 
 Targeted tests of hil/secoc.py for `make coverage` and `make mutate` (tools/safety_quality.py).
 """
@@ -14,15 +16,15 @@ import pytest
 
 from hil.secoc import (
     ACQUIRE_TRIPS,
+    ATTACK_LIMIT,
+    ATTACK_WINDOW,
+    CONFIRM,
     COUNTER_MODULO,
-    FAIL_LIMIT,
-    FAIL_WINDOW,
     LOSS_WINDOW,
     ROLL_FRAMES,
     ROLL_S,
+    SEARCH_AFTER,
     TRIP_WINDOW,
-    UNLOCK_AFTER,
-    UNSYNC_AFTER,
     FreshnessRx,
     FreshnessTx,
     KeyFileError,
@@ -39,7 +41,7 @@ def test_the_documented_windows_and_limits() -> None:
     """The numbers docs/reliability.md and the module docstring give (31 frames lost, 4 candidates...)."""
     assert COUNTER_MODULO == 16 and LOSS_WINDOW * COUNTER_MODULO - 1 == 31
     assert (TRIP_WINDOW, ACQUIRE_TRIPS, ROLL_S, ROLL_FRAMES) == (2, 64, 1.0, 16 * 63)
-    assert (FAIL_LIMIT, FAIL_WINDOW, UNLOCK_AFTER, UNSYNC_AFTER) == (3, 64, 4, 16)
+    assert (CONFIRM, SEARCH_AFTER, ATTACK_LIMIT, ATTACK_WINDOW) == (4, 16, 3, 64)
 
 
 @pytest.mark.parametrize(
@@ -106,9 +108,9 @@ def test_the_sender_rolls_to_a_new_persisted_trip_every_roll_frames(tmp_path: Pa
 
 
 # -- receiver ----------------------------------------------------------------------------------------------
-def synced_rx(count: int = 0) -> FreshnessRx:
-    rx = FreshnessRx("VALVE_CMD", TripStore(None))
-    assert rx.verified(TRIP | count) and rx.synced
+def synced_rx(count: int = 0, roll: int = ROLL_FRAMES) -> FreshnessRx:
+    rx = FreshnessRx("VALVE_CMD", TripStore(None), roll)
+    assert rx.verified(TRIP | count) == count and rx.synced  # the start: the next trips at once
     return rx
 
 
@@ -119,84 +121,154 @@ def test_in_step_candidates_cover_31_lost_frames_and_the_next_two_trips() -> Non
     assert max(c & 0xFFFFFFFF for c in rx.candidates(5) if c >> 32 == 1) - 5 - 1 == 31
 
 
-def test_failures_lock_only_when_three_fall_within_the_last_64_checks() -> None:
+def test_in_step_frames_are_accepted_at_once_with_the_frames_lost_before_them() -> None:
+    rx = synced_rx()
+    assert rx.verified(TRIP | 1) == 0
+    assert rx.verified(TRIP | 20) == 18  # counts 2..19 lost
+    assert (rx.trip, rx.count) == (1, 20)
+
+
+def test_the_predicted_roll_is_in_step_and_counts_the_frames_lost_across_it() -> None:
+    rx = synced_rx(29, roll=32)
+    assert list(rx.candidates(0)) == [2 * TRIP | 0, 2 * TRIP | 16, 3 * TRIP | 0]  # across the roll
+    assert rx.verified(2 * TRIP | 0) == 2  # counts 30 and 31 of trip 1 lost, accepted at once
+    assert (rx.trip, rx.count, rx.store.get("VALVE_CMD")) == (2, 0, 2)
+
+
+def test_the_attack_report_needs_three_failures_within_the_last_64_checks_and_never_locks() -> None:
     rx = synced_rx()
     count = 0
     for _ in range(5):  # a failure every 32 checks: never 3 within 64
         rx.failed()
         for _ in range(31):
             count += 1
-            assert rx.verified(TRIP | count)
-    assert not rx.locked and rx.locks == 0
+            assert rx.verified(TRIP | count) == 0
+    assert not rx.attack and rx.attacks == 0 and rx.failures == 5
     rx.failed()
     rx.failed()
-    assert rx.locked and rx.locks == 1  # with the one 32 checks ago: 3 within 64
+    assert rx.attack and rx.attacks == 1  # with the one 32 checks ago: 3 within 64
+    rx.failed()
+    assert rx.attacks == 1  # raised once while it holds
+    assert rx.verified(TRIP | count + 1) == 0  # no lock-out: the genuine sender is accepted under attack
+    assert rx.attack and rx.failures == 8
 
 
 def test_a_failure_64_checks_old_no_longer_counts() -> None:
     rx = synced_rx()  # check 1
     rx.failed()  # check 2
     for c in range(1, 63):  # checks 3..64
-        assert rx.verified(TRIP | c)
+        assert rx.verified(TRIP | c) == 0
     rx.failed()  # check 65: the failure at check 2 is 63 checks back, in the window
-    assert not rx.locked
+    assert not rx.attack
     rx.failed()  # check 66: it is 64 back, out of the window: two failures left
-    assert not rx.locked
+    assert not rx.attack
     rx.failed()  # check 67: three within the window
-    assert rx.locked
+    assert rx.attack and rx.attacks == 1
+    for c in range(63, 63 + 64):  # 64 clean checks: the report clears, the count of attacks stays
+        rx.verified(TRIP | c)
+    assert not rx.attack and rx.attacks == 1
 
 
-def test_locked_receiver_needs_four_in_a_row_and_a_failure_restarts_the_run() -> None:
-    rx = synced_rx()
-    for _ in range(FAIL_LIMIT):
+def test_failures_never_move_the_receiver() -> None:
+    rx = synced_rx(7)
+    before = list(rx.candidates(8))
+    for _ in range(SEARCH_AFTER - 1):
         rx.failed()
-    assert rx.locked
-    assert [rx.verified(TRIP | c) for c in (1, 2, 3)] == [False] * 3
-    rx.failed()  # the run starts again
-    assert [rx.verified(TRIP | c) for c in (4, 5, 6)] == [False] * 3
-    assert rx.verified(TRIP | 7) is False and not rx.locked  # the 4th in a row unlocks, itself refused
-    assert rx.verified(TRIP | 8)
-    assert rx.locks == 1
-    rx.failed()  # probation: one more failure within the window locks again
-    assert rx.locked and rx.locks == 2
-
-
-def test_sixteen_failures_in_a_row_put_the_receiver_out_of_step() -> None:
-    rx = synced_rx()
-    for k in range(UNSYNC_AFTER - 1):
+    assert (rx.synced, rx.trip, rx.count, rx.pending) == (True, 1, 7, None)
+    assert list(rx.candidates(8)) == before
+    for _ in range(100):
         rx.failed()
-        assert rx.synced, k
+    assert (rx.synced, rx.trip, rx.count, rx.failures) == (True, 1, 7, 115)
+    assert rx.verified(TRIP | 8) == 0 and rx.fails_since_ok == 0
+
+
+def test_the_wide_search_opens_after_sixteen_failures_since_the_last_accepted_frame() -> None:
+    rx = synced_rx()
+    narrow = [TRIP | 16, TRIP | 32, 2 * TRIP, 3 * TRIP]
+    for _ in range(SEARCH_AFTER - 1):
+        rx.failed()
+    assert list(rx.candidates(0)) == narrow
     rx.failed()
-    assert not rx.synced and rx.trip == 1
-    assert list(rx.candidates(3)) == [2 * TRIP | 3, 3 * TRIP | 3]  # never its own trip again
-    rx2 = synced_rx()
-    for _ in range(UNSYNC_AFTER - 1):
-        rx2.failed()
-    rx2.verified(TRIP | 1)  # a success in between restarts the count
-    for _ in range(UNSYNC_AFTER - 1):
-        rx2.failed()
-    assert rx2.synced
+    wide = list(rx.candidates(0))
+    assert wide == narrow + [t * TRIP for t in range(TRIP_WINDOW + 2, ACQUIRE_TRIPS + 2)]
+    assert list(rx.candidates(1)) == [TRIP | 1, TRIP | 17, 2 * TRIP | 1, 3 * TRIP | 1]  # first frame only
+    assert rx.verified(TRIP | 1) == 0
+    assert list(rx.candidates(0)) == narrow  # an accepted frame closes it again
 
 
-def test_a_new_trip_is_persisted_when_accepted() -> None:
+def test_out_of_step_the_receiver_searches_later_trips_only() -> None:
+    rx = FreshnessRx("VALVE_CMD", TripStore(None))
+    rx.store.set("VALVE_CMD", 5)
+    rx = FreshnessRx("VALVE_CMD", rx.store)  # a restart: the last accepted trip from its state file
+    assert list(rx.candidates(3)) == [6 * TRIP | 3, 7 * TRIP | 3]  # never its own trip again
+    assert list(rx.candidates(0)) == [t * TRIP for t in range(6, 5 + ACQUIRE_TRIPS + 1)]
+
+
+def test_at_start_the_next_two_trips_are_accepted_at_once_and_persisted() -> None:
     store = TripStore(None)
     rx = FreshnessRx("VALVE_CMD", store)
-    assert rx.verified(2 * TRIP | 3)  # trip 2 is within TRIP_WINDOW of trip 0
+    assert rx.verified(2 * TRIP | 3) == 3  # trip 2 is within TRIP_WINDOW of trip 0
     assert (rx.trip, rx.count, store.get("VALVE_CMD")) == (2, 3, 2)
     rx.accept(2 * TRIP | 4)
     assert rx.count == 4
 
 
-def test_a_lead_of_another_far_trip_replaces_the_first() -> None:
-    rx = FreshnessRx("VALVE_CMD", TripStore(None))
-    assert not rx.verified(10 * TRIP)
-    assert rx.lead == 10 * TRIP
-    assert next(iter(rx.candidates(1))) == 10 * TRIP | 1  # the lead's next count is tried first
-    assert not rx.verified(20 * TRIP)  # another far trip: a new lead, not a confirmation
-    assert rx.lead == 20 * TRIP and rx.lead_run == 0
-    assert [rx.verified(20 * TRIP | c) for c in (1, 2, 3)] == [False, False, False]
-    assert rx.trip == 20 and rx.synced and not rx.locked and rx.lead is None  # committed after 4 in sequence
-    assert rx.verified(20 * TRIP | 4)
+def test_a_far_trip_at_start_is_pending_until_confirmed() -> None:
+    store = TripStore(None)
+    rx = FreshnessRx("VALVE_CMD", store)
+    assert rx.verified(10 * TRIP) is None
+    assert (rx.pending, rx.synced, store.get("VALVE_CMD")) == (10 * TRIP, False, 0)  # nothing persisted
+    assert next(iter(rx.candidates(1))) == 10 * TRIP | 1  # the pending trip's next count is tried first
+    assert 20 * TRIP not in set(rx.candidates(0))  # no second far trip while one is pending
+
+
+def test_an_unexpected_trip_is_followed_after_four_frames_in_sequence() -> None:
+    store = TripStore(None)
+    rx = FreshnessRx("VALVE_CMD", store)
+    rx.verified(TRIP | 9)
+    assert [rx.verified(3 * TRIP | c) for c in range(CONFIRM - 1)] == [None] * (CONFIRM - 1)
+    assert (rx.trip, rx.count, store.get("VALVE_CMD")) == (1, 9, 1)  # pending: nothing moved
+    rx.failed()  # a forged frame in between neither resets nor advances the run
+    assert rx.pending_run == CONFIRM - 1
+    assert rx.verified(3 * TRIP | CONFIRM - 1) == 0  # the restarted sender lost its first CONFIRM - 1 frames
+    assert (rx.trip, rx.count, rx.pending, store.get("VALVE_CMD")) == (3, CONFIRM - 1, None, 3)
+
+
+def test_a_pending_run_restarts_on_another_trip_or_a_count_not_later() -> None:
+    rx = synced_rx()
+    assert rx.verified(2 * TRIP | 5) is None and rx.pending_run == 1
+    assert rx.verified(2 * TRIP | 6) is None and rx.pending_run == 2
+    assert rx.verified(2 * TRIP | 6) is None and rx.pending_run == 1  # not later: the run starts again
+    assert rx.verified(3 * TRIP | 7) is None and (rx.pending, rx.pending_run) == (3 * TRIP | 7, 1)
+    assert rx.verified(TRIP | 1) == 0  # the genuine stream in step: accepted, the pending trip dropped
+    assert (rx.pending, rx.pending_run, rx.trip) == (None, 0, 1)
+
+
+def test_the_genuine_sender_behind_a_forged_chance_match_brings_the_receiver_back() -> None:
+    rx = synced_rx()
+    assert rx.late(1) == []  # nothing jumped over
+    assert rx.verified(TRIP | 1) == 0 and rx.behind is None  # no jump: nothing skipped
+    assert rx.verified(TRIP | 20) == 18  # the chance match: counts 2..19 jumped over
+    assert rx.behind == (1, 2, 19)
+    assert rx.late(2) == [TRIP | 2, TRIP | 18] and rx.late(5) == [TRIP | 5]
+    assert rx.back(TRIP | 2) == 0  # the genuine sender's next frame: back at its count, nothing lost
+    assert (rx.trip, rx.count, rx.behind) == (1, 2, None)
+    assert rx.verified(TRIP | 3) == 0
+
+
+def test_a_jump_across_the_roll_leaves_nothing_behind() -> None:
+    rx = synced_rx(20, roll=32)
+    assert rx.verified(2 * TRIP | 1) == 12  # counts 21..31 and 0 of the next trip
+    assert rx.behind is None and rx.late(5) == []
+
+
+def test_a_replay_is_the_latest_passed_value_with_its_counter() -> None:
+    assert FreshnessRx("VALVE_CMD", TripStore(None)).reused(0) is None  # nothing passed yet
+    rx = synced_rx(20)
+    assert rx.reused(4) == TRIP | 20  # the frame just accepted, sent again
+    assert rx.reused(5) == TRIP | 5
+    rx2 = synced_rx(5)
+    assert rx2.reused(6) is None  # count -10: before the trip began
 
 
 def test_the_authenticator_is_the_full_hmac_sha256_of_the_authentication_data() -> None:
