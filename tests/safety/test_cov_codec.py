@@ -210,10 +210,17 @@ def test_secured_frames_in_sequence_lose_nothing() -> None:
 def test_auth_state_per_secured_message_received() -> None:
     keys = keys_for("VALVE_CMD", "OPERATOR_CMD")
     tx, rx = Codec("CTRL", keys=keys), Codec("VALVE", keys=keys)
-    assert rx.auth_state() == {"VALVE_CMD": {"synced": False, "locked": False, "locks": 0, "trip": 0}}
+    fresh = {"synced": False, "attack": False, "attacks": 0, "failures": 0, "trip": 0}
+    assert rx.auth_state() == {"VALVE_CMD": fresh}
     for _ in range(2):
         accepted(rx.decode(tx.encode("VALVE_CMD", valve())))
-    assert rx.auth_state() == {"VALVE_CMD": {"synced": True, "locked": False, "locks": 0, "trip": 1}}
+    assert rx.auth_state() == {"VALVE_CMD": {**fresh, "synced": True, "trip": 1}}
+    forged = Codec("CTRL", keys=keys_for("OTHER")).encode("VALVE_CMD", valve())
+    for _ in range(3):
+        rejected(rx.decode(forged), Reason.BAD_MAC)
+    assert rx.auth_state() == {
+        "VALVE_CMD": {"synced": True, "attack": True, "attacks": 1, "failures": 3, "trip": 1}
+    }
     assert Codec("VALVE").auth_state() == {}  # no key, nothing authenticated
 
 
@@ -391,11 +398,15 @@ def test_each_rejection_says_what_was_wrong() -> None:
     assert rejected(rx.decode(forged), Reason.UNSYNCED).detail == "no later trip authenticates"
     accepted(rx.decode(m))
     assert rejected(rx.decode(forged), Reason.BAD_MAC).detail == "authenticator mismatch"
-    for _ in range(2):
-        rx.decode(forged)  # three failures: locked
-    assert rejected(rx.decode(tx.encode("VALVE_CMD", valve())), Reason.AUTH_LOCKED).detail == (
-        "receiver locked after MAC failures"
+    assert rejected(rx.decode(m), Reason.FRESHNESS_REUSED).detail == "freshness value already used"
+    store = TripStore(None)
+    store.set("VALVE_CMD", 1)
+    restarted = Codec("CTRL", keys=keys, trip_store=store)  # the sender's next trip: unexpected, pending
+    assert rejected(rx.decode(restarted.encode("VALVE_CMD", valve())), Reason.AUTH_PENDING).detail == (
+        "new trip not yet confirmed"
     )
+    assert rx.auth_state()["VALVE_CMD"]["attack"]  # three failures in the window: reported ...
+    accepted(rx.decode(tx.encode("VALVE_CMD", valve())))  # ... and no lock-out: the genuine sender goes on
     otx, orx = Codec("OPER"), Codec("CTRL", require_auth=False)
     e = otx.encode("ESTOP", {"ESTOP_ACTIVE": 0})
     accepted(orx.decode(e))
@@ -442,3 +453,46 @@ def test_decode_values_refuses_what_the_contract_does_not_allow_and_gives_number
     seen = decode_values(CONTRACT, "OPERATOR_CMD", {"LAW": 1, "SENSING": 4, "ENABLE": 1})
     assert (seen["LAW"], seen["SENSING"], seen["ENABLE"]) == (1.0, 4.0, 1.0)  # enums as their numbers
     assert all(type(v) is float for v in seen.values())
+
+
+# -- the genuine sender behind a jump, and the TX allowlist -------------------------------------------------------
+def test_the_genuine_stream_behind_a_jump_is_followed_again_without_a_loss() -> None:
+    """A frame accepted far ahead (a forger's chance match of an in-step value, docs/reliability.md) must not
+    make the receiver refuse the genuine sender: its next frame, among the counts jumped over, brings it back."""
+    keys = keys_for("VALVE_CMD")
+    tx, rx = Codec("CTRL", keys=keys), Codec("VALVE", keys=keys)
+    frames = [tx.encode("VALVE_CMD", valve()) for _ in range(21)]  # counts 0..20 of trip 1
+    accepted(rx.decode(frames[0]))
+    accepted(rx.decode(frames[1]))
+    assert accepted(rx.decode(frames[20])).lost == 18  # the value ahead: counts 2..19 jumped over
+    assert accepted(rx.decode(frames[2])).lost == 0  # the genuine stream: accepted, back at count 2
+    assert accepted(rx.decode(frames[3])).lost == 0
+    assert rx.auth_state()["VALVE_CMD"]["failures"] == 0
+
+
+def test_a_codec_sends_only_what_the_dbc_lets_its_nodes_send() -> None:
+    ctrl, tool = Codec("CTRL"), Codec(None)
+    assert ctrl.may_send("VALVE_CMD") and ctrl.may_send("CTRL_STATUS")
+    assert not ctrl.may_send("JOINT_ENCODERS") and not ctrl.may_send("ESTOP")
+    assert all(tool.may_send(n) for n in CONTRACT.info)  # a tool without a node may write anything
+    assert Codec(("ENC", "VALVE")).sends == {"JOINT_ENCODERS", "PLANT_STATUS"}
+
+
+def test_check_sends_passes_the_senders_and_refuses_each_misconfiguration_with_one_line() -> None:
+    from hil.codec import check_sends
+
+    check_sends(CONTRACT, ("CTRL",), ("VALVE_CMD", "CTRL_STATUS"), "x")
+    check_sends(CONTRACT, ("ENC", "VALVE"), ("JOINT_ENCODERS", "PLANT_STATUS"), "x")  # any of the nodes
+    check_sends(CONTRACT, ("CTRL",), (), "x")
+    nodes = "CTRL, ENC, INCL, USND, VALVE, OPER, BENCH"
+    for args, line in (
+        ((("CTRL", "NOPE"), ("VALVE_CMD",)), f"x: node 'NOPE' is not in the DBC (one of {nodes})"),
+        ((("CTRL",), ("VALVE_CMD", "NO_SUCH")), "x: message 'NO_SUCH' is not in the DBC"),
+        (
+            (("CTRL", "OPER"), ("ESTOP", "JOINT_ENCODERS")),
+            "x: CTRL+OPER may not send JOINT_ENCODERS (DBC sender: ENC)",
+        ),
+    ):
+        with pytest.raises(ConfigError) as exc:
+            check_sends(CONTRACT, *args, "x")
+        assert str(exc.value) == line
