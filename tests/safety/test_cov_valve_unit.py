@@ -1,6 +1,7 @@
 """plant_emulator/valve_unit.py rule by rule on the ValveUnit itself (no plant, no bus): the command
-watchdog's 20 ms edge, the e-stop latch, the authentication-failure count within its window, the
-neutral acknowledgement that clears a trip, and the status the unit reports.
+watchdog's 20 ms edge, the e-stop latch, the authentication-failure report within its sliding window (a
+report that closes no valve and clears by itself), the neutral acknowledgement that clears a trip, and the
+status the unit reports.
 
 The expected values come from the module's rules and the WatchdogConfig defaults (20 ms, 3 failures in
 1 s); targeted tests of plant_emulator/valve_unit.py for `make coverage` and `make mutate`.
@@ -89,15 +90,18 @@ def rejections(v: ValveUnit, reason: Reason, times: list[float]) -> None:
         v.on_rejection(reason, t)
 
 
-@pytest.mark.parametrize("reason", [Reason.BAD_MAC, Reason.NO_KEY])
-def test_auth_fault_after_the_limit_of_failures_within_the_window(reason: Reason) -> None:
+AUTH_FAILURES = (Reason.BAD_MAC, Reason.NO_KEY, Reason.FRESHNESS_REUSED)  # frames without the key
+
+
+@pytest.mark.parametrize("reason", AUTH_FAILURES)
+def test_auth_fault_after_the_limit_of_failures_within_the_window_closes_no_valve(reason: Reason) -> None:
     v = unit()
     v.on_command(cmd(), 0.0)
     rejections(v, reason, [0.001, 0.002])
     assert not v.auth_fault and v.update(0.003)
     rejections(v, reason, [0.003])
-    assert v.auth_fault and not v.update(0.004)
-    assert v.status(False, False, 0)["AUTH_FAULT"] == 1.0
+    assert v.auth_fault and v.update(0.004)  # reported; the valves still follow the genuine command
+    assert v.status(True, False, 0)["AUTH_FAULT"] == 1.0
 
 
 def test_failures_older_than_the_window_do_not_count() -> None:
@@ -118,25 +122,23 @@ def test_a_failure_exactly_one_window_old_still_counts() -> None:
 def test_other_rejections_are_counted_but_are_not_authentication_failures() -> None:
     v = unit(auth_fail_limit=1)
     for r in Reason:
-        if r not in (Reason.BAD_MAC, Reason.NO_KEY):
+        if r not in AUTH_FAILURES:
             v.on_rejection(r, 0.0)
-    assert not v.auth_fault and v.rejected == len(Reason) - 2
+    assert not v.auth_fault and v.rejected == len(Reason) - 3
     v.on_rejection(Reason.NO_KEY, 0.0)
-    assert v.auth_fault and v.rejected == len(Reason) - 1
+    assert v.auth_fault and v.rejected == len(Reason) - 2
 
 
-def test_an_auth_fault_latches_until_a_valid_neutral_command_which_forgets_the_failures() -> None:
-    v = unit(auth_fail_limit=2)
-    v.on_command(cmd(), 0.0)
-    rejections(v, Reason.BAD_MAC, [0.001, 0.002])
-    v.on_command(cmd(), 0.003)
-    assert v.auth_fault and not v.update(0.003)
-    v.on_command(cmd(active=0.0), 0.004)
+def test_an_auth_fault_slides_and_clears_by_itself_once_the_failures_are_a_window_old() -> None:
+    v = unit(auth_fail_limit=3, auth_window=1.0)
+    rejections(v, Reason.BAD_MAC, [0.001, 0.002, 0.003])
+    v.on_command(cmd(), 1.0)
+    assert v.update(1.0) and v.auth_fault  # 0.001 is within 1 s of 1.0: still reported, valves active
+    v.on_command(cmd(), 1.5)
+    assert v.update(1.5) and not v.auth_fault  # no acknowledgement needed: cleared with time alone
+    assert v.status(True, False, 0)["AUTH_FAULT"] == 0.0
+    rejections(v, Reason.BAD_MAC, [1.5])  # with 0.002 and 0.003 (over 1 s old): not three within 1 s
     assert not v.auth_fault
-    rejections(v, Reason.BAD_MAC, [0.005])  # the earlier failures were forgotten: one is not enough
-    assert not v.auth_fault
-    v.on_command(cmd(), 0.006)
-    assert v.update(0.006)
 
 
 def test_status_reports_each_latch_and_saturates_the_counters() -> None:
