@@ -149,10 +149,10 @@ PLANT_OK = {"WATCHDOG_TRIPPED": 0.0, "ESTOP_LATCHED": 0.0, "AUTH_FAULT": 0.0, "L
         ({}, Fault(0)),
         ({"WATCHDOG_TRIPPED": 1.0}, Fault.PLANT_FAULT),
         ({"ESTOP_LATCHED": 1.0}, Fault.PLANT_FAULT),
-        ({"AUTH_FAULT": 1.0}, Fault.PLANT_FAULT),
+        ({"AUTH_FAULT": 1.0}, Fault(0)),  # a report (logged), not a fault: docs/controller.md
         ({"LOCKSTEP_TIMEOUT": 1.0}, Fault.LOCKSTEP),
         ({"WATCHDOG_TRIPPED": 1.0, "ESTOP_LATCHED": 1.0, "AUTH_FAULT": 1.0}, Fault.PLANT_FAULT),
-        ({"AUTH_FAULT": 1.0, "LOCKSTEP_TIMEOUT": 1.0}, Fault.PLANT_FAULT | Fault.LOCKSTEP),
+        ({"AUTH_FAULT": 1.0, "LOCKSTEP_TIMEOUT": 1.0}, Fault.LOCKSTEP),
     ],
 )
 def test_the_valve_units_reported_faults(flags: dict[str, float], fault: Fault) -> None:

@@ -56,7 +56,7 @@ def test_the_states_are_the_dbc_value_table_of_ctrl_status_state() -> None:
 
 def test_the_int_bits_are_the_fault_bits() -> None:
     for name in ("AUTH_FAIL", "BAD_FRAMES", "ESTIMATOR_FAULT", "JOINT_LIMIT", "PLANT_FAULT", "LOCKSTEP",
-                 "CMD_SATURATED", "TRACKING_ERROR"):  # fmt: skip
+                 "CMD_SATURATED", "TRACKING_ERROR", "BUS_FAULT"):  # fmt: skip
         assert getattr(Bit, name) == 1 << documented_bits()[name], name
     assert NO_FAULT == 0 and not NO_FAULT
 
@@ -345,6 +345,18 @@ def test_a_fault_while_enabled_latches_until_reset_once_the_cause_is_gone() -> N
     assert d.step(enable=1) == State.READY  # ENABLE was high through the fault: a new edge is needed
     assert d.step(enable=0) == State.READY
     assert d.step(enable=1) == State.ENABLED
+
+
+def test_a_bus_fault_is_a_fault_like_the_others() -> None:
+    """BUS_FAULT (bit 15, hil.busguard): FAULT from ENABLED, FAULT_RESET only once the bus is back."""
+    d = Drive().enabled()
+    assert d.step(Fault.BUS_FAULT, enable=1) == State.FAULT and d.sm.latched == Fault.BUS_FAULT
+    assert d.step(Fault.BUS_FAULT, enable=1, reset=1) == State.FAULT  # the bus is still faulty
+    assert d.step(enable=1, reset=0) == State.FAULT
+    assert d.step(enable=1, reset=1) == State.READY and d.sm.latched == NO_FAULT
+    assert d.step(Fault.BUS_FAULT, enable=0) == State.READY  # from READY it blocks enabling (the core)
+    assert d.step(Fault.BUS_FAULT, blockers=["bus fault"], enable=1) == State.READY
+    assert d.sm.refused == "enable refused: bus fault"
 
 
 def test_enable_in_fault_is_refused_with_the_latched_faults() -> None:
