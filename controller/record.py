@@ -39,18 +39,27 @@ class CycleLog:
         self.refusals: list[tuple[float, str]] = []  # (t, text) at each change of the refusal text
         self._refused = ""
 
+    def _reserve(self, need: int) -> None:
+        """Room for `need` cycles (grown a CHUNK beyond, so the loop's appends seldom copy)."""
+        if need > len(self._compute):
+            grow = need - len(self._compute) + CHUNK
+            self._raw += bytearray(grow * RAW.itemsize)
+            self._compute = np.concatenate((self._compute, np.zeros(grow)))
+
+    def _refusal(self, t: float, text: str) -> None:
+        if text != self._refused:
+            self._refused = text
+            self.refusals.append((t, text))
+
     def append_raw(self, raw: bytes, compute_us: float = 0.0, refused: str = "") -> None:
         """One cycle's binary record (`engine.record_raw()`), its compute time and its refusal text."""
         i = self.n
-        if i == len(self._compute):
-            self._raw += bytearray(CHUNK * RAW.itemsize)
-            self._compute = np.concatenate((self._compute, np.zeros(CHUNK)))
+        self._reserve(i + 1)
         size = RAW.itemsize
         self._raw[i * size : (i + 1) * size] = raw
         self._compute[i] = compute_us
         if refused != self._refused:
-            self._refused = refused
-            self.refusals.append((_T.unpack_from(raw, 8)[0], refused))
+            self._refusal(_T.unpack_from(raw, 8)[0], refused)
         self.n = i + 1
 
     def extend_raw(self, records: bytes, refusals: list[tuple[float, str]]) -> None:
@@ -60,15 +69,10 @@ class CycleLog:
         if k * size != len(records):
             raise ValueError(f"records: whole {size}-byte records, got {len(records)} bytes")
         need = self.n + k
-        if need > len(self._compute):
-            grow = need - len(self._compute) + CHUNK
-            self._raw += bytearray(grow * size)
-            self._compute = np.concatenate((self._compute, np.zeros(grow)))
+        self._reserve(need)
         self._raw[self.n * size : need * size] = records
         for t, text in refusals:
-            if text != self._refused:
-                self._refused = text
-                self.refusals.append((t, text))
+            self._refusal(t, text)
         self.n = need
 
     def append(self, r: CycleRecord, compute_us: float = 0.0) -> None:
