@@ -198,9 +198,8 @@ class FreshnessRx:
         self.attacks = 0  # times `attack` was raised
         self.pending: int | None = None  # an unexpected trip's last authenticated frame, not yet confirmed
         self.pending_run = 0
-        self.behind: tuple[int, int, int] | None = (
-            None  # (trip, first, last) counts the last accepted frame skipped
-        )
+        # (trip, first, last): the counts the last accepted frame skipped
+        self.behind: tuple[int, int, int] | None = None
 
     @property
     def synced(self) -> bool:

@@ -343,3 +343,79 @@ def test_generate_keys_makes_the_directories_and_replaces_an_older_longer_file(t
     second = load_keys(p)
     assert set(second) == {"VALVE_CMD"} and second["VALVE_CMD"] != first["VALVE_CMD"]
     assert len(second["VALVE_CMD"]) == 32 and (p.stat().st_mode & 0o777) == 0o600
+
+
+# -- the rules the mutation run found unpinned (docs/mutation.md) ------------------------------------------
+def test_a_bad_roll_period_is_refused_with_its_one_line() -> None:
+    with pytest.raises(ValueError) as info:
+        FreshnessTx("VALVE_CMD", TripStore(None), roll=40)
+    assert str(info.value) == "VALVE_CMD: roll period 40 is not a multiple of 16 frames"
+
+
+def test_a_fresh_receiver_reports_no_attack() -> None:
+    """Before any frame: out of step, no attack reported (status shows a boolean false, not null)."""
+    rx = FreshnessRx("VALVE_CMD", TripStore(None))
+    assert rx.attack is False and rx.attacks == 0 and rx.failures == 0 and not rx.synced
+
+
+def test_every_raised_attack_report_is_counted() -> None:
+    """`attacks` counts the times the report was raised: twice after two separate bursts."""
+    rx = synced_rx()
+    count = 0
+    for burst in (1, 2):
+        for _ in range(ATTACK_LIMIT):
+            rx.failed()
+        assert rx.attack and rx.attacks == burst
+        for _ in range(ATTACK_WINDOW):  # 64 clean checks: the report clears
+            count += 1
+            assert rx.verified(TRIP | count) == 0
+        assert not rx.attack
+    assert rx.attacks == 2 and rx.failures == 2 * ATTACK_LIMIT
+
+
+def test_the_pending_trips_next_count_is_the_first_later_one_with_the_counter() -> None:
+    """Pending at count 5 of trip 3: a frame with COUNTER c is tried first at the next count after 5 with
+    low bits c (6 for c=6, 20 for c=4, 21 for c=5: never count 5 or an earlier one again)."""
+    rx = synced_rx()
+    assert rx.verified(3 * TRIP | 5) is None and rx.pending == 3 * TRIP | 5
+    first = {c: next(iter(rx.candidates(c))) for c in (4, 5, 6)}
+    assert first == {4: 3 * TRIP | 20, 5: 3 * TRIP | 21, 6: 3 * TRIP | 6}
+    # beyond the trip's first 16 counts: pending at count 16 (found at 15, then 16), COUNTER 1 -> count 17
+    rx = synced_rx()
+    assert rx.verified(3 * TRIP | 15) is None and rx.verified(next(iter(rx.candidates(0)))) is None
+    assert rx.pending == 3 * TRIP | 16 and next(iter(rx.candidates(1))) == 3 * TRIP | 17
+
+
+def test_a_single_skipped_frame_can_be_brought_back() -> None:
+    """A jump over one count (0 -> 2) is remembered: the genuine frame at count 1 brings the receiver back."""
+    rx = synced_rx()
+    assert rx.verified(TRIP | 2) == 1 and rx.behind == (1, 1, 1)
+    assert rx.late(1) == [TRIP | 1]
+    assert rx.back(TRIP | 1) == 0 and (rx.count, rx.behind) == (1, None)
+
+
+def test_the_jumping_frame_itself_is_never_late() -> None:
+    """Counts 2..19 jumped over by the frame at count 20: a frame carrying COUNTER 4 may be the genuine one
+    at count 4, but never count 20 again (that is the accepted frame, replayed)."""
+    rx = synced_rx()
+    rx.verified(TRIP | 1)
+    assert rx.verified(TRIP | 20) == 18 and rx.behind == (1, 2, 19)
+    assert rx.late(4) == [TRIP | 4]
+    assert rx.late(3) == [TRIP | 3, TRIP | 19]
+
+
+def test_back_in_the_genuine_stream_is_a_good_check_not_a_failure() -> None:
+    """Two failures, then the genuine frame behind a chance match: still only two failures in the window."""
+    rx = synced_rx()
+    assert rx.verified(TRIP | 20) == 19
+    rx.failed()
+    rx.failed()
+    assert rx.back(TRIP | 1) == 0
+    assert not rx.attack and rx.failures == 2 and len(rx.fail_at) == ATTACK_LIMIT - 1
+
+
+def test_a_replay_of_the_trips_first_frame_is_recognised() -> None:
+    """Count 0 is a value already passed once the receiver is past it: a frame with COUNTER 0 replays it."""
+    rx = synced_rx(5)
+    assert rx.reused(0) == TRIP | 0
+    assert synced_rx(0).reused(0) == TRIP | 0  # the frame just accepted, sent again
