@@ -496,3 +496,30 @@ def test_check_sends_passes_the_senders_and_refuses_each_misconfiguration_with_o
         with pytest.raises(ConfigError) as exc:
             check_sends(CONTRACT, *args, "x")
         assert str(exc.value) == line
+
+
+def test_a_message_with_several_dbc_senders_names_them_all_in_the_refusal(tmp_path: Path) -> None:
+    """BO_TX_BU_ gives BENCH_SYNC a second sender (OPER): either node may send it, any other is refused with
+    the one line naming both senders."""
+    from hil.codec import NotASenderError, check_sends
+
+    dbc = tmp_path / "two_senders.dbc"
+    dbc.write_text(CONTRACT.path.read_text() + "\nBO_TX_BU_ 1024 : BENCH,OPER;\n")
+    contract = Contract(dbc)
+    assert contract.info["BENCH_SYNC"].senders == ("BENCH", "OPER")
+    check_sends(contract, ("OPER",), ("BENCH_SYNC", "ESTOP"), "x")
+    with pytest.raises(ConfigError) as exc:
+        check_sends(contract, ("CTRL",), ("BENCH_SYNC",), "x")
+    assert str(exc.value) == "x: CTRL may not send BENCH_SYNC (DBC sender: BENCH, OPER)"
+    with pytest.raises(NotASenderError) as info:
+        Codec("CTRL", contract=contract).encode("BENCH_SYNC", {})
+    assert str(info.value) == "CTRL may not send BENCH_SYNC (DBC sender: BENCH, OPER)"
+    assert Codec("OPER", contract=contract).may_send("BENCH_SYNC")
+
+
+def test_a_message_not_in_the_dbc_is_refused_naming_no_sender() -> None:
+    from hil.codec import NotASenderError
+
+    with pytest.raises(NotASenderError) as info:
+        Codec("CTRL").encode("NO_SUCH", {})
+    assert str(info.value) == "CTRL may not send NO_SUCH (DBC sender: none)"
