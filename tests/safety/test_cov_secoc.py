@@ -356,6 +356,7 @@ def test_a_fresh_receiver_reports_no_attack() -> None:
     """Before any frame: out of step, no attack reported (status shows a boolean false, not null)."""
     rx = FreshnessRx("VALVE_CMD", TripStore(None))
     assert rx.attack is False and rx.attacks == 0 and rx.failures == 0 and not rx.synced
+    assert rx.late(0) == [] and rx.late(7) == []  # nothing accepted, so nothing jumped over
 
 
 def test_every_raised_attack_report_is_counted() -> None:
