@@ -213,3 +213,15 @@ def test_the_message_info_cannot_be_changed(c: Contract) -> None:
 
     with pytest.raises(dataclasses.FrozenInstanceError):
         c.info["VALVE_CMD"].cycle_time_s = 1.0  # type: ignore[misc]
+
+
+def test_the_nodes_are_the_dbcs_bu_line_in_order() -> None:
+    """`Contract.nodes` (the names a program's node must be one of, hil.codec.check_sends) is the DBC's
+    `BU_:` line, read here from the text."""
+    m = re.search(r"^BU_:(.*)$", TEXT, re.M)
+    assert m is not None
+    assert (
+        Contract().nodes
+        == tuple(m.group(1).split())
+        == ("CTRL", "ENC", "INCL", "USND", "VALVE", "OPER", "BENCH")
+    )
