@@ -153,6 +153,7 @@ PLANT_OK = {"WATCHDOG_TRIPPED": 0.0, "ESTOP_LATCHED": 0.0, "AUTH_FAULT": 0.0, "L
         ({"LOCKSTEP_TIMEOUT": 1.0}, Fault.LOCKSTEP),
         ({"WATCHDOG_TRIPPED": 1.0, "ESTOP_LATCHED": 1.0, "AUTH_FAULT": 1.0}, Fault.PLANT_FAULT),
         ({"AUTH_FAULT": 1.0, "LOCKSTEP_TIMEOUT": 1.0}, Fault.LOCKSTEP),
+        ({"ESTOP_LATCHED": 1.0, "LOCKSTEP_TIMEOUT": 1.0}, Fault.PLANT_FAULT | Fault.LOCKSTEP),  # both at once
     ],
 )
 def test_the_valve_units_reported_faults(flags: dict[str, float], fault: Fault) -> None:
