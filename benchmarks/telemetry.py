@@ -225,7 +225,7 @@ def interleaved(duration: float, block: int) -> dict[str, Any]:
 
 def offer_cost(n: int) -> dict[str, float]:
     """Telemetry.offer alone, with a real session and a live subscriber in this process."""
-    from controller.core import CycleRecord
+    from controller.record import CycleRecord
     from hil.config.common import TelemetryConfig, ZenohConfig
     from hil.telemetry.keys import Keys
     from hil.telemetry.publisher import Telemetry
@@ -259,7 +259,7 @@ def join_gap(trials: int, seed: int = 18) -> dict[str, Any]:
     import random
     import threading
 
-    from controller.core import CycleRecord
+    from controller.record import CycleRecord
     from hil.config.common import TelemetryConfig, ZenohConfig
     from hil.telemetry.keys import Keys
     from hil.telemetry.publisher import Telemetry

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller import goals
-from controller.estimator import Health, VehicleEstimator
+from controller.estimator import VehicleEstimator
 from controller.feasibility import Feasibility
 from controller.goals import Goal, Verdict, apply_enable, apply_goal, check_move
 from controller.joint_observer import JointObserver
@@ -34,9 +34,11 @@ from controller.laws import (
     torque_to_valve,
 )
 from controller.model_cache import CachedModel
+from controller.record import CycleRecord
 from controller.safety import NO_FAULT, Bit, CommandLimiter, Fault, InputClock, Requests, SafetyMachine, State
 from controller.sensing import (
     REQUIRED_INPUTS,
+    Health,
     Law,
     Sensing,
     ideal_endpoint,
@@ -58,33 +60,6 @@ STATUS_PERIOD = 0.010
 _ENABLED, _LIMITED, _JT, _OK, _FAULT = State.ENABLED, Sensing.LIMITED, Law.JT, Health.OK, Health.FAULT
 # an OPERATOR_CMD that fails authentication (a frame without the key: forged, unkeyed, replayed)
 _AUTH_FAILURES = frozenset({Reason.BAD_MAC, Reason.NO_KEY, Reason.FRESHNESS_REUSED})
-
-
-@dataclass(slots=True)
-class CycleRecord:
-    """Everything one cycle decided, for telemetry, the daemon's record and log replay."""
-
-    t: float = 0.0
-    state: int = 0
-    law: int = 0
-    sensing: int = 0
-    move_id: int = 0
-    move_active: bool = False
-    faults: int = 0
-    estimator: int = 0
-    active: bool = False
-    q: Array = field(default_factory=lambda: np.zeros(3))
-    qd: Array = field(default_factory=lambda: np.zeros(3))
-    x_des: Array = field(default_factory=lambda: np.zeros(3))
-    x_e: Array = field(default_factory=lambda: np.zeros(3))
-    torque: Array = field(default_factory=lambda: np.zeros(3))
-    cmd: Array = field(default_factory=lambda: np.zeros(3))
-    est_delta: Array = field(default_factory=lambda: np.zeros(6))
-    est_sigma: Array = field(default_factory=lambda: np.zeros(6))
-    nis_incl: float = 0.0
-    nis_usnd: float = 0.0
-    rejected: int = 0
-    refused: str = ""
 
 
 @dataclass(slots=True)

@@ -29,13 +29,12 @@ from typing import Literal, Protocol
 
 import numpy as np
 import pinocchio as pin
-import scipy.stats
 from numpy.typing import NDArray
 
-from controller.core import ControllerCore, CycleRecord
 from controller.feasibility import Feasibility, InfeasibleError
 from controller.goals import Goal, Verdict, apply_enable, apply_goal
 from controller.model_cache import CachedModel
+from controller.record import CycleRecord
 from controller.safety import Fault, State
 from controller.sensing import Law
 from hil.codec import Codec, Frame, Rejection, check_sends, security_parts
@@ -140,6 +139,9 @@ class PythonEngine(_Common):
     def __init__(self, cfg: ControllerConfig, codec: Codec) -> None:
         self.cfg, self.codec = cfg, codec
         self.consumed = codec.consumed
+        # the reference core (filterpy, scipy.stats: 2 s to import here) only when this engine is chosen
+        from controller.core import ControllerCore
+
         self.core = ControllerCore(cfg)
         self._frames: list[Frame] = []
         self._rejections: list[Rejection] = []
@@ -285,7 +287,8 @@ class PythonEngine(_Common):
 # -- the compiled engine -------------------------------------------------------------------------------------
 def native_config(cfg: ControllerConfig) -> dict[str, object]:
     """The configuration as native/controller/config.hpp reads it, with the constants derived here that need a
-    library the compiled core does not link (scipy's chi-square gates, the contract's per-message timeouts)."""
+    library the compiled core does not link (the contract's per-message timeouts; the chi-square gates come from
+    Boost.Math there)."""
     contract = default_contract()
     dt = cfg.cycle.dt
     e, a, lim = cfg.estimator, cfg.actuators, cfg.limits
@@ -297,7 +300,6 @@ def native_config(cfg: ControllerConfig) -> dict[str, object]:
         "stiffness": list(e.suspension.stiffness),
         "damping": list(e.suspension.damping),
     }
-    est["gate"] = [float(scipy.stats.chi2.ppf(e.gate_probability, n)) for n in (1, 2, 3)]
     return {
         "dt": dt,
         "max_rejected_per_s": cfg.cycle.max_rejected_per_s,

@@ -38,7 +38,6 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
-from enum import IntEnum
 
 import numpy as np
 import scipy.stats
@@ -46,6 +45,7 @@ from filterpy.kalman import KalmanFilter
 from filterpy.kalman import predict as kf_predict
 from numpy.typing import NDArray
 
+from controller.sensing import Health
 from controller.vehicle_model import VehicleModel, inv_spd, solve_small
 from hil.config.controller import EstimatorConfig
 
@@ -54,13 +54,6 @@ NX = 21
 Y = slice(15, 17)  # inclinometer filter states
 FE = slice(17, 20)  # end-effector force states
 EPS = 20  # relative error of the arm's masses
-
-
-class Health(IntEnum):
-    OK = 0
-    PREDICT_ONLY = 1
-    DEGRADED = 2
-    FAULT = 3
 
 
 @dataclass

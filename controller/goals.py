@@ -35,7 +35,8 @@ from controller.safety import Fault, State
 from hil.trajectory import Line, Profile
 
 if TYPE_CHECKING:
-    from controller.core import ControllerCore, CycleRecord
+    from controller.core import ControllerCore
+    from controller.record import CycleRecord
     from hil.config.controller import ControllerConfig
 
 Kind = Literal["target", "move", "enable", "disable"]

@@ -11,13 +11,43 @@ loop, the columns are made from the records at exit.
 from __future__ import annotations
 
 import struct
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.core import CycleRecord
+Array = NDArray[np.float64]
+
+
+@dataclass(slots=True)
+class CycleRecord:
+    """Everything one cycle decided, for telemetry, the daemon's record and log replay (here, not in
+    controller.core, so that the compiled engine's runners never import the reference core and filterpy)."""
+
+    t: float = 0.0
+    state: int = 0
+    law: int = 0
+    sensing: int = 0
+    move_id: int = 0
+    move_active: bool = False
+    faults: int = 0
+    estimator: int = 0
+    active: bool = False
+    q: Array = field(default_factory=lambda: np.zeros(3))
+    qd: Array = field(default_factory=lambda: np.zeros(3))
+    x_des: Array = field(default_factory=lambda: np.zeros(3))
+    x_e: Array = field(default_factory=lambda: np.zeros(3))
+    torque: Array = field(default_factory=lambda: np.zeros(3))
+    cmd: Array = field(default_factory=lambda: np.zeros(3))
+    est_delta: Array = field(default_factory=lambda: np.zeros(6))
+    est_sigma: Array = field(default_factory=lambda: np.zeros(6))
+    nis_incl: float = 0.0
+    nis_usnd: float = 0.0
+    rejected: int = 0
+    refused: str = ""
+
 
 SCALARS = ("t", "state", "law", "sensing", "move_id", "move_active", "faults", "estimator", "active",
            "nis_incl", "nis_usnd", "rejected", "compute_us")  # fmt: skip

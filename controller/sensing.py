@@ -11,12 +11,15 @@ In every mode but IDEAL, x_e follows from the joints and the vehicle view by for
 from __future__ import annotations
 
 from enum import IntEnum
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.estimator import Estimate
 from controller.laws import VehicleView
+
+if TYPE_CHECKING:
+    from controller.estimator import Estimate
 
 Array = NDArray[np.float64]
 
@@ -27,6 +30,16 @@ class Sensing(IntEnum):
     LIMITED_TRUTH = 2
     FIXED_BASE = 3
     QUASI_STATIC = 4
+
+
+class Health(IntEnum):
+    """The estimator's health (controller.estimator; here so that the telemetry schema and the compiled
+    engine's runners name it without importing filterpy)."""
+
+    OK = 0
+    PREDICT_ONLY = 1
+    DEGRADED = 2
+    FAULT = 3
 
 
 class Law(IntEnum):

@@ -14,10 +14,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.core import CycleOutput, CycleRecord
+from controller.core import CycleOutput
 from controller.engine import ControllerEngine
 from controller.engine import make_engine as make_controller_engine
-from controller.record import CycleLog
+from controller.record import CycleLog, CycleRecord
 from hil.bench.metrics import Metrics
 from hil.bench.verdict import EXIT_FAIL, EXIT_PASS, ControllerRecord, Outcome, RunResult, outcome_of
 from hil.codec import Codec, Frame, Rejection

@@ -34,8 +34,8 @@ from typing import Any
 
 import zenoh
 
-from controller.core import CycleRecord
 from controller.goals import GoalInbox
+from controller.record import CycleRecord
 from hil.config.common import TelemetryConfig
 from hil.config.controller import ControllerConfig
 from hil.telemetry.keys import Keys

@@ -16,9 +16,8 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from controller.estimator import Health
 from controller.safety import Fault, State
-from controller.sensing import Law, Sensing
+from controller.sensing import Health, Law, Sensing
 
 SCHEMA_VERSION = 1
 _HEADER = struct.Struct("<HHIdBBBBBBBxII2d")  # version, size, seq, t, 7 x u8 + pad, faults, rejected, 2 NIS

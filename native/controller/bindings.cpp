@@ -9,6 +9,7 @@
 #include <nanobind/stl/tuple.h>
 #include <nanobind/stl/vector.h>
 
+#include <boost/math/distributions/chi_squared.hpp>
 #include <cstring>
 
 #include "controller/engine.hpp"
@@ -63,9 +64,11 @@ ControllerConfig parse_config(const nb::dict& c) {
   est.sigma_joint_torque = num(e, "sigma_joint_torque");
   est.arm_force_period = num(e, "arm_force_period");
   est.enable_after = num(e, "enable_after");
-  const auto gate = nb::cast<std::vector<double>>(e["gate"]);
-  if (gate.size() != 3) throw nb::value_error("gate: the chi-square thresholds of 1, 2 and 3 dof");
-  for (int i = 0; i < 3; ++i) est.gate[static_cast<size_t>(i + 1)] = gate[static_cast<size_t>(i)];
+  // the innovation gates: chi-square quantiles of 1, 2 and 3 dof (the reference: scipy.stats.chi2.ppf),
+  // Boost.Math's here so that the compiled engine's start-up does not import scipy.stats (2 s on this machine)
+  const double p_gate = num(e, "gate_probability");
+  for (int n = 1; n <= 3; ++n)
+    est.gate[static_cast<size_t>(n)] = boost::math::quantile(boost::math::chi_squared(n), p_gate);
   est.gate_reset_after = nb::cast<int>(e["gate_reset_after"]);
   est.degraded_after = num(e, "degraded_after");
   est.fault_after = num(e, "fault_after");

@@ -15,9 +15,8 @@ import numpy as np
 import pytest
 
 from controller.core import ControllerCore
-from controller.estimator import Health
 from controller.safety import Fault
-from controller.sensing import Sensing
+from controller.sensing import Health, Sensing
 from hil.config.controller import ControllerConfig, CycleConfig, LimitsConfig, SafetyConfig
 
 DBC = (Path(__file__).resolve().parents[2] / "dbc" / "mobile_manipulator.dbc").read_text()

@@ -18,7 +18,7 @@ from typing import Any
 import pytest
 import zenoh
 
-from controller.core import CycleRecord
+from controller.record import CycleRecord
 from hil.config.base import ConfigError
 from hil.config.common import TelemetryConfig, ZenohConfig
 from hil.telemetry.keys import Keys

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from controller.core import CycleRecord
 from controller.goals import Goal, GoalInbox, Verdict
+from controller.record import CycleRecord
 from hil.config.common import TelemetryConfig, ZenohConfig
 from hil.telemetry.keys import Keys
 from hil.telemetry.operator import parse_request
