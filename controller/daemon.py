@@ -181,7 +181,9 @@ class Daemon:
             if not synced and time.monotonic() >= next_hello:
                 self._send(self.engine.hello())
                 next_hello = time.monotonic() + hello
-            wait = max(0.0, next_hello - time.monotonic()) if not synced else 0.5
+            # synced: a short wait, so that a SIGTERM (select resumes after the handler, PEP 475) ends the run
+            # within 50 ms of the plant's last step rather than 0.5 s (a bench suite stops seven of them)
+            wait = max(0.0, next_hello - time.monotonic()) if not synced else 0.05
             msg = self.guard.recv(timeout=wait)
             if msg is None:
                 continue

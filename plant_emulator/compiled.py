@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 import plant_emulator._native as _native
-from hil.config.plant import FaultKind, FaultTarget, PlantConfig, SensorsConfig
+from hil.config.plant import BENCH_FRAMES, FaultKind, FaultTarget, PlantConfig, SensorsConfig
 from hil.contract import ESTOP_RELEASE_S
 from hil.secoc import TripStore
 from plant_emulator.core import initial_joints
@@ -54,7 +54,7 @@ def _sensors(p: _native.PlantParams, sc: SensorsConfig) -> None:
     us = _sensor(sc.ultrasonic, [sc.ultrasonic.bias], sc.ultrasonic.position)
     us.ground_clearance = sc.ultrasonic.ground_clearance
     p.ultrasonic = us
-    p.bench_frames = sc.bench_frames
+    p.bench_mask = sum(1 << i for i, n in enumerate(BENCH_FRAMES) if n in sc.bench_selection())
 
 
 def _tri(x: bool | None) -> int:

@@ -18,7 +18,7 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from hil.codec import Frame, Rejection
-from hil.config.plant import PlantConfig
+from hil.config.plant import BENCH_FRAMES, PlantConfig
 from hil.contract import default_contract
 from plant_emulator.dynamics import PlantDynamics
 from plant_emulator.faults import FaultSchedule
@@ -28,14 +28,7 @@ from plant_emulator.truth import TruthRecorder
 from plant_emulator.valve_unit import ValveUnit
 
 Array = NDArray[np.float64]
-BENCH_TRUTH = (
-    "BENCH_EE_POS",
-    "BENCH_EE_VEL",
-    "BENCH_VEH_POS",
-    "BENCH_VEH_ATT",
-    "BENCH_VEH_VEL",
-    "BENCH_VEH_RATE",
-)
+BENCH_TRUTH = BENCH_FRAMES  # the truth frames in the DBC order, their signals:
 BENCH_KEYS = (("X", "Y", "Z"), ("VX", "VY", "VZ"), ("X", "Y", "Z"), ("ROLL", "PITCH", "YAW"), ("VX", "VY", "VZ"),
               ("WX", "WY", "WZ"))  # fmt: skip
 
@@ -76,6 +69,11 @@ class PlantCore:
         # the bench frames saturate at their DBC range like any instrument (a fast swing of the arm can exceed
         # the 3.3 m/s of BENCH_EE_VEL): an out-of-range value must not stop the plant with an encode error
         self._bench_keys = tuple(zip(BENCH_TRUTH, BENCH_KEYS, strict=True))
+        self._bench_sent = tuple(
+            (i, name, keys)
+            for i, (name, keys) in enumerate(self._bench_keys)
+            if name in cfg.sensors.bench_selection()
+        )
         sigs = [contract.by_name[n].get_signal_by_name(k) for n, keys in self._bench_keys for k in keys]
         self._bench_lo = np.array([x.minimum for x in sigs], dtype=float)
         self._bench_hi = np.array([x.maximum for x in sigs], dtype=float)
@@ -147,13 +145,13 @@ class PlantCore:
                 "plant_status",
             )
             self._timeout_unreported = False
-        if self.cfg.sensors.bench_frames and not self.faults.dropped("bench", t):
+        if self._bench_sent and not self.faults.dropped("bench", t):
             st = self.state
             vals = np.concatenate(
                 (self._ee, self._ee_vel, st.q[0:3], self._rpy, self._veh_vel, self._veh_rate)
             )
             vals = np.minimum(np.maximum(vals, self._bench_lo), self._bench_hi).tolist()
-            for i, (name, keys) in enumerate(self._bench_keys):
+            for i, name, keys in self._bench_sent:
                 add(name, dict(zip(keys, vals[3 * i : 3 * i + 3], strict=True)), "bench")
         if self.encoders.due(k):
             add("JOINT_ENCODERS", self.encoders.sample(t), "encoders")

@@ -47,7 +47,7 @@ from hil.bus import open_bus
 from hil.codec import Codec, Frame
 from hil.config.common import ZenohConfig
 from hil.config.controller import ControllerConfig
-from hil.config.plant import OperatorEvent, PlantConfig
+from hil.config.plant import BENCH_FRAMES, OperatorEvent, PlantConfig
 from hil.config.scenario import ScenarioConfig
 from hil.contract import default_contract
 from hil.secoc import generate_keys
@@ -58,11 +58,7 @@ __all__ = ["EXIT_CONFIG", "EXIT_FAIL", "EXIT_INFRA", "EXIT_PASS", "STATES", "Run
 
 def effective_configs(scn: ScenarioConfig, out: Path, bus: str) -> tuple[PlantConfig, ControllerConfig]:
     """The plant's and the controller's configurations for this run (scripted operator, paths, keys)."""
-    ev = [OperatorEvent(t=0.0, enable=False, law=scn.enable.law, sensing=scn.enable.sensing),
-          OperatorEvent(t=scn.enable.at, enable=True)]  # fmt: skip
-    if scn.move is not None:
-        ev.append(OperatorEvent(t=scn.move.at, move_id=scn.move.id))
-    ev += list(scn.plant.operator.events) if scn.plant.operator else []
+    ev = operator_events(scn)
     sec: dict[str, Any] = {"mode": "off"}
     if scn.security:
         keys = generate_keys(out / "keys.toml", [n for n, i in default_contract().info.items() if i.secured])
@@ -76,12 +72,34 @@ def effective_configs(scn: ScenarioConfig, out: Path, bus: str) -> tuple[PlantCo
         security=sec,
     )
     p["clock"].update(mode=scn.clock, duration=scn.duration)
+    if "bench_frames" not in scn.plant.sensors.model_fields_set:
+        p["sensors"]["bench_frames"] = bench_frames_read(ev)
     c = scn.controller.model_dump()
     c["daemon"].update(bus=bus, record=str(out / "controller.npz"))
     c["cycle"]["clock"] = scn.clock
     c["security"] = sec
     c["telemetry"]["enabled"] = scn.telemetry
     return PlantConfig.model_validate(p), ControllerConfig.model_validate(c)
+
+
+def operator_events(scn: ScenarioConfig) -> list[OperatorEvent]:
+    """The scripted operator of a run: the scenario's enable and move, then its own events."""
+    ev = [OperatorEvent(t=0.0, enable=False, law=scn.enable.law, sensing=scn.enable.sensing),
+          OperatorEvent(t=scn.enable.at, enable=True)]  # fmt: skip
+    if scn.move is not None:
+        ev.append(OperatorEvent(t=scn.move.at, move_id=scn.move.id))
+    ev += list(scn.plant.operator.events) if scn.plant.operator else []
+    return ev
+
+
+def bench_frames_read(events: list[OperatorEvent]) -> list[str]:
+    """The bench-only truth frames the controller can read in this run: those of every sensing mode the
+    scripted operator selects (controller.sensing.REQUIRED_INPUTS). The plant sends only these: the six of
+    them are most of a step's frames, and each frame costs every process on the bus its receive."""
+    from controller.sensing import REQUIRED_INPUTS, Sensing
+
+    modes = {Sensing[e.sensing] for e in events if e.sensing is not None}
+    return [n for n in BENCH_FRAMES if any(n in REQUIRED_INPUTS[m] for m in modes)]
 
 
 class Progress(can.Listener):
@@ -319,13 +337,25 @@ def _evaluate_plant_killed(scn: ScenarioConfig, res: RunResult, events: EventRun
     return res
 
 
+def _expected_cost(scn: ScenarioConfig) -> float:
+    """A run's relative cost: its plant time x the frames of a step (encoders, BENCH_SYNC, the command, the
+    truth frames sent)."""
+    sensors = scn.plant.sensors
+    if "bench_frames" in sensors.model_fields_set:
+        truth = len(sensors.bench_selection())
+    else:
+        truth = len(bench_frames_read(operator_events(scn)))
+    return scn.duration * (3 + truth)
+
+
 def run_many(
     items: list[tuple[ScenarioConfig, Path, str | None]], jobs: int, plots: bool = True
 ) -> list[RunResult]:
-    """Run scenarios `jobs` at a time (each on its own bus), in order of the list."""
+    """Run scenarios `jobs` at a time (each on its own bus), the longest first (plant time x frames a step:
+    the suite's last run then is a short one, not a long one alone on an idle core); results in list order."""
     results: list[RunResult | None] = [None] * len(items)
     lock = threading.Lock()
-    todo = list(enumerate(items))
+    todo = sorted(enumerate(items), key=lambda it: -_expected_cost(it[1][0]))
 
     def worker() -> None:
         while True:

@@ -12,6 +12,18 @@ from hil.config.common import DEFAULT_BUS, RealtimeConfig, SecurityConfig, Telem
 from hil.config.types import NonNeg, Pos, RateHz, Seconds, Vec2, Vec3, Vec3NonNeg, Vec3Pos
 from hil.model.model import ModelConfig
 
+BENCH_FRAMES = (
+    "BENCH_EE_POS",
+    "BENCH_EE_VEL",
+    "BENCH_VEH_POS",
+    "BENCH_VEH_ATT",
+    "BENCH_VEH_VEL",
+    "BENCH_VEH_RATE",
+)
+BenchFrame = Literal[
+    "BENCH_EE_POS", "BENCH_EE_VEL", "BENCH_VEH_POS", "BENCH_VEH_ATT", "BENCH_VEH_VEL", "BENCH_VEH_RATE"
+]
+
 
 class SuspensionConfig(ConfigModel):
     """Per-corner stiffness and damping (all four corners identical, as in the paper)."""
@@ -76,7 +88,16 @@ class SensorsConfig(ConfigModel):
     encoders: EncoderConfig = EncoderConfig()
     inclinometer: InclinometerConfig = InclinometerConfig()
     ultrasonic: UltrasonicConfig = UltrasonicConfig()
-    bench_frames: bool = True  # send the BENCH-ONLY ground-truth frames (ideal sensing)
+    # the BENCH-ONLY ground-truth frames: True all six, False none, or a list of them. Only IDEAL and
+    # LIMITED_TRUTH sensing read any; `hil bench` sends what its scenario's sensing modes read unless the
+    # scenario sets this (they are most of a step's frames, and every frame costs each process on the bus).
+    bench_frames: bool | tuple[BenchFrame, ...] = True
+
+    def bench_selection(self) -> tuple[str, ...]:
+        """The bench frames to send, in the DBC's order."""
+        if isinstance(self.bench_frames, bool):
+            return BENCH_FRAMES if self.bench_frames else ()
+        return tuple(n for n in BENCH_FRAMES if n in self.bench_frames)
 
 
 FaultKind = Literal["dropout", "stuck", "bias_step", "noise_burst", "corrupt", "silence"]

@@ -193,7 +193,7 @@ NB_MODULE(_native, m) {
       .def_rw("encoders", &plant::PlantParams::encoders)
       .def_rw("inclinometer", &plant::PlantParams::inclinometer)
       .def_rw("ultrasonic", &plant::PlantParams::ultrasonic)
-      .def_rw("bench_frames", &plant::PlantParams::bench_frames)
+      .def_rw("bench_mask", &plant::PlantParams::bench_mask)
       .def_rw("faults", &plant::PlantParams::faults)
       .def_rw("has_operator", &plant::PlantParams::has_operator)
       .def_rw("heartbeat", &plant::PlantParams::heartbeat)

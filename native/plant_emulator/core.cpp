@@ -31,7 +31,7 @@ PlantCore::PlantCore(const PlantParams& p)
       encoders_(p.encoders, p.dt, faults_, draws[RNG_ENCODERS]),
       incl_(p.inclinometer, p.dt, p.gravity, faults_, draws[RNG_INCLINOMETER]),
       usnd_(p.ultrasonic, p.dt, faults_, draws[RNG_ULTRASONIC]), has_operator_(p.has_operator),
-      operator_(p, period_of(dbc::OPERATOR_CMD::INDEX, p.dt)), bench_frames_(p.bench_frames),
+      operator_(p, period_of(dbc::OPERATOR_CMD::INDEX, p.dt)), bench_mask_(p.bench_mask),
       period_status_(period_of(dbc::PLANT_STATUS::INDEX, p.dt)), ee_frame_(p.ee_frame) {
   state.q = Eigen::Map<const VecX>(p.q0.data(), static_cast<Eigen::Index>(p.q0.size()));
   state.v = VecX::Zero(dyn.model().nv());
@@ -123,9 +123,10 @@ int PlantCore::sample(bool lockstep, Outgoing* out) {
     add(out, n, INDEX, PLANT_STATUS, t);
     timeout_unreported_ = false;
   }
-  if (bench_frames_ && !faults_.dropped(BENCH, t)) {
+  if (bench_mask_ != 0 && !faults_.dropped(BENCH, t)) {
     const Vec3 parts[6] = {ee, ee_vel, head3(state.q, 0), rpy, veh_vel, veh_rate};
     for (int i = 0; i < 6; ++i) {
+      if (!(bench_mask_ & (1 << i))) continue;
       for (int j = 0; j < 3; ++j) {
         const double x = std::max(parts[i][j], bench_lo_[3 * i + j]);  // np.maximum then np.minimum
         out[n].values[BENCH_SIGNALS[i][j]] = std::min(x, bench_hi_[3 * i + j]);

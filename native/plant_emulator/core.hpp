@@ -63,7 +63,7 @@ class PlantCore {
   Ultrasonic usnd_;
   bool has_operator_;
   ScriptedOperator operator_;
-  bool bench_frames_;
+  int bench_mask_;
   long period_status_;
   double bench_lo_[18], bench_hi_[18];
   int ee_frame_;

@@ -60,7 +60,7 @@ struct PlantParams {
   std::vector<double> q0, tau0, q_lock0, q_m0;
   // sensors
   SensorParams encoders, inclinometer, ultrasonic;
-  bool bench_frames = true;
+  int bench_mask = 0x3F;  // bit i: BENCH_MSGS[i] is sent (SensorsConfig.bench_selection)
   std::vector<FaultParams> faults;
   // the scripted operator console
   bool has_operator = false;
