@@ -62,19 +62,24 @@ RAW = np.dtype([("version", "<u2"), ("size", "<u2"), ("seq", "<u4"), ("t", "<f8"
 
 
 class CycleLog:
+    """Every cycle's binary record, in chunks of CHUNK cycles that are never copied while the loop runs: a
+    buffer grown by concatenation copies everything so far at each growth (17 MB after a minute at 1 kHz, a
+    few ms: missed cycles in real time). A new chunk is one allocation of 1.2 MB, every 4 s at 1 kHz."""
+
     def __init__(self) -> None:
         self.n = 0
-        self._raw = bytearray(CHUNK * RAW.itemsize)
-        self._compute = np.zeros(CHUNK)
+        self._raw: list[bytearray] = []
+        self._compute: list[NDArray[np.float64]] = []
         self.refusals: list[tuple[float, str]] = []  # (t, text) at each change of the refusal text
         self._refused = ""
 
-    def _reserve(self, need: int) -> None:
-        """Room for `need` cycles (grown a CHUNK beyond, so the loop's appends seldom copy)."""
-        if need > len(self._compute):
-            grow = need - len(self._compute) + CHUNK
-            self._raw += bytearray(grow * RAW.itemsize)
-            self._compute = np.concatenate((self._compute, np.zeros(grow)))
+    def _chunk(self, i: int) -> tuple[bytearray, NDArray[np.float64], int]:
+        """The chunk that holds cycle `i` (a new one when `i` starts it) and `i`'s index in it."""
+        c, j = divmod(i, CHUNK)
+        if c == len(self._raw):
+            self._raw.append(bytearray(CHUNK * RAW.itemsize))
+            self._compute.append(np.zeros(CHUNK))
+        return self._raw[c], self._compute[c], j
 
     def _refusal(self, t: float, text: str) -> None:
         if text != self._refused:
@@ -83,14 +88,13 @@ class CycleLog:
 
     def append_raw(self, raw: bytes, compute_us: float = 0.0, refused: str = "") -> None:
         """One cycle's binary record (`engine.record_raw()`), its compute time and its refusal text."""
-        i = self.n
-        self._reserve(i + 1)
+        buf, compute, j = self._chunk(self.n)
         size = RAW.itemsize
-        self._raw[i * size : (i + 1) * size] = raw
-        self._compute[i] = compute_us
+        buf[j * size : (j + 1) * size] = raw
+        compute[j] = compute_us
         if refused != self._refused:
             self._refusal(_T.unpack_from(raw, 8)[0], refused)
-        self.n = i + 1
+        self.n += 1
 
     def extend_raw(self, records: bytes, refusals: list[tuple[float, str]]) -> None:
         """Many cycles at once, as an engine's `take_log()` gives them (no compute times: a lockstep bench)."""
@@ -98,12 +102,15 @@ class CycleLog:
         k = len(records) // size
         if k * size != len(records):
             raise ValueError(f"records: whole {size}-byte records, got {len(records)} bytes")
-        need = self.n + k
-        self._reserve(need)
-        self._raw[self.n * size : need * size] = records
+        done = 0
+        while done < k:
+            buf, _, j = self._chunk(self.n)
+            m = min(k - done, CHUNK - j)
+            buf[j * size : (j + m) * size] = records[done * size : (done + m) * size]
+            done += m
+            self.n += m
         for t, text in refusals:
             self._refusal(t, text)
-        self.n = need
 
     def append(self, r: CycleRecord, compute_us: float = 0.0) -> None:
         from hil.telemetry.schema import pack_raw
@@ -111,9 +118,9 @@ class CycleLog:
         self.append_raw(pack_raw(0, r), compute_us, r.refused)
 
     def columns(self) -> dict[str, NDArray[np.float64]]:
-        rec = np.frombuffer(bytes(self._raw[: self.n * RAW.itemsize]), dtype=RAW)
+        rec = np.frombuffer(b"".join(self._raw)[: self.n * RAW.itemsize], dtype=RAW)
         out: dict[str, NDArray[np.float64]] = {k: rec[k].astype(float) for k in SCALARS if k != "compute_us"}
-        out["compute_us"] = self._compute[: self.n].copy()
+        out["compute_us"] = np.concatenate([np.zeros(0), *self._compute])[: self.n]
         out.update({k: rec[k].astype(float) for k in VECTORS})
         return out
 

@@ -35,7 +35,7 @@ JSON_ENCODINGS = {
 
 
 def pack_raw(seq: int, r: Any) -> bytes:
-    """The binary form of a CycleRecord (controller.core): little-endian, fixed layout, RAW_SIZE bytes."""
+    """The binary form of a CycleRecord (controller.record): little-endian, fixed layout, RAW_SIZE bytes."""
     head = _HEADER.pack(SCHEMA_VERSION, RAW_SIZE, seq & 0xFFFFFFFF, r.t, r.state, r.law, r.sensing, r.move_id,
                         r.move_active, r.active, r.estimator, int(r.faults) & 0xFFFFFFFF,
                         min(int(r.rejected), 0xFFFFFFFF), r.nis_incl, r.nis_usnd)  # fmt: skip
