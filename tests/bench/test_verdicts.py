@@ -124,7 +124,8 @@ def test_two_process_fault_and_frame_counts(tmp_path: Path) -> None:
     with can.BLFReader(str(out / "can.blf")) as log:
         frames = sum(1 for _ in log)
     assert info["frames_logged"] == frames  # every frame of the log, not the plant's steps
-    assert info["plant_steps"] == 2000 and frames > 5 * info["plant_steps"]
+    # a step: encoders, BENCH_SYNC and the command, plus the 100 Hz and 50 Hz frames (no truth frames: Kalman)
+    assert info["plant_steps"] == 2000 and frames > 3 * info["plant_steps"]
     for key in ("controller_rejected_frames", "plant_rejected_frames", "lockstep_timeout_steps", "plant_overrun_steps",
                 "controller_cycles", "plant_frames_sent", "bus"):  # fmt: skip
         assert key in info, key
