@@ -167,6 +167,8 @@ def lockstep_factor(bus: str, work: Path) -> dict[str, Any]:
         "realtime_factor_stepping": sim / stepping,
         "realtime_factor_with_startup": info["realtime_factor"],
         "step_wall_us": pct(np.diff(sync) * 1e6),
+        # the plant's frames of a step (its sensors, the truth frames the sensing reads, BENCH_SYNC)
+        "plant_frames_per_step": info.get("plant_frames_sent", 0) / max(1, info.get("plant_steps", 1)),
     }
 
 

@@ -18,13 +18,16 @@ Reports, as JSON (--out; the keys the issue names are marked *) and a markdown t
   group against a minimal responder (one SecOC VALVE_CMD per BENCH_SYNC);
 * `rtf.two_process`*: plant and controller processes in lockstep over udp_multicast (`hil bench run` of the
   paper's jt-ideal case: benchmarks/hil_loop.py's measurement), with the engines it ran;
-* `floor.bus_roundtrip_us`*: a frame to another process and back on python-can's udp_multicast, p50/p99.
+* `floor.bus_roundtrip_us`*: a frame to another process and back on python-can's udp_multicast, p50/p99;
+  `floor.frame_cpu_us`: its CPU per frame, a send to three sockets on the group and a queued receive;
+  `rtf.two_process_bound`: the two-process lockstep's factor from those costs alone (two_process_bound).
 Figures depend on the machine and its load: compare runs made on the same machine, back to back.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import select
 import subprocess
@@ -278,6 +281,56 @@ def bench_bus_roundtrip(n: int, port: int) -> dict[str, Any]:
     return _stats(ns) | {"bus": "python-can udp_multicast, loopback, process to process and back"}
 
 
+def bench_frame_costs(n: int, port: int) -> dict[str, float]:
+    """python-can udp_multicast's CPU per frame, as a bench's nodes pay it: a send with three sockets on the
+    group (plant, controller, logger: the kernel hands each a copy in the send) and a receive of a frame
+    already queued (no wake-up in it). Medians of 5 rounds of `n`, thread CPU time."""
+    import socket
+
+    import can
+
+    g = "239.74.163.251"
+    buses = [can.Bus(interface="udp_multicast", channel=g, port=port) for _ in range(3)]
+    try:
+        for b in buses:
+            with (
+                contextlib.suppress(OSError),
+                socket.fromfd(b.fileno(), socket.AF_INET, socket.SOCK_DGRAM) as sk,
+            ):
+                sk.setsockopt(
+                    socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20
+                )  # (a duplicate of the bus's socket)
+        tx, rx = buses[0], buses[1]
+        msg = can.Message(arbitration_id=0x30, data=bytes(8), is_extended_id=False)
+        send, recv = [], []
+        for _ in range(5):
+            t0 = time.thread_time_ns()
+            for _ in range(n):
+                tx.send(msg)
+            t1 = time.thread_time_ns()
+            k = 0
+            while rx.recv(0.0) is not None:
+                k += 1
+            t2 = time.thread_time_ns()
+            for b in (buses[0], buses[2]):
+                while b.recv(0.0) is not None:
+                    pass
+            send.append((t1 - t0) / n / 1e3)
+            recv.append((t2 - t1) / max(k, 1) / 1e3)
+    finally:
+        for b in buses:
+            b.shutdown()
+    return {"send_us": float(np.median(send)), "recv_us": float(np.median(recv))}
+
+
+def two_process_bound(frames_per_step: float, cost: dict[str, float]) -> float:
+    """The lockstep's real-time factor with no compute and no wake-up latency: a step is the plant sending
+    its S frames, then receiving them back (a multicast socket receives its own frames on loopback), then the
+    command; the controller's receives, cycle and send overlap the plant's. 1 ms / (S (send + recv) + recv)."""
+    s = frames_per_step
+    return 1e3 / (s * (cost["send_us"] + cost["recv_us"]) + cost["recv_us"])
+
+
 def two_process(port: int, tmp: Path) -> dict[str, Any]:
     """Plant and controller processes in lockstep: benchmarks/hil_loop.py's measurement of `hil bench run`."""
     from hil_loop import lockstep_factor
@@ -308,6 +361,10 @@ def table(doc: dict[str, Any]) -> str:
                  f"{c['secured_valve_cmd_us']['p99']:.2f} | <= 2 us |")  # fmt: skip
     f = doc["floor"]["bus_roundtrip"]
     lines.append(f"| bus round trip, udp_multicast (the floor) | {f['p50']:.1f} | {f['p99']:.1f} | - |")
+    fc = doc["floor"].get("frame_cpu_us")
+    if fc:
+        lines.append(f"| python-can udp_multicast CPU per frame: send (3 sockets on the group) / receive | "
+                     f"{fc['send_us']:.1f} / {fc['recv_us']:.1f} | | - |")  # fmt: skip
     lines += ["", "| lockstep | x real time | engines |", "|---|---:|---|"]
     lines.append(f"| in process | {rtf['inprocess']:.1f} | {rtf['inprocess_engines']} |")
     for kind, r in rtf["plant_process"].items():
@@ -317,6 +374,9 @@ def table(doc: dict[str, Any]) -> str:
     if rtf["two_process"] is not None:
         lines.append(f"| plant + controller processes, udp_multicast | {rtf['two_process']:.2f} | "
                      f"{rtf['two_process_detail']['engines']} |")  # fmt: skip
+        if "two_process_bound" in rtf:
+            lines.append(f"| ... its bound from the frame costs alone ({rtf['two_process_detail']['plant_frames_per_step']:.2f} "
+                         f"plant frames a step, no compute, no wake-ups) | {rtf['two_process_bound']:.2f} | |")  # fmt: skip
     lines.append(
         f"\nspeed-up of the compiled plant cycle at p50: {st['python']['p50'] / st['compiled']['p50']:.0f}x"
     )
@@ -370,7 +430,10 @@ def main() -> int:
         "floor": {},
     }
     rt = bench_bus_roundtrip(2000 if not args.quick else 300, args.port + 4)
-    doc["floor"] = {"bus_roundtrip_us": rt["p50"], "bus_roundtrip": rt}
+    fc = bench_frame_costs(2000 if not args.quick else 300, args.port + 6)
+    doc["floor"] = {"bus_roundtrip_us": rt["p50"], "bus_roundtrip": rt, "frame_cpu_us": fc}
+    if two is not None:
+        doc["rtf"]["two_process_bound"] = two_process_bound(two["plant_frames_per_step"], fc)
     write(args.out, doc, table(doc))
     return 0
 
