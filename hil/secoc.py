@@ -17,13 +17,17 @@
 
 from __future__ import annotations
 
+import atexit
+import functools
 import hashlib
 import hmac
 import json
 import os
 import secrets
 import stat
+import threading
 import tomllib
+import weakref
 from collections import deque
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -107,25 +111,77 @@ def truncate_mac(digest: bytes, bits: int) -> int:
     return int.from_bytes(digest[: (bits + 7) // 8], "big") >> ((8 - bits % 8) % 8)
 
 
+RETRY_S = 1.0  # a failed trip-file write is retried after this (or at the next set)
+_LIVE_STORES: weakref.WeakValueDictionary[str, TripStore] = weakref.WeakValueDictionary()
+
+
 class TripStore:
-    """Trip counters by message name in a JSON file (written atomically); in memory when path is None."""
+    """Trip counters by message name in a JSON file (written atomically); in memory when path is None.
+
+    `set` never waits for the disk: a writer thread puts the latest counters in the file (many sets between
+    two writes are one write). Sets come from inside the 1 kHz cycle (a sender's roll, a receiver's new trip:
+    each about once a second) and a synchronous write cost ~1 ms there, a missed cycle each time. The file
+    lags the counters by one write (~1 ms): a sender killed in that window after a roll starts again on the
+    trip it was on, which its receivers refuse as replays until its next roll (<= 1 s), never accept.
+    `flush()` (called at exit) returns when the file holds every set."""
 
     def __init__(self, path: str | Path | None) -> None:
-        self.path = Path(path) if path is not None else None
+        self.path = Path(path).absolute() if path is not None else None
         self._trips: dict[str, int] = {}
-        if self.path is not None and self.path.exists():
-            self._trips = {k: int(v) for k, v in json.loads(self.path.read_text()).items()}
+        if self.path is not None:
+            prev = _LIVE_STORES.get(str(self.path))
+            if prev is not None:  # a restart within this process (tests, a bench): the file first
+                prev.flush()
+            _LIVE_STORES[str(self.path)] = self
+            if self.path.exists():
+                self._trips = {k: int(v) for k, v in json.loads(self.path.read_text()).items()}
+        self._cond = threading.Condition()
+        self._wanted = self._written = 0  # sets made, sets in the file
+        self._writer: threading.Thread | None = None
+        self.error: OSError | None = None  # the last write's failure, until a write succeeds
 
     def get(self, name: str) -> int:
         return self._trips.get(name, 0)
 
     def set(self, name: str, trip: int) -> None:
-        self._trips[name] = trip
-        if self.path is not None:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = self.path.with_suffix(".tmp")
-            tmp.write_text(json.dumps(self._trips))
-            os.replace(tmp, self.path)
+        with self._cond:
+            self._trips[name] = trip
+            if self.path is None:
+                return
+            self._wanted += 1
+            if self._writer is None:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._writer = threading.Thread(target=self._write_loop, name="trip-store", daemon=True)
+                self._writer.start()
+                atexit.register(self.flush)
+            self._cond.notify_all()
+
+    def _write_loop(self) -> None:
+        assert self.path is not None
+        tmp = self.path.with_suffix(".tmp")
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._written < self._wanted)
+                wanted, text = self._wanted, json.dumps(self._trips)
+            try:
+                tmp.write_text(text)
+                os.replace(tmp, self.path)
+            except OSError as exc:  # the disk refused: flush() says so; again at the next set, or in 1 s
+                self.error = exc
+                with self._cond:
+                    self._cond.wait_for(functools.partial(self._set_since, wanted), RETRY_S)
+                continue
+            with self._cond:
+                self._written, self.error = wanted, None
+                self._cond.notify_all()
+
+    def _set_since(self, wanted: int) -> bool:
+        return self._wanted > wanted
+
+    def flush(self, timeout: float = 5.0) -> bool:
+        """Wait until the file holds every set so far (False: the disk did not answer within `timeout`)."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self._written >= self._wanted, timeout)
 
 
 def roll_frames(cycle_time_s: float) -> int:

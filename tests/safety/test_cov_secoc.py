@@ -89,9 +89,45 @@ def test_trip_store_writes_the_json_file_atomically(tmp_path: Path) -> None:
     store = TripStore(path)
     store.set("VALVE_CMD", 7)
     store.set("OPERATOR_CMD", 2)
+    assert store.flush()
     assert json.loads(path.read_text()) == {"VALVE_CMD": 7, "OPERATOR_CMD": 2}
     assert sorted(p.name for p in path.parent.iterdir()) == ["trips.json"]
     assert TripStore(path).get("VALVE_CMD") == 7
+
+
+def test_trip_store_sets_never_wait_and_the_last_one_reaches_the_file(tmp_path: Path) -> None:
+    """Many sets (a writer thread coalesces them) end as the latest counters in the file; a store opened on
+    the same path in this process (a restart in a test or a bench) first waits for the pending write."""
+    path = tmp_path / "trips.json"
+    store = TripStore(path)
+    for trip in range(1, 201):
+        store.set("VALVE_CMD", trip)
+    assert TripStore(path).get("VALVE_CMD") == 200  # the restart sees the last set, not a stale one
+    assert json.loads(path.read_text()) == {"VALVE_CMD": 200} and store.error is None
+
+
+def test_trip_store_reports_a_failing_write_and_recovers(tmp_path: Path) -> None:
+    path = tmp_path / "trips.json"
+    (tmp_path / "trips.tmp").mkdir()  # the atomic write's temporary file cannot be made
+    store = TripStore(path)
+    store.set("VALVE_CMD", 4)
+    assert not store.flush(timeout=0.5) and isinstance(store.error, OSError)
+    assert not path.exists() and store.get("VALVE_CMD") == 4  # in memory the counter holds
+    (tmp_path / "trips.tmp").rmdir()
+    store.set("VALVE_CMD", 5)
+    assert store.flush() and store.error is None
+    assert json.loads(path.read_text()) == {"VALVE_CMD": 5}
+
+
+def test_trip_store_is_written_at_exit(tmp_path: Path) -> None:
+    """A process that ends normally (a daemon after SIGTERM) leaves its last counters in the file."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "trips.json"
+    code = f"from hil.secoc import TripStore; s = TripStore({str(path)!r}); [s.set('VALVE_CMD', t) for t in range(1, 51)]"
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+    assert json.loads(path.read_text()) == {"VALVE_CMD": 50}
 
 
 def test_the_sender_rolls_to_a_new_persisted_trip_every_roll_frames(tmp_path: Path) -> None:
