@@ -327,17 +327,17 @@ def vehicle_body_gravity(mm: CachedModel) -> Array:
 
 class MoveCheck:
     """controller.feasibility for the compiled core's move requests (goals.check_move's second half): called
-    from C++ once per move request with the line's start and target relative to the shoulder. Its own model
-    is built at the first request, as the reference core's. (Holds nothing of the engine: no cycle.)"""
+    from C++ once per move request with the line's start and target relative to the shoulder, inside the
+    cycle: its own model is built here, at start-up, not at the first request (a stall of the real-time loop
+    at the first move). The check itself is Python, ~7 ms: a move request costs the real-time loop that many
+    cycles. (Holds nothing of the engine: no cycle.)"""
 
     def __init__(self, cfg: ControllerConfig) -> None:
         self.cfg = cfg
-        self.feasibility: Feasibility | None = None
+        self.feasibility = Feasibility(cfg)
 
     def __call__(self, start_rel: Array, target_rel: Array, duration: float, profile: int, q: Array,
                  law: int) -> str:  # fmt: skip
-        if self.feasibility is None:
-            self.feasibility = Feasibility(self.cfg)
         try:
             self.feasibility.move(start_rel, target_rel, duration, PROFILE_NAMES[profile], q, Law(law).name,
                                   "the line")  # fmt: skip
