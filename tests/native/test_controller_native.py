@@ -186,9 +186,10 @@ SCENARIO_NAMES = sorted(p.relative_to(scenario_dir()).as_posix() for d in ("pape
 
 
 # The reference's filter diverges (pair.SIGMA_DIVERGED) once the arm is held mid-move: a controller restarted
-# mid-move, and one faulted by stuck encoders; there the sigmas are not compared (the rest is). Known on main
-# before the compiled engine; for the estimator's issue.
-DIVERGES = {"faults/controller-restart.toml", "faults/encoders-stuck.toml"}
+# mid-move, one faulted by stuck encoders, one faulted by a burst of corrupted frames (a quarter of the encoder
+# frames lost before BAD_FRAMES); there the sigmas are not compared (the rest is). Known on main before the
+# compiled engine; for the estimator's issue (15).
+DIVERGES = {"faults/controller-restart.toml", "faults/encoders-stuck.toml", "faults/bus-corrupt-burst.toml"}
 
 
 @pytest.mark.slow
