@@ -120,6 +120,7 @@ class Follower:
         self._closed = False
         self.counts: dict[str, KeyCounts] = {}
         self._subs: dict[str, tuple[Any, Any]] = {}  # key -> (AdvancedSubscriber, SampleMissListener)
+        self._declaring: set[str] = set()  # keys whose subscriber is being declared (outside the lock)
         self._watch: list[Any] = []
         for key in keys:
             self.counts[key] = KeyCounts()
@@ -130,14 +131,24 @@ class Follower:
         if token.kind != zenoh.SampleKind.PUT:
             return
         with self._cv:
-            if self._closed or key in self._subs:
+            if self._closed or key in self._subs or key in self._declaring:
                 return
-            sub = declare_advanced_subscriber(
-                self._session, key, lambda s: self._sample(key, s),
-                history=HistoryConfig(detect_late_publishers=False), recovery=RecoveryConfig(periodic_queries=None, heartbeat=True),
-            )  # fmt: skip
-            self._subs[key] = (sub, sub.sample_miss_listener(lambda m: self._miss(key, m)))
-            self._cv.notify_all()
+            self._declaring.add(key)
+        # declared without the lock: its history arrives on Zenoh's threads while the declaration may still
+        # wait for it, and _sample takes the lock (declared under it, the two waited on each other for ever)
+        sub = declare_advanced_subscriber(
+            self._session, key, lambda s: self._sample(key, s),
+            history=HistoryConfig(detect_late_publishers=False), recovery=RecoveryConfig(periodic_queries=None, heartbeat=True),
+        )  # fmt: skip
+        listener = sub.sample_miss_listener(lambda m: self._miss(key, m))
+        with self._cv:
+            self._declaring.discard(key)
+            closed = self._closed
+            if not closed:
+                self._subs[key] = (sub, listener)
+                self._cv.notify_all()
+        if closed:  # close() came meanwhile and did not see this one
+            release(listener, sub)
 
     def _sample(self, key: str, sample: zenoh.Sample) -> None:
         si = sample.source_info
