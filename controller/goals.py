@@ -134,7 +134,8 @@ def check_move(
     core: ControllerCore, target_V: np.ndarray, duration: float, profile: Profile, now: float
 ) -> str | None:
     """None if the line from the setpoint now to `target_V` (vehicle frame) is in the workspace and
-    feasible (controller.feasibility), else why not. Costs about 2 ms, once per request."""
+    feasible (controller.feasibility), else why not. About 7 ms (Python), once per request, in the cycle that
+    receives it (docs/controller.md, "What the loop must not do")."""
     if (why := check_target(core, target_V)) is not None:
         return why
     if core.line is None:
