@@ -5,10 +5,11 @@ every callback; what the publishers' cache (zenoh.ext, `history_s`) adds; the ha
     python benchmarks/telemetry.py [--out results/bench/telemetry.json] [--repeats 2] [--quick]
 
 Two measurements, because a shared machine's load drifts more than telemetry costs:
-* interleaved (the budget's figures): one lockstep closed loop in this process (the cores and codecs of
-  hil.bench.inprocess), the variant switched every `--block` cycles, so all three see the same load. The
-  cycle time is what the daemon times (core step, command encoding, the offer); between cycles the loop
-  waits as the daemon waits on its bus, which is when the publisher thread runs;
+* interleaved (the budget's figures): one lockstep closed loop in this process on the engines of the default
+  configuration (compiled: what the daemon runs), the variant switched every `--block` cycles, so all see the
+  same load. The cycle time is what the daemon times (frames in, command, the rest of the cycle, the
+  hand-off of the binary record); between cycles the loop waits as the daemon waits on its bus, which is
+  when the publisher thread runs;
 * bench: two-process bench runs (`hil bench run` machinery), alternating the variants; `compute_us` of
   the daemon's own record. End to end, but at the mercy of the machine's load.
 * join gap: a tool waits for a daemon that is not up (hil.telemetry.session.wait_session, the tools' back-off);
@@ -152,16 +153,15 @@ def interleaved(duration: float, block: int) -> dict[str, Any]:
     subscriber stuck in its callback. The same run for all three, so machine load drifts alike. Between
     cycles the loop waits BUS_WAIT_S as the daemon waits on its bus (the publisher thread's turn at the
     GIL), and after each block until that block's samples are published, so no block pays for another."""
-    from controller.core import ControllerCore
+    from controller.engine import make_engine as make_controller
     from hil.bench.cli import load_scenario
-    from hil.bench.inprocess import Wire
     from hil.bench.run import effective_configs
     from hil.config.common import TelemetryConfig, ZenohConfig
     from hil.config.scenario import ScenarioConfig
     from hil.telemetry.keys import Keys
     from hil.telemetry.publisher import Telemetry
     from hil.telemetry.session import open_session
-    from plant_emulator.core import PlantCore
+    from plant_emulator.engine import make_engine as make_plant
 
     d = load_scenario("ci-vcan-short.toml").model_dump(mode="json") | {
         "security": False,
@@ -176,33 +176,31 @@ def interleaved(duration: float, block: int) -> dict[str, Any]:
         children.append(start_subscriber(ep, vehicle, wait))
         tcfg = TelemetryConfig(vehicle=vehicle, history_s=history, zenoh=ZenohConfig(connect=(ep,)))
         sinks[variant] = Telemetry(open_session(tcfg.zenoh), Keys("mobman", vehicle), tcfg, "{}", None)
-    plant, ctrl = PlantCore(plant_cfg), ControllerCore(ctrl_cfg)
-    wire = Wire(plant)
-    pcod, ccod = wire.pcod, wire.ccod
+    # the engines the configurations name (compiled by default), driven as the daemon drives its engine:
+    # the frames in, the command, the rest of the cycle, then the telemetry hand-off of the binary record
+    plant, ctrl = make_plant(plant_cfg, secure=False), make_controller(ctrl_cfg)
     steps = round(duration / plant_cfg.dt)
     warmup = round(WARMUP_S / plant_cfg.dt)  # start, enable at 0.2 s, the move of 0.3-0.9 s: not steady
     times: dict[str, list[float]] = {v: [] for v in INPROC_VARIANTS}
+    tx = plant.sample(True)
     for k in range(steps):
         variant = INPROC_VARIANTS[((k - warmup) // block) % len(INPROC_VARIANTS)] if k >= warmup else "warmup"
-        frames, rejections = wire.to_controller()
         sink = sinks.get(variant)
         t0 = time.perf_counter()
         if sink is not None:
             sink.begin_cycle()
-        cyc = ctrl.step(frames, k * plant_cfg.dt, rejections)
-        msg = ccod.encode("VALVE_CMD", cyc.valve)
+        ctrl.receive(tx)
+        rx = ctrl.command(k * plant_cfg.dt)
+        tail = ctrl.finish()
         if sink is not None:
-            sink.offer(cyc.record)
+            sink.offer_raw(ctrl.record_raw(sink.offered & 0xFFFFFFFF), ctrl.refused)
         if k >= warmup:
             times[variant].append(time.perf_counter() - t0)
         time.sleep(BUS_WAIT_S)  # the daemon waits on the bus here (GIL released): the publisher's turn
         if k >= warmup and (k - warmup + 1) % block == 0 and sink is not None:
             while sink.backlog:  # untimed: the next block must not pay for this one's publishing
                 time.sleep(1e-3)
-        plant.receive(pcod.decode(msg))
-        if cyc.status is not None:
-            plant.receive(pcod.decode(ccod.encode("CTRL_STATUS", cyc.status)))
-        plant.advance()
+        tx = plant.cycle(rx + tail if tail else rx, True)
     counters = {}
     for v, sink in sinks.items():
         if sink is not None:
@@ -212,7 +210,7 @@ def interleaved(duration: float, block: int) -> dict[str, Any]:
         c.kill()
         c.wait(30)
     out: dict[str, Any] = {"duration_s": duration, "warmup_s": WARMUP_S, "block_cycles": block,
-                           "telemetry": counters}  # fmt: skip
+                           "telemetry": counters, "engines": {"controller": ctrl.name, "plant": plant.kind}}  # fmt: skip
     for v, ts in times.items():
         a = np.array(ts) * 1e6
         out[v] = {
@@ -279,8 +277,12 @@ def join_gap(trials: int, seed: int = 18) -> dict[str, Any]:
                  holder: dict[str, Any] = holder) -> None:  # fmt: skip
             s = wait_session(ZenohConfig(connect=(ep,)), deadline_s=30.0)
             holder["t_connected"] = time.monotonic()
-            plain = s.declare_subscriber(keys.raw, lambda smp: first or first.append(
-                unpack_raw(smp.payload.to_bytes())["seq"]))  # fmt: skip
+
+            def on_first(smp: Any, first: list[int] = first) -> None:
+                if not first:
+                    first.append(unpack_raw(smp.payload.to_bytes())["seq"])
+
+            plain = s.declare_subscriber(keys.raw, on_first)
             holder.update(session=s, plain=plain, follower=Follower(s, (keys.raw,), lambda *_: None))
             ready.set()
 
