@@ -119,6 +119,23 @@ def test_trip_store_reports_a_failing_write_and_recovers(tmp_path: Path) -> None
     assert json.loads(path.read_text()) == {"VALVE_CMD": 5}
 
 
+def test_trip_store_retries_a_failed_write_by_itself(tmp_path: Path) -> None:
+    """A write the disk refused is tried again after RETRY_S (a second) even when no new set comes (a
+    receiver's trip changes rarely): the file catches up once the disk is back; no failure before any write."""
+    from hil.secoc import RETRY_S
+
+    assert RETRY_S == 1.0
+    path = tmp_path / "trips.json"
+    store = TripStore(path)
+    assert store.error is None  # nothing written yet, nothing failed
+    (tmp_path / "trips.tmp").mkdir()
+    store.set("VALVE_CMD", 4)
+    assert not store.flush(timeout=0.2) and isinstance(store.error, OSError)
+    (tmp_path / "trips.tmp").rmdir()
+    assert store.flush(timeout=10.0) and store.error is None  # no further set: the retry wrote it
+    assert json.loads(path.read_text()) == {"VALVE_CMD": 4}
+
+
 def test_trip_store_is_written_at_exit(tmp_path: Path) -> None:
     """A process that ends normally (a daemon after SIGTERM) leaves its last counters in the file."""
     import subprocess
