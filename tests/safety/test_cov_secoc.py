@@ -10,6 +10,7 @@ Targeted tests of hil/secoc.py for `make coverage` and `make mutate` (tools/safe
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import pytest
@@ -106,12 +107,31 @@ def test_trip_store_sets_never_wait_and_the_last_one_reaches_the_file(tmp_path: 
     assert json.loads(path.read_text()) == {"VALVE_CMD": 200} and store.error is None
 
 
+def test_trip_store_writes_every_set_that_follows_a_write(tmp_path: Path) -> None:
+    """A set after the file was written is written too (each roll reaches the file, not only the first)."""
+    path = tmp_path / "trips.json"
+    store = TripStore(path)
+    for trip in (1, 2, 3):
+        store.set("VALVE_CMD", trip)
+        assert store.flush() and json.loads(path.read_text()) == {"VALVE_CMD": trip}
+
+
+def failed_write(store: TripStore, within_s: float = 30.0) -> OSError | None:
+    """The store's write failure once its writer thread has tried (flush never succeeds meanwhile: the file
+    cannot be written). A fixed wait would race the thread on a loaded machine: a slow first attempt left
+    `error` still None after 0.5 s."""
+    deadline = time.monotonic() + within_s
+    while store.error is None and time.monotonic() < deadline:
+        assert not store.flush(timeout=0.01)
+    return store.error
+
+
 def test_trip_store_reports_a_failing_write_and_recovers(tmp_path: Path) -> None:
     path = tmp_path / "trips.json"
     (tmp_path / "trips.tmp").mkdir()  # the atomic write's temporary file cannot be made
     store = TripStore(path)
     store.set("VALVE_CMD", 4)
-    assert not store.flush(timeout=0.5) and isinstance(store.error, OSError)
+    assert isinstance(failed_write(store), OSError)
     assert not path.exists() and store.get("VALVE_CMD") == 4  # in memory the counter holds
     (tmp_path / "trips.tmp").rmdir()
     store.set("VALVE_CMD", 5)
@@ -130,7 +150,7 @@ def test_trip_store_retries_a_failed_write_by_itself(tmp_path: Path) -> None:
     assert store.error is None  # nothing written yet, nothing failed
     (tmp_path / "trips.tmp").mkdir()
     store.set("VALVE_CMD", 4)
-    assert not store.flush(timeout=0.2) and isinstance(store.error, OSError)
+    assert isinstance(failed_write(store), OSError)
     (tmp_path / "trips.tmp").rmdir()
     assert store.flush(timeout=10.0) and store.error is None  # no further set: the retry wrote it
     assert json.loads(path.read_text()) == {"VALVE_CMD": 4}
