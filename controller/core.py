@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller import goals
+from controller.consistency import ConsistencyMonitor
 from controller.estimator import Health, VehicleEstimator
 from controller.feasibility import Feasibility
 from controller.goals import Goal, Verdict, apply_enable, apply_goal, check_move
@@ -33,6 +34,7 @@ from controller.laws import (
     pd_torque,
     torque_to_valve,
 )
+from controller.mass_model import learnt_torque
 from controller.model_cache import CachedModel
 from controller.safety import NO_FAULT, Bit, CommandLimiter, Fault, InputClock, Requests, SafetyMachine, State
 from controller.sensing import (
@@ -150,6 +152,9 @@ class ControllerCore:
         self._remote_disable = False  # a Zenoh disable (controller.goals), honoured in the next step
         self._late: _Late | None = None  # what `finish` still has to do for the cycle `command` ran
         self.feasibility: Feasibility | None = None  # the move check's own model, built at the first move
+        self.monitor = ConsistencyMonitor(cfg.estimator)
+        self.notices = 0  # announced, not faults (ESTIMATOR_DIVERGED): in FAULTS until the next enable
+        self.degraded = False  # this enable's sensing degraded from LIMITED: the estimate is not used
 
     @property
     def qdd(self) -> Array:
@@ -201,7 +206,9 @@ class ControllerCore:
                 self.obs.update(q_meas, H[6:9, 6:9], nle[6:9] + H[6:9, 0:6] @ a_v, False, vm.H_mm_inv)
             self.qd = self.obs.qd
             M_eff, u, W = vm.reaction(H, nle, self.q, None if held else self.obs.net_torque())
-            est.predict(M_eff, vm.stiffness(self.q), u, W, vm.arm_weight(self.q))
+            e = self.cfg.estimator
+            u_sigma = vm.reaction_sigma(H, nle, self.q, self.obs.qdd, e.reaction_uncertainty, e.payload_uncertainty)
+            est.predict(M_eff, vm.stiffness(self.q), u, W, vm.arm_weight(self.q), u_sigma)
             arm_force = not held and q_meas is not None and self._arm_force_due(now)
             self._late = _Late(now, H if arm_force else None, new_incl, new_usnd)
         else:
@@ -219,6 +226,7 @@ class ControllerCore:
             est.update_arm_force(late.H[6:9, 6:9] @ self.obs.a_d, self.mm.kin(self.q)[1][0:3].T, now)
         if late.incl is not None:
             est.update_inclinometer(late.incl["PITCH"], late.incl["ROLL"], now)
+            self.monitor.frame(est.incl.last_nis, now)
         if late.usnd is not None:
             est.update_ultrasonic(late.usnd["RANGE"], now)
 
@@ -320,6 +328,8 @@ class ControllerCore:
         req = self.req
         if self.safety.state != _ENABLED:  # the mode is taken at the enable transition
             self.law, self.sensing = Law(min(req.law, 1)), Sensing(min(req.sensing, 4))
+        if self.est is not None and self.monitor.diverged(now, self.est.kf.P[3, 3], self.est.kf.P[4, 4]):
+            self._diverged(now)
         faults |= self._input_faults(self.sensing, now)
         enabled_faults = 0
         torque = cmd = self._zero3
@@ -382,7 +392,7 @@ class ControllerCore:
         est, rec = self.est, self.record
         rec.t, rec.state, rec.law, rec.sensing = now, int(state), int(self.law), int(self.sensing)
         rec.move_id, rec.move_active = self.move_id, self.line is not None and not self.line.done(now)
-        rec.faults, rec.active = int(self.safety.latched), active
+        rec.faults, rec.active = int(self.safety.latched) | self.notices, active
         rec.estimator = int(est.health(now)) if est is not None else int(_FAULT)
         rec.q, rec.qd, rec.torque, rec.cmd = self.q, self.qd, late.torque, cmd
         if est is not None:
@@ -399,7 +409,7 @@ class ControllerCore:
         return {
             "STATE": float(r.state), "LAW": float(r.law), "SENSING": float(r.sensing),
             "MOVE_ID": float(r.move_id), "MOVE_ACTIVE": float(r.move_active), "ESTIMATOR": float(r.estimator),
-            "FAULTS": float(int(self.safety.latched) & 0xFFFFF), "REJECTED": float(min(self.rejected_total, 255)),
+            "FAULTS": float((int(self.safety.latched) | self.notices) & 0xFFFFF), "REJECTED": float(min(self.rejected_total, 255)),
             "OVERRUNS": float(min(self.overruns, 255)),
         }  # fmt: skip
 
@@ -444,17 +454,37 @@ class ControllerCore:
     # -- enabled behaviour ---------------------------------------------------------------------------
     def _on_enable(self, now: float) -> None:
         """Start from the measured pose, never from a stale setpoint."""
+        self.notices, self.degraded = 0, False
         view, x_e, _ = self._view(now)
         self.move_id = 0
         self.q_des = self.q.copy()
         if self.law == _JT:
             self.line = hold(x_e, now)
-            hold_torque = self.mm.G_m(view.rpy, self.q)
+            hold_torque = jt_torque(self.mm, self.cfg.jt, view.rpy, self.q, self._zero3, self._learnt())
+            if not self.cfg.jt.gravity_compensation:
+                hold_torque = self.mm.G_m(view.rpy, self.q)
         else:
             self.line = hold(self.mm.r_e_V(self.q), now)
             self.gains = pd_gains(self.mm, self.cfg.pd, self.cfg.actuators, self.q)
             hold_torque = self.mm.G_m(np.zeros(3), self.q)
         self.limiter.reset(torque_to_valve(self.cfg.actuators, hold_torque))
+
+    def _diverged(self, now: float) -> None:
+        """The estimator has diverged (controller.consistency): back to its prior, announced; an enabled JT law
+        on LIMITED sensing degrades to `degrade_to` and holds the end-effector where that mode sees it, instead
+        of commanding from a runaway estimate (until the next enable, which needs the filter converged again)."""
+        assert self.est is not None
+        self.est.reset()
+        self.monitor.reset()
+        self.notices |= Bit.ESTIMATOR_DIVERGED
+        if self.safety.state != _ENABLED or self.sensing != _LIMITED or self.law != _JT:
+            return
+        self.degraded = True
+        self.sensing = Sensing[self.cfg.estimator.degrade_to]
+        self._qs_prev, self._qs_rate = None, np.zeros(6)
+        _, x_e, _ = self._view(now)
+        self.line = hold(x_e, now)
+        self.move_id = 0
 
     def _start_move(self, now: float) -> None:
         """A move requested on the bus (OPERATOR_CMD): the same workspace rules as a Zenoh goal."""
@@ -470,6 +500,13 @@ class ControllerCore:
         self.line = Line(start, target_V, now, move.duration, move.profile)
         self.move_id = move.id
 
+    def _learnt(self) -> Array | None:
+        """The joint torque the estimator's load states say the model's G misses (controller.mass_model), when
+        the law compensates and the estimate is trusted."""
+        if not self.cfg.jt.mass_compensation or self.est is None or self.degraded:
+            return None
+        return learnt_torque(self.mm.kin(self.q)[1], self.est.est.ee_force)
+
     def _control(self, now: float) -> tuple[Array, Array, Array, float]:
         """Torques of the active law; returns (m, x_des, x_e, tracking error)."""
         if self.req.move_edge:
@@ -479,7 +516,7 @@ class ControllerCore:
         if self.law == _JT:
             view, x_e, xd_e = self._view(now)
             F = F_e_des(self.cfg.jt, p, pd_, x_e, xd_e)
-            return jt_torque(self.mm, self.cfg.jt, view.rpy, self.q, F), p, x_e, distance(p, x_e)
+            return jt_torque(self.mm, self.cfg.jt, view.rpy, self.q, F, self._learnt()), p, x_e, distance(p, x_e)
         # joint PD on the fixed-base inverse kinematics of the line (vehicle frame = inertial frame)
         self.q_des = self.mm.ik(p, self.q_des)
         qd_des = solve_small(self.mm.kin(self.q_des)[1][0:3], pd_)

@@ -35,7 +35,8 @@ from controller.feasibility import Feasibility, InfeasibleError
 from controller.goals import Goal, Verdict, apply_enable, apply_goal
 from controller.model_cache import CachedModel
 from controller.safety import Fault, State
-from controller.sensing import Law
+from controller.consistency import window_bound
+from controller.sensing import Law, Sensing
 from hil.codec import Codec, Frame, Rejection, security_parts
 from hil.config.controller import ControllerConfig
 from hil.contract import default_contract
@@ -261,6 +262,8 @@ def native_config(cfg: ControllerConfig) -> dict[str, object]:
         "damping": list(e.suspension.damping),
     }
     est["gate"] = [float(scipy.stats.chi2.ppf(e.gate_probability, n)) for n in (1, 2, 3)]
+    est["consistency_bound"] = window_bound(e)
+    est["degrade_to_sensing"] = int(Sensing[e.degrade_to])
     return {
         "dt": dt,
         "max_rejected_per_s": cfg.cycle.max_rejected_per_s,

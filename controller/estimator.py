@@ -114,7 +114,8 @@ class VehicleEstimator:
                 [max(cfg.mass_uncertainty, 1e-6)],
             )
         )
-        kf.P = np.diag(p0**2)
+        self.P0 = np.diag(p0**2)
+        kf.P = self.P0.copy()
         kf.x = np.zeros(NX)  # 1-D state: filterpy keeps the shape it is given
         kf.inv = inv_spd  # filterpy's hook for its inverse: numpy's own gufunc, without inv's per-call checks
         self.kf = kf
@@ -127,6 +128,7 @@ class VehicleEstimator:
         Q[12:15, 12:15] = np.eye(3) * sd2 * dt
         Q[FE, FE] = np.eye(3) * cfg.sigma_ee_force**2 * dt
         self.R_force = np.eye(3) * cfg.sigma_joint_torque**2
+        self._corr_cycles = cfg.reaction_correlation / dt
         self.Q = Q
         self.R_incl = np.eye(2) * cfg.sigma_inclinometer**2
         self.R_usnd = np.eye(1) * cfg.sigma_ultrasonic**2
@@ -176,6 +178,17 @@ class VehicleEstimator:
         self._health_key: tuple[float, float | None, float | None] | None = None
         self._health = Health.FAULT
 
+    def reset(self) -> None:
+        """Back to the prior (a diverged filter, controller.consistency): the state zero, the covariance and
+        the ultrasonic's history anew, every sensor's run of gated frames ended, not converged."""
+        self.kf.x = np.zeros(NX)
+        self.kf.P = self.P0.copy()
+        self._usnd_hist.clear()
+        for tr in (self.arm, self.incl, self.usnd):
+            tr.gated_in_row = 0
+        self._ok_since = None
+        self._published = False
+
     # -- model ---------------------------------------------------------------------------------------
     def _discretise(self, M: Array, K: Array, W: Array, g_arm: Array) -> None:
         """F = I + A dt + A^2 dt^2 / 2 and B likewise, for the arm's current pose.
@@ -223,19 +236,32 @@ class VehicleEstimator:
         F[Y, :] += self._T_tilt_y
         np.matmul(self._acc_sel_a, Minv, out=B[Y, :])
 
-    def predict(self, M_eff: Array, K: Array, u: Array, W: Array, g_arm: Array) -> None:
+    def predict(self, M_eff: Array, K: Array, u: Array, W: Array, g_arm: Array, u_sigma: Array | None = None) -> None:
         """One cycle of the process model with this cycle's inertia, stiffness, arm reaction, the map
-        W of an end-effector force onto the vehicle coordinates and the arm's weight g_arm on the vehicle
-        (which the mass-error state eps scales: the static load moves with the arm's pose, as modelled).
+        W of an end-effector force onto the vehicle coordinates, the arm's weight g_arm on the vehicle
+        (which the mass-error state eps scales: the static load moves with the arm's pose, as modelled) and
+        how uncertain the reaction is, u_sigma (1 sigma per coordinate: the process noise it adds).
 
         filterpy's `predict` function, not the method: same equations, without the prior copies."""
         self.W = W
         self._discretise(M_eff, K, W, g_arm)
         self.u = u
         kf = self.kf
-        kf.x, kf.P = kf_predict(kf.x, kf.P, self.F, self.Q, u, self.B)
+        Q = self.Q if u_sigma is None else self._reaction_noise(u_sigma)
+        kf.x, kf.P = kf_predict(kf.x, kf.P, self.F, Q, u, self.B)
         self._usnd_hist.append(float(self.H_usnd[0] @ kf.x))
         self._published = False
+
+    def _reaction_noise(self, u_sigma: Array) -> Array:
+        """Q and what an uncertain input adds: the arm's reaction is known to within u_sigma (its inertial part
+        scales with the unknown masses and an unknown payload's inertia is not in it), an error that lasts
+        about `reaction_correlation` s, so each cycle adds B diag(u_sigma^2) B^T times that many cycles. (The
+        filter's trust in the arm's dynamic model is what made it run away under large model errors.)"""
+        Bs = self.B * u_sigma
+        Q = Bs @ Bs.T
+        Q *= self._corr_cycles
+        Q += self.Q
+        return Q
 
     def vehicle_acceleration(self) -> Array:
         """delta_ddot the process model gives for the current estimate and input."""
@@ -259,7 +285,7 @@ class VehicleEstimator:
         if nis > self.gate[len(y)]:
             track.gated += 1
             track.gated_in_row += 1
-            if track.gated_in_row < self.cfg.gate_reset_after:
+            if track.gated_in_row < self.cfg.gate_reset_after or not observed:
                 return False
             # lost, not a bad sensor: widen what this sensor observes, then take the frame
             track.resets += 1
@@ -276,9 +302,12 @@ class VehicleEstimator:
     def update_inclinometer(self, pitch: float, roll: float, now: float) -> bool:
         """Fuse one inclinometer frame; False when the Mahalanobis gate rejected it."""
         z = np.array([pitch, roll])
-        return self._update(
-            self.incl, z - self.H_incl @ self.kf.x, self.H_incl, self.R_incl, z, now, (3, 4, 15, 16)
-        )
+        # no widen-and-take for the inclinometer (observed: none): it reads its own filter of the specific
+        # force, which the process model drives, so a frame taken on a widened tilt left the rates and the
+        # loads inconsistent with it; the next frames were lost again, and each reset grew the error: the
+        # pitch estimate ran to 1e17 once a fault held the arm mid-move. A filter that stays lost is the
+        # consistency monitor's to reset (controller.consistency: back to its prior, a consistent state).
+        return self._update(self.incl, z - self.H_incl @ self.kf.x, self.H_incl, self.R_incl, z, now, ())
 
     def update_arm_force(self, d_tau: Array, J_T: Array, now: float) -> bool:
         """Fuse the joint observer's torque discrepancy d_tau = J^T F (only while the arm moves)."""

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from controller.mass_model import compensated_gravity
 from controller.model_cache import CachedModel
 from hil.config.controller import ActuatorModelConfig, JointPDConfig, JTConfig
 from hil.model.model import MobileManipulator, R_v
@@ -79,12 +80,16 @@ def F_e_des(jt: JTConfig, x_des: Array, xd_des: Array, x_e: Array, xd_e: Array) 
     return np.array([kp[i] * (a[i] - b[i]) + kd[i] * (c[i] - d[i]) for i in range(3)])
 
 
-def jt_torque(mm: MobileManipulator, jt: JTConfig, rpy: Array, q_m: Array, F: Array) -> Array:
-    """m = J_fb^T diag(R_v^T, R_v^T) F_e_des + G(v, q_m), eq. 8 (translational F_e)."""
+def jt_torque(mm: MobileManipulator, jt: JTConfig, rpy: Array, q_m: Array, F: Array,
+              learnt: Array | None = None) -> Array:  # fmt: skip
+    """m = J_fb^T diag(R_v^T, R_v^T) F_e_des + G(v, q_m), eq. 8 (translational F_e); with `learnt` (the joint
+    torque the estimator says the model's G misses) G is the learnt one (controller.mass_model)."""
     _, J = _kin(mm, q_m)
     m = J[0:3].T @ (_R(mm, rpy).T @ F)  # J_fb^T diag(R_v^T, R_v^T) [F; 0]
     if jt.gravity_compensation:
         G = mm.G_arm(rpy, q_m) if isinstance(mm, CachedModel) else mm.G_m(rpy, q_m)
+        if learnt is not None:
+            G = compensated_gravity(G, learnt)
         m = m + G
     return np.asarray(m)
 

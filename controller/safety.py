@@ -51,6 +51,9 @@ class Fault(IntFlag):
     PLANT_FAULT = 1 << 12  # the valve unit reports watchdog, e-stop or authentication fault while enabled
     PLANT_INACTIVE = 1 << 13  # the valve unit does not follow commands while enabled
     LOCKSTEP = 1 << 14  # bench: the plant went on without our command
+    # a notice, not a fault: the estimator diverged and LIMITED sensing degraded (controller.consistency);
+    # reported while it lasts (until the next enable), never moves the state machine
+    ESTIMATOR_DIVERGED = 1 << 15
 
 
 TIMEOUT_FAULT = {
@@ -83,6 +86,7 @@ class Bit:
     )
     JOINT_LIMIT, PLANT_FAULT, LOCKSTEP = int(Fault.JOINT_LIMIT), int(Fault.PLANT_FAULT), int(Fault.LOCKSTEP)
     CMD_SATURATED, TRACKING_ERROR = int(Fault.CMD_SATURATED), int(Fault.TRACKING_ERROR)
+    ESTIMATOR_DIVERGED = int(Fault.ESTIMATOR_DIVERGED)
 
 
 @dataclass

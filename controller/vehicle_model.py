@@ -143,6 +143,15 @@ class VehicleModel:
         X = np.matmul(self.H_mm_inv, rhs, out=self._X)
         return H_vv - H_vm @ X[:, 0:6], self.G_ref - nle[0:6] - H_vm @ X[:, 6], W_rigid - H_vm @ X[:, 7:10]
 
+    def reaction_sigma(self, H: Array, nle: Array, q_m: Array, qdd: Array, rel: float, payload: float) -> Array:
+        """How uncertain the arm's reaction u on the vehicle is, per coordinate (1 sigma): its inertial part
+        C_v + H_vm qdd scaled by the relative mass uncertainty `rel`, and the inertial force of an unknown
+        payload of up to `payload` kg at the end-effector, [I; [r_e]x] payload a_e (the weights are states).
+        (qdd: the joint observer's acceleration, which follows the encoders.)"""
+        inertial = nle[0:6] - self.G_body + self.arm_weight(q_m) + H[0:6, 6:9] @ qdd
+        a_e = self._kin(q_m)[1][0:3] @ qdd
+        return np.asarray(np.abs(inertial) * rel + np.abs(self._W_rigid @ a_e) * payload)
+
     def u_static(self, q_m: Array) -> Array:
         """The arm's gravity load on the vehicle at rest relative to the reference load (pose only)."""
         self._q[7:10] = q_m

@@ -21,9 +21,10 @@ FIGURES = {
     "fig3_pd_error.png": ("Fig. 3: joint PD, end-effector error (vehicle locked vs free)", ["pd-locked", "pd-free"], "error"),
     "fig4_pd_vehicle.png": ("Fig. 4: vehicle linear motion during the joint-PD move", ["pd-free"], "vehicle"),
     "fig6_jt_model_errors.png": ("Fig. 6: extended JT, with and without model errors",
-                                 ["jt-ideal", "jt-ideal-model-errors"], "error"),
+                                 ["jt-ideal", "jt-ideal-model-errors", "jt-ideal-model-errors-compensated"], "error"),
     "fig7_jt_sensing.png": ("Fig. 7: extended JT with and without endpoint sensing",
-                            ["jt-ideal", "jt-limited-exact", "jt-limited-kalman", "jt-limited-kalman-model-errors"],
+                            ["jt-ideal", "jt-limited-exact", "jt-limited-kalman", "jt-limited-kalman-model-errors",
+                             "jt-limited-kalman-model-errors-compensated"],
                             "error"),
 }  # fmt: skip
 

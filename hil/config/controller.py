@@ -48,6 +48,12 @@ class EstimatorConfig(ConfigModel):
         0.3  # relative, 1 sigma: prior of the arm's mass-error state (controller.estimator eps)
     )
     sigma_ee_force: Pos = 1.0  # N per sqrt(s): random walk of the unmodelled end-effector force (a payload)
+    # the arm's reaction on the vehicle is known to within reaction_uncertainty x its inertial part (relative)
+    # plus payload_uncertainty (kg) x the end-effector's acceleration: process noise correlated over
+    # reaction_correlation s (controller.estimator, VehicleModel.reaction_sigma)
+    reaction_uncertainty: NonNeg = 0.3
+    payload_uncertainty: NonNeg = 25.0
+    reaction_correlation: NonNeg = 0.01  # s
     sigma_joint_torque: Pos = 100.0  # N m: the observer torque discrepancy (incl. inertia errors)
     arm_force_period: Pos = 0.01  # s between fusions of the torque discrepancy
     enable_after: Pos = 0.3  # s of both sensors fused without a gap before the filter may carry an enable
@@ -55,6 +61,18 @@ class EstimatorConfig(ConfigModel):
     gate_reset_after: Annotated[int, Field(ge=1, le=1000)] = 5  # gated frames in a row -> widen and accept
     degraded_after: Pos = 0.2  # s without an expected measurement -> degraded
     fault_after: Pos = 1.0  # s without an expected measurement -> fault
+    # consistency monitor (controller.consistency): the inclinometer's NIS summed over a window of frames
+    # against chi2.ppf(probability, 2 x window); beyond it for `consistency_persist` s, or a tilt sigma beyond
+    # `max_tilt_sigma`, the filter has diverged: LIMITED sensing degrades to `degrade_to`, the arm holds
+    # (a burst of inflated innovations shorter than persist - window, 0.4 s, never trips it: the fault table's
+    # 0.3 s sensor faults, which the gate rides out within the spec, do not stop the move)
+    consistency_window: Annotated[int, Field(ge=5, le=1000)] = 20  # inclinometer frames (0.2 s at 100 Hz)
+    consistency_probability: Annotated[float, Field(gt=0.5, lt=1.0)] = 0.999999
+    consistency_persist: Pos = 0.6  # s beyond the bound
+    max_tilt_sigma: Pos = 0.02  # rad
+    # FIXED_BASE: the arm held relative to the vehicle, nothing estimated; QUASI_STATIC (the paper's second
+    # alternative) differentiates a solve of cond(K) ~1e5 for its rates: the two engines agree to 1e-8 % there
+    degrade_to: Literal["QUASI_STATIC", "FIXED_BASE"] = "FIXED_BASE"
 
 
 class JointPDConfig(ConfigModel):
@@ -72,6 +90,9 @@ class JTConfig(ConfigModel):
     kp: Vec3Pos = (1.0e5, 1.0e5, 1.0e5)  # N/m, K_p of eq. 9 (inertial axes)
     kd: Vec3NonNeg = (3.0e3, 3.0e3, 3.0e3)  # N s/m, K_d of eq. 9
     gravity_compensation: bool = True  # the G(v, q_m) term of eq. 8
+    # G with the estimator's learnt mass error and end-effector force (controller.mass_model); false: the
+    # paper's law, the model's G
+    mass_compensation: bool = True
 
 
 class ActuatorModelConfig(ConfigModel):

@@ -68,6 +68,14 @@ ControllerConfig parse_config(const nb::dict& c) {
   est.gate_reset_after = nb::cast<int>(e["gate_reset_after"]);
   est.degraded_after = num(e, "degraded_after");
   est.fault_after = num(e, "fault_after");
+  est.reaction_uncertainty = num(e, "reaction_uncertainty");
+  est.payload_uncertainty = num(e, "payload_uncertainty");
+  est.reaction_correlation = num(e, "reaction_correlation");
+  est.consistency_window = nb::cast<int>(e["consistency_window"]);
+  est.consistency_bound = num(e, "consistency_bound");
+  est.consistency_persist = num(e, "consistency_persist");
+  est.max_tilt_sigma = num(e, "max_tilt_sigma");
+  est.degrade_to = nb::cast<int>(e["degrade_to_sensing"]);
   const nb::dict pd = sub(c, "pd");
   cfg.pd.bandwidth_hz = num(pd, "bandwidth_hz");
   cfg.pd.zeta = num(pd, "zeta");
@@ -77,6 +85,7 @@ ControllerConfig parse_config(const nb::dict& c) {
   cfg.jt.kp = vec3(jt, "kp");
   cfg.jt.kd = vec3(jt, "kd");
   cfg.jt.gravity_compensation = flag(jt, "gravity_compensation");
+  cfg.jt.mass_compensation = flag(jt, "mass_compensation");
   const nb::dict a = sub(c, "actuators");
   cfg.actuators.rated_torque = vec3(a, "rated_torque");
   cfg.actuators.lag = vec3(a, "lag");

@@ -46,6 +46,16 @@ struct EstimatorConfig {
   int gate_reset_after = 5;
   double degraded_after = 0.2;
   double fault_after = 1.0;
+  // the arm's reaction's uncertainty: process noise (controller.estimator._reaction_noise)
+  double reaction_uncertainty = 0.3;
+  double payload_uncertainty = 25.0;
+  double reaction_correlation = 0.01;
+  // consistency monitor (controller.consistency)
+  int consistency_window = 20;
+  double consistency_bound = 0.0;  // chi2.ppf(consistency_probability, 2 x window), computed by the Python side
+  double consistency_persist = 0.6;
+  double max_tilt_sigma = 0.02;
+  int degrade_to = 3;  // Sensing: FIXED_BASE (3) or QUASI_STATIC (4)
 };
 
 struct JointPDConfig {
@@ -59,6 +69,7 @@ struct JTConfig {
   Vec3 kp = Vec3::Constant(1.0e5);
   Vec3 kd = Vec3::Constant(3.0e3);
   bool gravity_compensation = true;
+  bool mass_compensation = true;  // G with the estimator's learnt end-effector force (controller.mass_model)
 };
 
 struct ActuatorModelConfig {

@@ -59,7 +59,8 @@ ControllerCore::ControllerCore(const ControllerConfig& cfg, const std::string& m
       G_body_(G_body),
       dt_(cfg.dt),
       limiter_(cfg.limits, cfg.dt),
-      obs_(cfg.actuators, cfg.dt, cfg.actuators.observer_bandwidth_hz) {
+      obs_(cfg.actuators, cfg.dt, cfg.actuators.observer_bandwidth_hz),
+      monitor_(cfg.estimator) {
   clock_.timeouts = cfg.timeouts;
   shoulder_V_ = mm_.shoulder_V();
   q_low_ = mm_.lower().array() + cfg.limits.joint_margin;
@@ -179,8 +180,10 @@ uint32_t ControllerCore::ingest_(double now) {  // ControllerCore._ingest
     Mat63 W;
     const Vec3 tau_net = obs_.net_torque();
     vm.reaction(H, nle, q_, held ? nullptr : &tau_net, M_eff, u, W);
+    const EstimatorConfig& ec = cfg_.estimator;
+    const Vec6 u_sigma = vm.reaction_sigma(H, nle, q_, obs_.qdd(), ec.reaction_uncertainty, ec.payload_uncertainty);
     const Mat6 K = vm.stiffness(q_);
-    est.predict(M_eff, K, u, W, vm.arm_weight(q_));
+    est.predict(M_eff, K, u, W, vm.arm_weight(q_), &u_sigma);
     late_.arm_force = !held && have_q_meas && arm_force_due_(now);
     late_.incl = new_incl;
     late_.pitch = pitch;
@@ -199,7 +202,10 @@ void ControllerCore::update_measurements_() {  // ControllerCore._update_measure
     const Vec3 d_tau = vm_->H().block<3, 3>(6, 6) * obs_.a_d();
     est.update_arm_force(d_tau, mm_.kin(q_).J.topRows<3>().transpose(), now);
   }
-  if (late_.incl) est.update_inclinometer(late_.pitch, late_.roll, now);
+  if (late_.incl) {
+    est.update_inclinometer(late_.pitch, late_.roll, now);
+    monitor_.frame(est.incl.last_nis, now);
+  }
   if (late_.usnd) est.update_ultrasonic(late_.range, now);
 }
 
@@ -310,6 +316,7 @@ void ControllerCore::command(double now, bool& active_out, Vec3& cmd_out) {  // 
     law_ = static_cast<Law>(std::min(req.law, 1));
     sensing_ = static_cast<Sensing>(std::min(req.sensing, 4));
   }
+  if (est_ && monitor_.diverged(now, est_->P(3, 3), est_->P(4, 4))) diverged_(now);
   faults |= input_faults_(sensing_, now);
   uint32_t enabled_faults = 0;
   Vec3 torque = Vec3::Zero(), cmd = Vec3::Zero();
@@ -365,7 +372,7 @@ bool ControllerCore::finish() {  // ControllerCore.finish
   rec.sensing = static_cast<int>(sensing_);
   rec.move_id = move_id_;
   rec.move_active = have_line_ && !line_.done(now);
-  rec.faults = safety_.latched;
+  rec.faults = safety_.latched | notices_;
   rec.active = late_.active;
   rec.estimator = est_ ? static_cast<int>(est_->health(now)) : static_cast<int>(Health::FAULT);
   rec.q = q_;
@@ -398,13 +405,15 @@ void ControllerCore::status(hil::Values& v) const {
   v[s::MOVE_ID] = r.move_id;
   v[s::MOVE_ACTIVE] = r.move_active;
   v[s::ESTIMATOR] = r.estimator;
-  v[s::FAULTS] = static_cast<double>(safety_.latched & 0xFFFFFu);
+  v[s::FAULTS] = static_cast<double>((safety_.latched | notices_) & 0xFFFFFu);
   v[s::REJECTED] = static_cast<double>(std::min<long>(rejected_total_, 255));
   v[s::OVERRUNS] = static_cast<double>(std::min<long>(overruns, 255));
 }
 
 // -- enabled behaviour -------------------------------------------------------------------------------------------
 void ControllerCore::on_enable_(double now) {  // ControllerCore._on_enable: start from the measured pose
+  notices_ = 0;
+  degraded_ = false;
   VehicleView view;
   Vec3 x_e, xd_e;
   view_(now, view, x_e, xd_e);
@@ -413,7 +422,10 @@ void ControllerCore::on_enable_(double now) {  // ControllerCore._on_enable: sta
   Vec3 hold_torque;
   if (law_ == Law::JT) {
     line_ = hold(x_e, now);
-    hold_torque = mm_.G_arm(view.rpy, q_);
+    Vec3 learnt;
+    const Vec3* lp = learnt_(learnt);
+    hold_torque = cfg_.jt.gravity_compensation ? jt_torque(mm_, cfg_.jt, view.rpy, q_, Vec3::Zero(), lp)
+                                               : mm_.G_arm(view.rpy, q_);
   } else {
     line_ = hold(mm_.kin(q_).r, now);
     if (!pd_gains(mm_, cfg_.pd, cfg_.actuators, q_, gains_)) {
@@ -458,7 +470,9 @@ void ControllerCore::control_(double now, Vec3& torque, Vec3& x_des, Vec3& x_e, 
     Vec3 xd_e;
     view_(now, view, x_e, xd_e);
     const Vec3 F = F_e_des(cfg_.jt, p, pd, x_e, xd_e);
-    torque = jt_torque(mm_, cfg_.jt, view.rpy, q_, F);
+    Vec3 learnt;
+    const Vec3* lp = learnt_(learnt);
+    torque = jt_torque(mm_, cfg_.jt, view.rpy, q_, F, lp);
     err = distance(p, x_e);
     return;
   }
@@ -474,6 +488,30 @@ void ControllerCore::control_(double now, Vec3& torque, Vec3& x_des, Vec3& x_e, 
   if (cfg_.pd.gravity_compensation) torque = torque + mm_.G_arm(Vec3::Zero(), q_);
   x_e = mm_.kin(q_).r;
   err = distance(p, x_e);
+}
+
+const Vec3* ControllerCore::learnt_(Vec3& out) {  // ControllerCore._learnt (controller.mass_model.learnt_torque)
+  if (!cfg_.jt.mass_compensation || !est_ || degraded_) return nullptr;
+  const Mat3 J = mm_.kin(q_).J.topRows<3>();
+  out = J.transpose() * est_->est().ee_force;
+  return &out;
+}
+
+void ControllerCore::diverged_(double now) {  // ControllerCore._diverged
+  est_->reset();
+  monitor_.reset();
+  notices_ |= fault::ESTIMATOR_DIVERGED;
+  if (safety_.state != State::ENABLED || sensing_ != Sensing::LIMITED || law_ != Law::JT) return;
+  degraded_ = true;
+  sensing_ = static_cast<Sensing>(cfg_.estimator.degrade_to);
+  have_qs_prev_ = false;
+  qs_rate_.setZero();
+  VehicleView view;
+  Vec3 x_e, xd_e;
+  view_(now, view, x_e, xd_e);
+  line_ = hold(x_e, now);
+  have_line_ = true;
+  move_id_ = 0;
 }
 
 void ControllerCore::set_continuous(const ContinuousState& s) {

@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "controller/config.hpp"
+#include "controller/consistency.hpp"
 #include "controller/estimator.hpp"
 #include "controller/joint_observer.hpp"
 #include "controller/laws.hpp"
@@ -119,6 +120,8 @@ class ControllerCore {
   void on_enable_(double now);
   void start_move_(double now);
   void control_(double now, Vec3& torque, Vec3& x_des, Vec3& x_e, double& err);
+  void diverged_(double now);                // ControllerCore._diverged
+  const Vec3* learnt_(Vec3& out);            // ControllerCore._learnt: nullptr when not compensating
   bool arm_force_due_(double now);
 
   ControllerConfig cfg_;
@@ -158,6 +161,9 @@ class ControllerCore {
   Vec3 q_low_, q_high_;
   bool beyond_limits_ = false;
   CycleRecord rec_;
+  ConsistencyMonitor monitor_;
+  uint32_t notices_ = 0;  // announced, not faults (ESTIMATOR_DIVERGED): in FAULTS until the next enable
+  bool degraded_ = false;  // this enable's sensing degraded from LIMITED: the estimate is not used
   bool remote_disable_ = false;
   std::vector<hil::Decoded> queue_;
   double sync_step_ = 0.0;

@@ -79,6 +79,8 @@ VehicleEstimator::VehicleEstimator(const EstimatorConfig& cfg, const VehicleMode
   p0.segment<3>(17).setConstant(500.0);
   p0[20] = std::max(cfg.mass_uncertainty, 1e-6);
   P = p0.array().square().matrix().asDiagonal();
+  P0_ = P;
+  corr_cycles_ = cfg.reaction_correlation / dt;
   for (int i = 0; i < 6; ++i) {
     const double sa2 = cfg.sigma_accel[i] * cfg.sigma_accel[i];
     Q(i, i) = sa2 * std::pow(dt, 3) / 3;
@@ -156,10 +158,19 @@ void VehicleEstimator::discretise_(const Mat6& M, const Mat6& K, const Mat63& W,
   B.middleRows<2>(Y0) = acc_sel_a_ * Minv_;
 }
 
-void VehicleEstimator::predict(const Mat6& M_eff, const Mat6& K, const Vec6& u, const Mat63& W, const Vec6& g_arm) {
+void VehicleEstimator::predict(const Mat6& M_eff, const Mat6& K, const Vec6& u, const Mat63& W, const Vec6& g_arm,
+                               const Vec6* u_sigma) {
   discretise_(M_eff, K, W, g_arm);
   u_ = u;
-  kf_predict(x, P, F, Q, u, B);
+  if (u_sigma == nullptr) {
+    kf_predict(x, P, F, Q, u, B);
+  } else {  // VehicleEstimator._reaction_noise: Q + B diag(u_sigma^2) B^T x correlation cycles
+    const MatN6 Bs = B * u_sigma->asDiagonal();
+    MatN Qe = Bs * Bs.transpose();
+    Qe *= corr_cycles_;
+    Qe += Q;
+    kf_predict(x, P, F, Qe, u, B);
+  }
   const double z = H_usnd.dot(x.transpose());
   const size_t cap = usnd_hist_.size();  // append to the deque(maxlen=cap)
   usnd_hist_[(hist_head_ + hist_n_) % cap] = z;
@@ -167,6 +178,15 @@ void VehicleEstimator::predict(const Mat6& M_eff, const Mat6& K, const Vec6& u, 
     ++hist_n_;
   else
     hist_head_ = (hist_head_ + 1) % cap;
+  published_ = false;
+}
+
+void VehicleEstimator::reset() {
+  x.setZero();
+  P = P0_;
+  hist_n_ = hist_head_ = 0;
+  arm.gated_in_row = incl.gated_in_row = usnd.gated_in_row = 0;
+  ok_since_set_ = false;
   published_ = false;
 }
 
@@ -198,7 +218,7 @@ bool VehicleEstimator::update_(SensorTrack& track, const Eigen::Matrix<double, N
   if (nis > cfg_.gate[NZ]) {
     track.gated += 1;
     track.gated_in_row += 1;
-    if (track.gated_in_row < cfg_.gate_reset_after) return false;
+    if (track.gated_in_row < cfg_.gate_reset_after || n_observed == 0) return false;
     // lost, not a bad sensor: widen what this sensor observes, then take the frame
     track.resets += 1;
     const double yy = y.dot(y);
@@ -213,10 +233,11 @@ bool VehicleEstimator::update_(SensorTrack& track, const Eigen::Matrix<double, N
 }
 
 bool VehicleEstimator::update_inclinometer(double pitch, double roll, double now) {
-  static constexpr int observed[] = {3, 4, 15, 16};
+  // no widen-and-take for the inclinometer (estimator.py: it reads its own filter of the specific force; a lost
+  // filter is the consistency monitor's to reset)
   const Eigen::Vector2d z(pitch, roll);
   const Eigen::Vector2d y = z - H_incl * x;
-  return update_<2>(incl, y, H_incl, R_incl, z, now, observed, 4);
+  return update_<2>(incl, y, H_incl, R_incl, z, now, nullptr, 0);
 }
 
 bool VehicleEstimator::update_arm_force(const Vec3& d_tau, const Mat3& J_T, double now) {

@@ -65,7 +65,10 @@ class VehicleEstimator {
 
   // One cycle of the process model with this cycle's inertia, stiffness, arm reaction, the map W of an
   // end-effector force onto the vehicle and the arm's weight on the vehicle (which eps scales).
-  void predict(const Mat6& M_eff, const Mat6& K, const Vec6& u, const Mat63& W, const Vec6& g_arm);
+  // (u_sigma: how uncertain u is, 1 sigma per coordinate: the process noise it adds; nullptr: none)
+  void predict(const Mat6& M_eff, const Mat6& K, const Vec6& u, const Mat63& W, const Vec6& g_arm,
+               const Vec6* u_sigma = nullptr);
+  void reset();  // back to the prior (a diverged filter, controller.consistency)
   Vec6 vehicle_acceleration() const;  // delta_ddot the process model gives for the estimate and input
 
   bool update_inclinometer(double pitch, double roll, double now);  // false when the gate rejected it
@@ -108,6 +111,8 @@ class VehicleEstimator {
 
   EstimatorConfig cfg_;
   double dt_;
+  MatN P0_ = MatN::Zero();
+  double corr_cycles_ = 0.0;
   Eigen::Matrix<double, 6, NX> R_ = Eigen::Matrix<double, 6, NX>::Zero();  // acceleration rows of A
   Mat6 Minv_ = Mat6::Zero();                                               // acceleration rows of Bc
   Eigen::Matrix<double, 6, NX> rhs_ = Eigen::Matrix<double, 6, NX>::Zero();

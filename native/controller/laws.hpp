@@ -48,11 +48,21 @@ inline Vec3 F_e_des(const JTConfig& jt, const Vec3& x_des, const Vec3& xd_des, c
 }
 
 // m = J_fb^T diag(R_v^T, R_v^T) F_e_des + G(v, q_m), eq. 8 (translational F_e)
-inline Vec3 jt_torque(CachedModel& mm, const JTConfig& jt, const Vec3& rpy, const Vec3& q_m, const Vec3& F) {
+// eq. 8; with `learnt` (the joint torque the estimator says the model's G misses, controller.mass_model) the
+// learnt G: G - learnt
+inline Vec3 jt_torque(CachedModel& mm, const JTConfig& jt, const Vec3& rpy, const Vec3& q_m, const Vec3& F,
+                      const Vec3* learnt = nullptr) {
   const Mat3 J = mm.kin(q_m).J.topRows<3>();
   const Vec3 RtF = mm.R(rpy).transpose() * F;
   Vec3 m = J.transpose() * RtF;
-  if (jt.gravity_compensation) m = m + mm.G_arm(rpy, q_m);
+  if (jt.gravity_compensation) {
+    if (learnt != nullptr) {
+      const Vec3 G = mm.G_arm(rpy, q_m) - *learnt;  // mass_model.compensated_gravity
+      m = m + G;
+    } else {
+      m = m + mm.G_arm(rpy, q_m);
+    }
+  }
   return m;
 }
 

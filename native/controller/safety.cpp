@@ -6,7 +6,8 @@ namespace {
 const char* const FAULT_NAMES[] = {"ENC_TIMEOUT",   "INCL_TIMEOUT",   "USND_TIMEOUT",    "OPER_TIMEOUT",
                                    "PLANT_TIMEOUT", "BENCH_TIMEOUT",  "BAD_FRAMES",      "AUTH_FAIL",
                                    "CMD_SATURATED", "TRACKING_ERROR", "JOINT_LIMIT",     "ESTIMATOR_FAULT",
-                                   "PLANT_FAULT",   "PLANT_INACTIVE", "LOCKSTEP"};
+                                   "PLANT_FAULT",   "PLANT_INACTIVE", "LOCKSTEP",
+                                   "ESTIMATOR_DIVERGED"};
 constexpr int N_FAULTS = sizeof(FAULT_NAMES) / sizeof(FAULT_NAMES[0]);
 }  // namespace
 

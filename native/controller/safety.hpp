@@ -22,7 +22,8 @@ constexpr uint32_t ENC_TIMEOUT = 1u << 0, INCL_TIMEOUT = 1u << 1, USND_TIMEOUT =
                    PLANT_TIMEOUT = 1u << 4, BENCH_TIMEOUT = 1u << 5, BAD_FRAMES = 1u << 6, AUTH_FAIL = 1u << 7,
                    CMD_SATURATED = 1u << 8, TRACKING_ERROR = 1u << 9, JOINT_LIMIT = 1u << 10,
                    ESTIMATOR_FAULT = 1u << 11, PLANT_FAULT = 1u << 12, PLANT_INACTIVE = 1u << 13,
-                   LOCKSTEP = 1u << 14;
+                   LOCKSTEP = 1u << 14,
+                   ESTIMATOR_DIVERGED = 1u << 15;  // a notice: the estimator diverged (controller.consistency)
 }
 // repr(Fault(bits)) as Python 3.11 writes it: "<Fault.ENC_TIMEOUT|TRACKING_ERROR: 513>", "<Fault: 0>"
 std::string fault_repr(uint32_t bits);

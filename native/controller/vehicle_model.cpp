@@ -166,6 +166,14 @@ void VehicleModel::reaction(const Mat9& H, const Vec9& nle, const Vec3& q_m, con
   W = W_rigid_ - H_vm * X.rightCols<3>();
 }
 
+Vec6 VehicleModel::reaction_sigma(const Mat9& H, const Vec9& nle, const Vec3& q_m, const Vec3& qdd, double rel,
+                                  double payload) {
+  const Vec6 inertial = nle.head<6>() - G_body + arm_weight(q_m) + H.block<6, 3>(0, 6) * qdd;
+  const Vec3 a_e = mm_.kin(q_m).J.topRows<3>() * qdd;
+  const Vec6 f = W_rigid_ * a_e;
+  return inertial.cwiseAbs() * rel + f.cwiseAbs() * payload;
+}
+
 Vec6 VehicleModel::u_static(const Vec3& q_m) {
   q_.segment<3>(7) = q_m;
   return G_ref - mm_.pin().gravity_torques(q_).head<6>();

@@ -37,6 +37,8 @@ class VehicleModel {
   // onto the vehicle, for an arm driven by `tau_net` (nullptr: held rigid by its valves)
   void reaction(const Mat9& H, const Vec9& nle, const Vec3& q_m, const Vec3* tau_net, Mat6& M_eff, Vec6& u,
                 Mat63& W);
+  // how uncertain the arm's reaction on the vehicle is (1 sigma per coordinate), after `reaction` at this pose
+  Vec6 reaction_sigma(const Mat9& H, const Vec9& nle, const Vec3& q_m, const Vec3& qdd, double rel, double payload);
   Vec6 u_static(const Vec3& q_m);  // the arm's gravity load at rest relative to the reference load
   const Vec6& arm_weight(const Vec3& q_m);  // the arm's weight on the vehicle coordinates (what eps scales)
   Vec6 static_deflection(const Vec3& q_m);  // K(q_m) delta = u_static(q_m)

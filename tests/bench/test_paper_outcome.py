@@ -28,8 +28,9 @@ def suite(tmp_path_factory: pytest.TempPathFactory) -> dict[str, InprocessRun]:
     return out
 
 
-def test_the_suite_is_the_papers_seven_cases() -> None:
-    assert len(PAPER) == 7
+def test_the_suite_is_the_papers_seven_cases_and_the_compensated_rows() -> None:
+    assert len(PAPER) == 9
+    assert sum("compensated" in n for n in PAPER) == 2
 
 
 def test_each_case_meets_its_own_expectations(suite: dict[str, InprocessRun]) -> None:
@@ -49,7 +50,7 @@ def test_joint_pd_with_the_vehicle_free_fails_by_an_order_of_magnitude(
 
 def test_every_jacobian_transpose_variant_meets_the_spec(suite: dict[str, InprocessRun]) -> None:
     jt = {n: r.metrics for n, r in suite.items() if n.startswith("jt-")}
-    assert len(jt) == 5
+    assert len(jt) == 7
     for name, m in jt.items():
         assert m is not None
         assert m.max_error_mm < SPEC_MAX_MM, name
@@ -61,3 +62,15 @@ def test_the_extended_jt_beats_the_baseline_on_the_free_vehicle(suite: dict[str,
     pd_free, jt = suite["pd-free"].metrics, suite["jt-ideal"].metrics
     assert pd_free is not None and jt is not None
     assert jt.max_error_mm < pd_free.max_error_mm / 10
+
+
+@pytest.mark.parametrize("case", ["jt-ideal-model-errors", "jt-limited-kalman-model-errors"])
+def test_the_learnt_masses_take_the_model_errors_steady_state_below_half_a_millimetre(
+    suite: dict[str, InprocessRun], case: str
+) -> None:
+    """Issue 15: with the estimator's mass error and payload in eq. 8's G the steady state falls below 0.5 mm;
+    the paper's law (the model's G) keeps the K_p^-1 J^-T dG of the unmodelled masses (the paper: 2.3 mm)."""
+    paper_law, learnt = suite[case].metrics, suite[f"{case}-compensated"].metrics
+    assert paper_law is not None and learnt is not None
+    assert learnt.steady_state_mm < 0.5
+    assert paper_law.steady_state_mm > 1.0

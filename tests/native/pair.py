@@ -30,8 +30,8 @@ from hil.bench.run import effective_configs
 from plant_emulator.engine import make_engine as make_plant
 
 # A pose sigma (m, rad) beyond this is a filter that has diverged: its covariance grows without bound and the two
-# engines' roundings with it, so such cycles' sigmas are not compared (the reference diverges so after a
-# controller restart mid-move and after stuck encoders fault it: test_controller_native.DIVERGES).
+# engines' roundings with it, so such cycles' sigmas are not compared (the reference diverged so after a
+# controller restart mid-move and after stuck encoders faulted it, until issue 15; none does now).
 SIGMA_DIVERGED = 10.0
 
 

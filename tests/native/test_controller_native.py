@@ -184,12 +184,6 @@ SCENARIO_NAMES = sorted(p.relative_to(scenario_dir()).as_posix() for d in ("pape
                         for p in (scenario_dir() / d).glob("*.toml"))  # fmt: skip
 
 
-# The reference's filter diverges (pair.SIGMA_DIVERGED) once the arm is held mid-move: a controller restarted
-# mid-move, and one faulted by stuck encoders; there the sigmas are not compared (the rest is). Known on main
-# before the compiled engine; for the estimator's issue.
-DIVERGES = {"faults/controller-restart.toml", "faults/encoders-stuck.toml"}
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("name", SCENARIO_NAMES)
 def test_engines_agree_cycle_for_cycle(name: str, tmp_path: Path) -> None:
@@ -200,7 +194,7 @@ def test_engines_agree_cycle_for_cycle(name: str, tmp_path: Path) -> None:
     assert cmp.max_torque_diff <= 1e-6 and cmp.max_x_e_diff <= 1e-12, cmp
     assert cmp.max_sigma_rel <= 1e-9, cmp
     assert 2 in cmp.states, cmp  # (each enables at some point: the comparison covers the laws)
-    assert not cmp.diverged or name in DIVERGES, cmp
+    assert not cmp.diverged, cmp  # (the held-mid-move runaway of the reference's filter is fixed: issue 15)
 
 
 # -- refusals and verdicts: the same text from both engines ------------------------------------------------------
