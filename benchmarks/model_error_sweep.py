@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import _report  # noqa: E402
+import _report
 
 LINKS = ("vehicle", "turret", "upper_arm", "forearm")
 BASE = "6-jt-limited-kalman.toml"

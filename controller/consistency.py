@@ -64,6 +64,11 @@ class ConsistencyMonitor:
 
     def diverged(self, now: float, var_roll: float, var_pitch: float) -> bool:
         """Whether the window has been beyond its bound for `persist` s, or a tilt variance beyond its limit."""
-        if var_roll > self.max_var or var_pitch > self.max_var or var_roll != var_roll or var_pitch != var_pitch:
+        if (
+            var_roll > self.max_var
+            or var_pitch > self.max_var
+            or var_roll != var_roll
+            or var_pitch != var_pitch
+        ):
             return True
         return self._beyond_since is not None and now - self._beyond_since >= self.persist - 1e-9

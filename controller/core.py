@@ -207,7 +207,9 @@ class ControllerCore:
             self.qd = self.obs.qd
             M_eff, u, W = vm.reaction(H, nle, self.q, None if held else self.obs.net_torque())
             e = self.cfg.estimator
-            u_sigma = vm.reaction_sigma(H, nle, self.q, self.obs.qdd, e.reaction_uncertainty, e.payload_uncertainty)
+            u_sigma = vm.reaction_sigma(
+                H, nle, self.q, self.obs.qdd, e.reaction_uncertainty, e.payload_uncertainty
+            )
             est.predict(M_eff, vm.stiffness(self.q), u, W, vm.arm_weight(self.q), u_sigma)
             arm_force = not held and q_meas is not None and self._arm_force_due(now)
             self._late = _Late(now, H if arm_force else None, new_incl, new_usnd)
@@ -516,7 +518,12 @@ class ControllerCore:
         if self.law == _JT:
             view, x_e, xd_e = self._view(now)
             F = F_e_des(self.cfg.jt, p, pd_, x_e, xd_e)
-            return jt_torque(self.mm, self.cfg.jt, view.rpy, self.q, F, self._learnt()), p, x_e, distance(p, x_e)
+            return (
+                jt_torque(self.mm, self.cfg.jt, view.rpy, self.q, F, self._learnt()),
+                p,
+                x_e,
+                distance(p, x_e),
+            )
         # joint PD on the fixed-base inverse kinematics of the line (vehicle frame = inertial frame)
         self.q_des = self.mm.ik(p, self.q_des)
         qd_des = solve_small(self.mm.kin(self.q_des)[1][0:3], pd_)

@@ -30,12 +30,12 @@ import pinocchio as pin
 import scipy.stats
 from numpy.typing import NDArray
 
+from controller.consistency import window_bound
 from controller.core import ControllerCore, CycleRecord
 from controller.feasibility import Feasibility, InfeasibleError
 from controller.goals import Goal, Verdict, apply_enable, apply_goal
 from controller.model_cache import CachedModel
 from controller.safety import Fault, State
-from controller.consistency import window_bound
 from controller.sensing import Law, Sensing
 from hil.codec import Codec, Frame, Rejection, security_parts
 from hil.config.controller import ControllerConfig

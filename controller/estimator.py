@@ -236,7 +236,9 @@ class VehicleEstimator:
         F[Y, :] += self._T_tilt_y
         np.matmul(self._acc_sel_a, Minv, out=B[Y, :])
 
-    def predict(self, M_eff: Array, K: Array, u: Array, W: Array, g_arm: Array, u_sigma: Array | None = None) -> None:
+    def predict(
+        self, M_eff: Array, K: Array, u: Array, W: Array, g_arm: Array, u_sigma: Array | None = None
+    ) -> None:
         """One cycle of the process model with this cycle's inertia, stiffness, arm reaction, the map
         W of an end-effector force onto the vehicle coordinates, the arm's weight g_arm on the vehicle
         (which the mass-error state eps scales: the static load moves with the arm's pose, as modelled) and

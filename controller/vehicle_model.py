@@ -143,7 +143,9 @@ class VehicleModel:
         X = np.matmul(self.H_mm_inv, rhs, out=self._X)
         return H_vv - H_vm @ X[:, 0:6], self.G_ref - nle[0:6] - H_vm @ X[:, 6], W_rigid - H_vm @ X[:, 7:10]
 
-    def reaction_sigma(self, H: Array, nle: Array, q_m: Array, qdd: Array, rel: float, payload: float) -> Array:
+    def reaction_sigma(
+        self, H: Array, nle: Array, q_m: Array, qdd: Array, rel: float, payload: float
+    ) -> Array:
         """How uncertain the arm's reaction u on the vehicle is, per coordinate (1 sigma): its inertial part
         C_v + H_vm qdd scaled by the relative mass uncertainty `rel`, and the inertial force of an unknown
         payload of up to `payload` kg at the end-effector, [I; [r_e]x] payload a_e (the weights are states).

@@ -61,6 +61,8 @@ INPROCESS: dict[str, tuple[str, str, str | None, float | None]] = {
     "inclinometer stuck": ("inclinometer-stuck", "ENABLED", None, None),
     "inclinometer bias step": ("inclinometer-bias", "ENABLED", None, None),
     "inclinometer noise burst": ("inclinometer-noise-burst", "ENABLED", None, None),
+    # a notice, not a fault: degraded to FIXED_BASE sensing, holding, ENABLED (tests/controller/test_consistency.py)
+    "inclinometer knocked": ("inclinometer-knocked", "ENABLED", "ESTIMATOR_DIVERGED", None),
     "bus silence": ("bus-silence", "FAULT", "ENC_TIMEOUT", timeout_of("JOINT_ENCODERS") + 2 * STEP),
     "e-stop": ("estop", "ENABLED", None, STEP),  # the same cycle on both sides
 }
