@@ -29,8 +29,12 @@ Measurements, as they arrive:
                 seen through the sensor's own first-order filter (the y states; its cutoff is a datasheet value);
   ultrasonic:   range - clearance = z + phi p_y - theta p_x, compared with the prediction of one latency ago.
 Each update is gated by its Mahalanobis distance (chi-square at `gate_probability`); after
-`gate_reset_after` gated frames in a row the filter admits it is lost rather than the sensor: it widens the
-covariance of what that sensor observes and takes the frame. A sensor that is late gives predict-only,
+`gate_reset_after` gated range frames in a row the filter admits it is lost rather than the sensor: it widens
+the covariance of what the ultrasonic observes and takes the frame. The inclinometer is only gated (its
+reading is the filter's own state of the specific force: widened and taken, it left the rates and loads
+inconsistent and the resets ran away); a filter that stays lost is reset by controller.consistency.
+The arm's reaction is uncertain as the model's masses are: its inertial part and an unknown payload's inertia
+add process noise (`_reaction_noise`), so the filter does not trust the model beyond what it knows. A sensor that is late gives predict-only,
 then degraded, then fault (`health`).
 """
 
