@@ -100,7 +100,7 @@ def _held_mid_move(tmp: Path, monitor: bool) -> tuple[np.ndarray, np.ndarray, np
         ctrl = ctrl.model_copy(update={"estimator": est})
     plant = plant.model_copy(update={"truth": plant.truth.model_copy(update={"path": None})})
     res = run_inprocess(plant, ctrl, scn.duration, record=True)
-    assert res.controller is not None and res.controller.safety.state == State.FAULT
+    assert res.controller is not None and res.controller.state == State.FAULT
     sigma = np.array([x["est_sigma"] for x in res.records])
     delta = np.array([x["est_delta"] for x in res.records])
     faults = np.array([x["faults"] for x in res.records])
