@@ -53,7 +53,7 @@ class EstimatorConfig(ConfigModel):
     # reaction_correlation s (controller.estimator, VehicleModel.reaction_sigma)
     reaction_uncertainty: NonNeg = 0.3
     payload_uncertainty: NonNeg = 25.0
-    reaction_correlation: NonNeg = 0.01  # s
+    reaction_correlation: NonNeg = 0.003  # s (0.01 cost 1.4 mm on test_preflight.py's 0.6 s move)
     sigma_joint_torque: Pos = 100.0  # N m: the observer torque discrepancy (incl. inertia errors)
     arm_force_period: Pos = 0.01  # s between fusions of the torque discrepancy
     enable_after: Pos = 0.3  # s of both sensors fused without a gap before the filter may carry an enable

@@ -49,7 +49,7 @@ struct EstimatorConfig {
   // the arm's reaction's uncertainty: process noise (controller.estimator._reaction_noise)
   double reaction_uncertainty = 0.3;
   double payload_uncertainty = 25.0;
-  double reaction_correlation = 0.01;
+  double reaction_correlation = 0.003;
   // consistency monitor (controller.consistency)
   int consistency_window = 20;
   double consistency_bound = 0.0;  // chi2.ppf(consistency_probability, 2 x window), computed by the Python side

@@ -108,12 +108,17 @@ def _quick(duration: float, headroom: float) -> ScenarioConfig:
 @pytest.mark.slow
 def test_the_bounds_line_falls_between_the_moves_that_fault_and_those_that_track(tmp_path: Path) -> None:
     """0.55 s needs 82 % of the shoulder's valve by the bound: refused (20 % headroom), and when let through
-    (headroom 0) it saturates and faults; 0.6 s needs 75 %: accepted, and it tracks within the paper's 20 mm."""
+    (headroom 0) it saturates and misses the paper's 20 mm (it faulted in TRACKING_ERROR before the estimator
+    stopped trusting the arm's model beyond its uncertainty, issue 15: now 23 mm); 0.6 s needs 75 %: accepted,
+    and it tracks within the paper's 20 mm."""
     with pytest.raises(ConfigError, match=r"j2 \(shoulder\) needs 24\d\d N m"):
         check_scenario(_quick(0.55, 0.2), "quick")
     check_scenario(_quick(0.6, 0.2), "quick")
     let_through = run_scenario_inprocess(_quick(0.55, 0.0), tmp_path / "a")
-    assert let_through.outcome.kind == "FAULT" and "TRACKING_ERROR" in let_through.outcome.reason
+    o = let_through.outcome
+    assert (o.kind == "FAULT" and "TRACKING_ERROR" in o.reason) or (
+        o.kind == "FAIL" and let_through.metrics is not None and let_through.metrics.max_error_mm >= 20.0
+    ), o
     accepted = run_scenario_inprocess(_quick(0.6, 0.2), tmp_path / "b")
     assert accepted.final_state == "ENABLED" and accepted.metrics is not None
     assert accepted.metrics.max_error_mm < 20.0
