@@ -36,7 +36,7 @@ from controller.goals import Goal, Verdict, apply_enable, apply_goal
 from controller.model_cache import CachedModel
 from controller.record import CycleRecord
 from controller.safety import Fault, State
-from controller.sensing import Law
+from controller.sensing import Law, Sensing
 from hil.codec import Codec, Frame, Rejection, check_sends, security_parts
 from hil.config.controller import ControllerConfig
 from hil.contract import default_contract
@@ -300,6 +300,7 @@ def native_config(cfg: ControllerConfig) -> dict[str, object]:
         "stiffness": list(e.suspension.stiffness),
         "damping": list(e.suspension.damping),
     }
+    est["degrade_to_sensing"] = int(Sensing[e.degrade_to])
     return {
         "dt": dt,
         "max_rejected_per_s": cfg.cycle.max_rejected_per_s,

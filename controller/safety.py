@@ -54,6 +54,9 @@ class Fault(IntFlag):
     PLANT_INACTIVE = 1 << 13  # the valve unit does not follow commands while enabled
     LOCKSTEP = 1 << 14  # bench: the plant went on without our command
     BUS_FAULT = 1 << 15  # the bus edge (hil.busguard): bus-off, error-passive, error frames, sends failing
+    # a notice, not a fault: the estimator diverged and LIMITED sensing degraded (controller.consistency);
+    # reported while it lasts (until the next enable), never moves the state machine
+    ESTIMATOR_DIVERGED = 1 << 16
 
 
 TIMEOUT_FAULT = {
@@ -86,6 +89,7 @@ class Bit:
     )
     JOINT_LIMIT, PLANT_FAULT, LOCKSTEP = int(Fault.JOINT_LIMIT), int(Fault.PLANT_FAULT), int(Fault.LOCKSTEP)
     CMD_SATURATED, TRACKING_ERROR = int(Fault.CMD_SATURATED), int(Fault.TRACKING_ERROR)
+    ESTIMATOR_DIVERGED = int(Fault.ESTIMATOR_DIVERGED)
     BUS_FAULT = int(Fault.BUS_FAULT)
 
 
