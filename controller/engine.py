@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Mapping
-from typing import Literal, Protocol
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 import numpy as np
 import pinocchio as pin
@@ -43,6 +43,9 @@ from hil.contract import default_contract
 from hil.frames import pack, unpack
 from hil.secoc import TripStore
 from hil.trajectory import Profile
+
+if TYPE_CHECKING:
+    from controller.core import ControllerCore
 
 Array = NDArray[np.float64]
 EngineName = Literal["compiled", "python"]
@@ -117,10 +120,44 @@ def engine_from_security(
     return make_engine(cfg, keys, store, require_auth)
 
 
+class _SharedCore(Protocol):
+    """What both cores (controller.core.ControllerCore, the compiled one) have under the same names."""
+
+    overruns: int
+    bus_fault: bool
+
+    def remote_disable(self) -> None: ...
+    def remote_enable_edge(self) -> None: ...
+
+
 class _Common:
-    """The goal rules both engines share (controller.goals)."""
+    """The goal rules both engines share (controller.goals), and what both pass to their core as it is."""
 
     cfg: ControllerConfig
+    core: _SharedCore  # each engine narrows it to its own core
+
+    @property
+    def overruns(self) -> int:
+        return int(self.core.overruns)
+
+    @overruns.setter
+    def overruns(self, n: int) -> None:
+        self.core.overruns = n
+
+    @property
+    def bus_fault(self) -> bool:
+        """The bus edge's verdict (hil.busguard) for the coming cycles: BUS_FAULT while set."""
+        return bool(self.core.bus_fault)
+
+    @bus_fault.setter
+    def bus_fault(self, on: bool) -> None:
+        self.core.bus_fault = on
+
+    def remote_disable(self) -> None:
+        self.core.remote_disable()
+
+    def remote_enable_edge(self) -> None:
+        self.core.remote_enable_edge()
 
     def request_goal(self, goal: Goal, now: float) -> Verdict:
         """Start a target or named-move goal at `now` (the coming cycle's time), or reject it with a reason."""
@@ -135,6 +172,7 @@ class PythonEngine(_Common):
     """The reference: hil.codec.Codec and controller.core.ControllerCore (filterpy inside)."""
 
     name: EngineName = "python"
+    core: ControllerCore
 
     def __init__(self, cfg: ControllerConfig, codec: Codec) -> None:
         self.cfg, self.codec = cfg, codec
@@ -237,14 +275,6 @@ class PythonEngine(_Common):
     def rejected_total(self) -> int:
         return self.core.rejected_total
 
-    @property
-    def overruns(self) -> int:
-        return self.core.overruns
-
-    @overruns.setter
-    def overruns(self, n: int) -> None:
-        self.core.overruns = n
-
     def latest(self, name: str) -> dict[str, float] | None:
         return self.core.latest.get(name)
 
@@ -267,21 +297,6 @@ class PythonEngine(_Common):
         self, target_V: Array, now: float, duration: float, profile: Profile, move_id: int
     ) -> None:
         self.core.start_line(target_V, now, duration, profile, move_id)
-
-    def remote_disable(self) -> None:
-        self.core.remote_disable()
-
-    @property
-    def bus_fault(self) -> bool:
-        """The bus edge's verdict (hil.busguard) for the coming cycles: BUS_FAULT while set."""
-        return bool(self.core.bus_fault)
-
-    @bus_fault.setter
-    def bus_fault(self, on: bool) -> None:
-        self.core.bus_fault = on
-
-    def remote_enable_edge(self) -> None:
-        self.core.remote_enable_edge()
 
 
 # -- the compiled engine -------------------------------------------------------------------------------------
@@ -352,6 +367,7 @@ class CompiledEngine(_Common):
     half cycle, raw frames in and out."""
 
     name: EngineName = "compiled"
+    core: Any  # controller._native.Engine
 
     def __init__(self, cfg: ControllerConfig, keys: Mapping[str, bytes] | None, trip_store: TripStore | None,
                  require_auth: bool) -> None:  # fmt: skip
@@ -450,14 +466,6 @@ class CompiledEngine(_Common):
     def rejected_total(self) -> int:
         return int(self.core.rejected_total)
 
-    @property
-    def overruns(self) -> int:
-        return int(self.core.overruns)
-
-    @overruns.setter
-    def overruns(self, n: int) -> None:
-        self.core.overruns = n
-
     def latest(self, name: str) -> dict[str, float] | None:
         v = self.core.latest(self._index[name])
         return None if v is None else dict(zip(self._signals[name], v, strict=True))
@@ -484,18 +492,3 @@ class CompiledEngine(_Common):
         self, target_V: Array, now: float, duration: float, profile: Profile, move_id: int
     ) -> None:
         self.core.start_line(np.asarray(target_V, dtype=float), now, duration, PROFILES[profile], move_id)
-
-    def remote_disable(self) -> None:
-        self.core.remote_disable()
-
-    @property
-    def bus_fault(self) -> bool:
-        """The bus edge's verdict (hil.busguard) for the coming cycles: BUS_FAULT while set."""
-        return bool(self.core.bus_fault)
-
-    @bus_fault.setter
-    def bus_fault(self, on: bool) -> None:
-        self.core.bus_fault = on
-
-    def remote_enable_edge(self) -> None:
-        self.core.remote_enable_edge()

@@ -28,7 +28,7 @@ from plant_emulator.truth import TruthRecorder
 from plant_emulator.valve_unit import ValveUnit
 
 Array = NDArray[np.float64]
-BENCH_TRUTH = BENCH_FRAMES  # the truth frames in the DBC order, their signals:
+# the signals of the truth frames (hil.config.plant.BENCH_FRAMES), in their order
 BENCH_KEYS = (("X", "Y", "Z"), ("VX", "VY", "VZ"), ("X", "Y", "Z"), ("ROLL", "PITCH", "YAW"), ("VX", "VY", "VZ"),
               ("WX", "WY", "WZ"))  # fmt: skip
 
@@ -68,12 +68,9 @@ class PlantCore:
         info = contract.info
         # the bench frames saturate at their DBC range like any instrument (a fast swing of the arm can exceed
         # the 3.3 m/s of BENCH_EE_VEL): an out-of-range value must not stop the plant with an encode error
-        self._bench_keys = tuple(zip(BENCH_TRUTH, BENCH_KEYS, strict=True))
-        self._bench_sent = tuple(
-            (i, name, keys)
-            for i, (name, keys) in enumerate(self._bench_keys)
-            if name in cfg.sensors.bench_selection()
-        )
+        self._bench_keys = tuple(zip(BENCH_FRAMES, BENCH_KEYS, strict=True))
+        sent = cfg.sensors.bench_selection()
+        self._bench_sent = tuple((i, n, keys) for i, (n, keys) in enumerate(self._bench_keys) if n in sent)
         sigs = [contract.by_name[n].get_signal_by_name(k) for n, keys in self._bench_keys for k in keys]
         self._bench_lo = np.array([x.minimum for x in sigs], dtype=float)
         self._bench_hi = np.array([x.maximum for x in sigs], dtype=float)

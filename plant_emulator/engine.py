@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from hil import frames
 from hil.codec import Codec, Frame, check_sends, codec_from_security, security_parts
-from hil.config.plant import PlantConfig
+from hil.config.plant import BENCH_FRAMES, PlantConfig
 from hil.contract import default_contract
 from hil.secoc import TripStore
 from plant_emulator.core import PlantCore
@@ -36,7 +36,7 @@ CONSUMES = ("VALVE_CMD", "ESTOP", "CTRL_STATUS")
 # what the emulator sends (its sensors, the valve unit's status, the scripted operator, the bench's clock and
 # truth): checked against the DBC's senders at start-up, a frame of another node's is never encoded
 SENDS = ("JOINT_ENCODERS", "INCLINOMETER", "ULTRASONIC", "PLANT_STATUS", "ESTOP", "OPERATOR_CMD", "BENCH_SYNC",
-         "BENCH_EE_POS", "BENCH_EE_VEL", "BENCH_VEH_POS", "BENCH_VEH_ATT", "BENCH_VEH_VEL", "BENCH_VEH_RATE")  # fmt: skip
+         *BENCH_FRAMES)  # fmt: skip
 STATE_FILE = "plant_freshness.json"
 MESSAGE_INDEX = {m.name: k for k, m in enumerate(default_contract().db.messages)}  # native dbc_table's order
 VALVE_CMD_BIT = 1 << MESSAGE_INDEX["VALVE_CMD"]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, get_args
 
 from pydantic import Field, model_validator
 
@@ -12,17 +12,10 @@ from hil.config.common import DEFAULT_BUS, RealtimeConfig, SecurityConfig, Telem
 from hil.config.types import NonNeg, Pos, RateHz, Seconds, Vec2, Vec3, Vec3NonNeg, Vec3Pos
 from hil.model.model import ModelConfig
 
-BENCH_FRAMES = (
-    "BENCH_EE_POS",
-    "BENCH_EE_VEL",
-    "BENCH_VEH_POS",
-    "BENCH_VEH_ATT",
-    "BENCH_VEH_VEL",
-    "BENCH_VEH_RATE",
-)
 BenchFrame = Literal[
     "BENCH_EE_POS", "BENCH_EE_VEL", "BENCH_VEH_POS", "BENCH_VEH_ATT", "BENCH_VEH_VEL", "BENCH_VEH_RATE"
 ]
+BENCH_FRAMES: tuple[str, ...] = get_args(BenchFrame)  # the truth frames, in the DBC's order
 
 
 class SuspensionConfig(ConfigModel):
