@@ -71,7 +71,8 @@ def make_engine(cfg: ControllerConfig) -> ControllerEngine:
 
 
 class TelemetrySink(Protocol):
-    """What the loop needs of telemetry (hil.telemetry.publisher.Telemetry): a hand-off that never blocks."""
+    """What the loop needs of telemetry (hil.telemetry.link.TelemetryLink: the hand-off to the telemetry
+    sidecar process, which never blocks)."""
 
     offered: int
     runtime: dict[str, Any]
@@ -119,7 +120,7 @@ class Daemon:
         t0 = time.perf_counter()
         eng = self.engine
         if self.telemetry is not None:
-            self.telemetry.begin_cycle()  # the publisher waits until offer: no GIL contention meanwhile
+            self.telemetry.begin_cycle()  # operator requests from the sidecar into the inbox, if any came
         if self.goals is not None:
             self.goals.apply(eng, now)
         guard = self.guard
@@ -236,10 +237,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     telemetry: Any = None
     goals: GoalInbox | None = None
-    # Telemetry first: threads inherit SCHED_FIFO and the CPU affinity of the thread that creates them, and
-    # only the loop should have them (not the publisher thread, not Zenoh's runtime).
+    # Telemetry first: children inherit SCHED_FIFO and the CPU affinity of the thread that starts them, and
+    # only the loop should have them (not the telemetry sidecar process, hil.telemetry.sidecar).
     if cfg.telemetry.enabled:
-        from hil.telemetry.publisher import start_publisher
+        from hil.telemetry.link import start_publisher
 
         goals = GoalInbox()
         telemetry = start_publisher(cfg, cfg.telemetry, goals=goals)

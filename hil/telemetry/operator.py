@@ -10,8 +10,9 @@ malformed request gets a `reply_err` with the same shape.
 
 Why a channel and a thread of our own: the request waits for the control loop to apply it (the verdict
 depends on the state the next cycle sees), and waiting in a Zenoh callback would hold one of Zenoh's
-threads. Queries queue in a bounded FifoChannel; this thread takes them one by one, submits each to the
-daemon's GoalInbox (controller.goals) and replies once the loop has decided. Who may call it at all is
+threads. Queries queue in a bounded FifoChannel; this thread takes them one by one, submits each (to the
+sidecar's proxy of the daemon's GoalInbox, hil.telemetry.sidecar, or to a GoalInbox in the same process,
+controller.goals) and replies once the loop has decided. Who may call it at all is
 the access control's business (config/zenoh-acl.json5), not this code's.
 """
 
@@ -21,12 +22,12 @@ import json
 import logging
 import threading
 from collections.abc import Callable
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Protocol
 
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from controller.goals import Goal, GoalInbox, Verdict, rejected
+from controller.goals import Goal, Ticket, Verdict, rejected
 from hil.telemetry.keys import Keys
 from hil.telemetry.schema import JSON_ENCODINGS
 from hil.telemetry.session import release
@@ -34,6 +35,12 @@ from hil.telemetry.session import release
 log = logging.getLogger("hil-controller.operator")
 LOOP_TIMEOUT = 1.0  # s (wall) the loop has to take a request before it is rejected
 CHANNEL = 16  # queries waiting for this thread
+
+
+class Submits(Protocol):
+    """Where requests go: controller.goals.GoalInbox, or the sidecar's proxy of the daemon's."""
+
+    def submit(self, goal: Goal) -> Ticket: ...
 
 
 class GoalRequest(BaseModel):
@@ -72,7 +79,7 @@ class OperatorServer:
     """Serves the goal queryable on its own thread (see the module docstring)."""
 
     def __init__(
-        self, session: zenoh.Session, keys: Keys, goals: GoalInbox, cycling: Callable[[], bool]
+        self, session: zenoh.Session, keys: Keys, goals: Submits, cycling: Callable[[], bool]
     ) -> None:
         self.keys, self.goals, self.cycling = keys, goals, cycling
         self._q = session.declare_queryable(keys.goal, zenoh.handlers.FifoChannel(CHANNEL), complete=True)

@@ -22,7 +22,7 @@ from controller.record import CycleRecord
 from hil.config.base import ConfigError
 from hil.config.common import TelemetryConfig, ZenohConfig
 from hil.telemetry.keys import Keys
-from hil.telemetry.publisher import Telemetry
+from hil.telemetry.link import TelemetryLink
 from hil.telemetry.reliable import Follower, KeyCounts
 from hil.telemetry.schema import unpack_raw
 from hil.telemetry.session import open_session, release, wait_session
@@ -33,14 +33,14 @@ from tests.telemetry.conftest import REPO, Collector
 THIN = "#so_rcvbuf=65536;so_sndbuf=65536"
 
 
-def _tel(endpoint: str, keys: Keys, **fields: Any) -> Telemetry:
+def _tel(endpoint: str, keys: Keys, **fields: Any) -> TelemetryLink:
     tcfg = TelemetryConfig(
         vehicle=keys.vehicle, queue=100000, zenoh=ZenohConfig(connect=(endpoint,)), **fields
     )
-    return Telemetry(open_session(tcfg.zenoh), keys, tcfg, "{}", None, loop_hz=1000.0)
+    return TelemetryLink(tcfg, "{}", None, loop_hz=1000.0)  # the daemon's hand-off, its sidecar process
 
 
-def _offer(tel: Telemetry, n: int, start: int = 0) -> None:
+def _offer(tel: TelemetryLink, n: int, start: int = 0) -> None:
     rec = CycleRecord()
     for i in range(start, start + n):
         rec.t = i * 1e-3
@@ -52,7 +52,7 @@ def _expected(keys: Keys, cycles: int) -> dict[str, int]:
     return {keys.raw: cycles, **dict.fromkeys(keys.json_topics, (cycles + 19) // 20)}
 
 
-def _published(tel: Telemetry, keys: Keys) -> dict[str, int]:
+def _published(tel: TelemetryLink, keys: Keys) -> dict[str, int]:
     c = tel.counters()
     return {keys.raw: c["published_raw"], keys.state: c["published_state"],
             keys.estimate: c["published_estimate"], keys.health: c["published_health"]}  # fmt: skip

@@ -4,11 +4,8 @@ the publisher's promise that a stalled subscriber never holds the loop."""
 from __future__ import annotations
 
 import json
-import linecache
-import sys
+import os
 import threading
-import time
-from types import FrameType
 
 import numpy as np
 import pytest
@@ -18,11 +15,11 @@ from controller.goals import Goal, GoalInbox, Verdict
 from controller.record import CycleRecord
 from hil.config.common import TelemetryConfig, ZenohConfig
 from hil.telemetry.keys import Keys
+from hil.telemetry.link import TelemetryLink
 from hil.telemetry.operator import parse_request
-from hil.telemetry.publisher import Telemetry
+from hil.telemetry.ring import REFUSED_MAX, Ring, W
 from hil.telemetry.schema import RAW_SIZE, SCHEMAS, estimate_json, pack_raw, state_json, unpack_raw
 from hil.telemetry.session import open_session, release
-from tests.telemetry.conftest import Collector
 
 
 def record(seed: int) -> CycleRecord:
@@ -100,7 +97,7 @@ def test_a_stalled_subscriber_never_holds_the_loop(endpoint: str, vehicle: str) 
 
     sub = sub_session.declare_subscriber(keys.raw, stuck)
     tcfg = TelemetryConfig(vehicle=vehicle, queue=64, zenoh=ZenohConfig(connect=(endpoint,)))
-    tel = Telemetry(open_session(tcfg.zenoh), keys, tcfg, "{}", None)
+    tel = TelemetryLink(tcfg)
     rec = record(3)
     try:
         for i in range(200):
@@ -135,39 +132,41 @@ def test_echo_lines_are_readable_and_the_commands_are_registered() -> None:
     assert args.enable is False
 
 
-def test_the_publisher_parks_while_a_cycle_computes(endpoint: str, vehicle: str) -> None:
-    """Between begin_cycle and offer the publisher thread waits at the gate with a sample queued (it holds
-    no GIL the loop needs); the offer that ends the cycle lets that sample and the cycle's own go out."""
-    keys = Keys("mobman", vehicle)
-    sub_session = open_session(ZenohConfig(listen=(endpoint,)), "tool")
-    got = Collector()
-    sub = sub_session.declare_subscriber(keys.raw, lambda s: got.add(unpack_raw(s.payload.to_bytes())["seq"]))
-    tcfg = TelemetryConfig(vehicle=vehicle, zenoh=ZenohConfig(connect=(endpoint,)))
-    tel = Telemetry(open_session(tcfg.zenoh), keys, tcfg, "{}", None)
-    rec = record(5)
-    try:
-        tel.offer(rec)  # seq 0: the link is up once it arrives
-        got.wait_for(lambda s: s == 0, 10)
+def test_the_ring_keeps_order_and_a_full_ring_drops_and_counts() -> None:
+    """The loop's hand-off (hil.telemetry.ring), producer and consumer on two mappings of one memfd as the
+    daemon and its sidecar have them: records and refusals come out in order, a full ring refuses at once
+    and counts, a freed slot is reused."""
+    prod, fd = Ring.create(4)
+    cons = Ring(fd, 4)
+    os.close(fd)
+    recs = [pack_raw(i, record(i)) for i in range(8)]
+    long = "enable refused: " + "é" * 300  # longer than a slot holds: cut at a character boundary
+    assert [prod.put(r, long if i == 1 else "") for i, r in enumerate(recs[:6])] == [True] * 4 + [False] * 2
+    assert prod.dropped == 2 and prod.backlog == 4
+    got = cons.take(3)
+    assert (
+        [raw for raw, _ in got] == recs[:3] and got[0][1] == "" and got[1][1].startswith("enable refused: é")
+    )
+    assert len(got[1][1].encode()) <= REFUSED_MAX and "\ufffd" not in got[1][1]
+    assert [prod.put(r, "x") for r in (recs[6], recs[7], recs[0], recs[1])] == [True] * 3 + [False]
+    rest = cons.take(10)
+    assert [raw for raw, _ in rest] == [recs[3], recs[6], recs[7], recs[0]] and rest[1][1] == "x"
+    assert cons.take(10) == [] and prod.backlog == 0 and cons.q[W] == 7 and prod.dropped == 3
+    prod.close()
+    cons.close()
+
+
+def test_the_loop_goes_on_when_the_sidecar_dies(vehicle: str, endpoint: str) -> None:
+    """Control never depends on telemetry: with its sidecar killed the loop's offers still return at once,
+    every sample the full ring cannot take is counted as dropped, and close reports it."""
+    tcfg = TelemetryConfig(vehicle=vehicle, queue=8, zenoh=ZenohConfig(listen=(endpoint,)))
+    tel = TelemetryLink(tcfg)
+    tel._proc.kill()
+    tel._proc.wait(30)
+    rec = record(6)
+    for _ in range(100):
         tel.begin_cycle()
-        tel._dq.append((1, pack_raw(1, rec), ""))  # a sample still queued when the cycle began
-        tel._wake.set()
-        thread = tel._thread
-        deadline = time.monotonic() + 10
-        while True:  # the thread's own frame says where it is: parked at a gate
-            frame = sys._current_frames().get(thread.ident or -1)
-            if frame is not None and "with self._gate" in _line(frame):
-                break
-            assert time.monotonic() < deadline, "the publisher never reached the gate"
-            time.sleep(1e-3)
-        assert tel.published_raw == 1 and tel.backlog == 1  # parked with the sample, nothing published
-        tel.offered = 2
-        tel.offer(rec)  # seq 2 ends the cycle
-        got.wait_for(lambda s: s == 2, 10)
-        assert got.items == [0, 1, 2]
-    finally:
-        tel.close()
-        release(sub, sub_session)
-
-
-def _line(frame: FrameType) -> str:
-    return linecache.getline(frame.f_code.co_filename, frame.f_lineno)
+        tel.offer(rec)
+    tel.close()
+    c = tel.counters()
+    assert c["offered"] == 100 and c["dropped"] == 92 and c["published_raw"] == 0

@@ -1,0 +1,191 @@
+"""The loop's side of telemetry: the daemon starts the telemetry sidecar (hil.telemetry.sidecar), a process
+of its own, and hands it each cycle's binary record through a shared-memory ring (hil.telemetry.ring).
+
+Why it never blocks control, and costs the loop little:
+* a cycle's telemetry work is `offer_raw`: a copy of the record's bytes (an engine's `record_raw`, 288 bytes)
+  into a slot and one store of the write index; a full ring (`queue` slots) drops the sample and counts it
+  (`dropped`), it never waits. No lock, no system call, no Python object shared with another thread;
+* everything else (Zenoh, the JSON, the queryables, the operator server) runs in the sidecar's interpreter,
+  so it never takes the loop's GIL;
+* `begin_cycle` reads one word of the ring's header; only when the sidecar has posted mail (operator goals,
+  a request for the runtime report) does it read the control connection, and then hands the goals to the
+  daemon's GoalInbox, whose `apply` follows at once; `offer_raw` sends the verdicts the cycle settled.
+If the sidecar dies, the loop goes on: the ring fills and every further sample is counted as dropped, goals
+no longer arrive (control never depends on telemetry); `close` reports its exit.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import subprocess
+import sys
+import time
+from multiprocessing.connection import Connection
+from typing import Any
+
+from controller.goals import GoalInbox, Ticket, rejected
+from controller.record import CycleRecord
+from hil.config.base import ConfigError
+from hil.config.common import TelemetryConfig
+from hil.config.controller import ControllerConfig
+from hil.telemetry.keys import Keys
+from hil.telemetry.publisher import counters_of
+from hil.telemetry.ring import REQUESTS, Ring
+from hil.telemetry.schema import pack_raw
+
+log = logging.getLogger("hil-controller.telemetry")
+START_TIMEOUT = 120.0  # s for the sidecar to import, open its session and declare everything
+CLOSE_TIMEOUT = 10.0  # s for it to publish the rest, send the final sample and linger
+
+
+class TelemetryLink:
+    """Starts and owns the sidecar; `begin_cycle` / `offer_raw` are the loop's, the rest start-up's and exit's.
+
+    Raises ConfigError (exit 2) when the sidecar cannot open its Zenoh session."""
+
+    def __init__(self, tcfg: TelemetryConfig, config_json: str = "{}", goals: GoalInbox | None = None,
+                 loop_hz: float = 1000.0, log_level: str = "INFO") -> None:  # fmt: skip
+        self.tcfg, self.keys, self.goals = tcfg, Keys(tcfg.prefix, tcfg.vehicle), goals
+        self.offered = 0  # the loop's count (the next sample's seq)
+        self._req_seen = 0
+        self._tickets: list[tuple[int, Ticket]] = []  # requests in the inbox, verdict not yet sent
+        self._runtime: dict[str, Any] = {}
+        self._final: dict[str, int] | None = None
+        self.ring, fd = Ring.create(tcfg.queue)
+        ours, theirs = socket.socketpair()
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "hil.telemetry.sidecar", str(theirs.fileno()), str(fd)],
+                pass_fds=(theirs.fileno(), fd), stdin=subprocess.DEVNULL,
+            )  # fmt: skip
+        finally:
+            theirs.close()
+            os.close(fd)
+        self._conn = Connection(ours.detach())
+        self._alive = True
+        init = {"slots": tcfg.queue, "telemetry": tcfg.model_dump(mode="json"), "config_json": config_json,
+                "goals": goals is not None, "loop_hz": loop_hz, "pid": os.getpid(), "started": time.time(),
+                "log_level": log_level}  # fmt: skip
+        self._send(("init", init))
+        try:
+            reply = self._conn.recv() if self._conn.poll(START_TIMEOUT) else ("error", "no answer")
+        except (EOFError, OSError):
+            reply = ("error", f"exited with {self._proc.wait()} before it was ready")
+        if reply[0] != "ready":
+            self._stop_process()
+            self.ring.close()
+            self._conn.close()
+            raise ConfigError(f"telemetry sidecar: {reply[1]}")
+        self.pid = self._proc.pid
+
+    # -- the loop's side -------------------------------------------------------------------------------
+    def begin_cycle(self) -> None:
+        """Before the cycle (and its GoalInbox.apply): take the sidecar's mail, if it posted any."""
+        if self.ring.q[REQUESTS] != self._req_seen:
+            self._mail()
+
+    def offer(self, record: CycleRecord) -> None:
+        """`offer_raw` of a CycleRecord (packed here)."""
+        self.offer_raw(pack_raw(self.offered, record), record.refused)
+
+    def offer_raw(self, raw: bytes, refused: str) -> None:
+        """Hand one cycle's record over (an engine's `record_raw(link.offered)`); never blocks: a full ring
+        drops it and counts it. Then the verdicts the cycle settled go back."""
+        self.offered += 1
+        self.ring.put(raw, refused)
+        if self._tickets:
+            self._send_verdicts()
+
+    @property
+    def dropped(self) -> int:
+        return self.ring.dropped
+
+    @property
+    def backlog(self) -> int:
+        """Samples handed over and not yet taken by the sidecar."""
+        return self.ring.backlog
+
+    def _mail(self) -> None:
+        self._req_seen = self.ring.q[REQUESTS]  # first: a later post is seen next cycle
+        try:
+            while self._conn.poll(0):
+                msg = self._conn.recv()
+                if msg[0] == "goal":
+                    _, n, goal, deadline = msg
+                    if self.goals is None or time.monotonic() > deadline:
+                        self._send(("verdict", n, rejected("the request reached the loop too late")))
+                    else:
+                        self._tickets.append((n, self.goals.submit(goal)))
+                elif msg[0] == "runtime?":
+                    self._send_runtime()
+        except (EOFError, OSError):
+            self._alive = False
+
+    def _send_verdicts(self) -> None:
+        waiting = []
+        for n, t in self._tickets:
+            if t.verdict is not None:
+                self._send(("verdict", n, t.verdict))
+            else:
+                waiting.append((n, t))
+        self._tickets = waiting
+
+    # -- start-up and exit -----------------------------------------------------------------------------
+    @property
+    def runtime(self) -> dict[str, Any]:
+        """What the daemon's process runs with (the status queryable's `runtime`); callables are evaluated
+        when it is sent: now, and again after status queries."""
+        return self._runtime
+
+    @runtime.setter
+    def runtime(self, value: dict[str, Any]) -> None:
+        self._runtime = value
+        self._send_runtime()
+
+    def _send_runtime(self) -> None:
+        self._send(("runtime", {k: (v() if callable(v) else v) for k, v in self._runtime.items()}))
+
+    def _send(self, msg: tuple[Any, ...]) -> None:
+        if not self._alive:
+            return
+        try:
+            self._conn.send(msg)
+        except OSError:  # the sidecar is gone: the loop goes on without it
+            self._alive = False
+
+    def counters(self) -> dict[str, int]:
+        """The docs' `telemetry` counts (after close: the final ones)."""
+        return self._final if self._final is not None else counters_of(self.ring)
+
+    def _stop_process(self) -> int:
+        try:
+            return self._proc.wait(CLOSE_TIMEOUT)
+        except subprocess.TimeoutExpired:
+            log.warning("telemetry sidecar did not exit within %g s: killed", CLOSE_TIMEOUT)
+            self._proc.kill()
+            return self._proc.wait()
+
+    def close(self) -> None:
+        """Have the sidecar publish the rest and the final health sample, and wait for it to exit."""
+        if self._final is not None:
+            return
+        self._send(("close",))
+        rc = self._stop_process()
+        if rc != 0:
+            log.warning("telemetry sidecar exited with %d: samples since then were dropped", rc)
+        self._final = counters_of(self.ring)
+        self.ring.close()
+        self._conn.close()
+        log.info("telemetry closed: %s", self._final)
+
+
+def start_publisher(
+    cfg: ControllerConfig, tcfg: TelemetryConfig, goals: GoalInbox | None = None
+) -> TelemetryLink:
+    """Start the sidecar and its publishing; raises ConfigError (exit 2) if Zenoh cannot start."""
+    link = TelemetryLink(tcfg, cfg.model_dump_json(), goals, 1.0 / cfg.cycle.dt, cfg.daemon.log_level)
+    log.info("telemetry on %s/%s/** (sidecar pid %d), JSON at %g Hz, binary %s", tcfg.prefix, tcfg.vehicle,
+             link.pid, tcfg.json_rate_hz, "on" if tcfg.binary else "off")  # fmt: skip
+    return link
