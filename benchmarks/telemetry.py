@@ -1,6 +1,8 @@
 """What telemetry costs the control loop, with no subscriber, a live one, and one blocking 5 s inside
 every callback; what the publishers' cache (zenoh.ext, `history_s`) adds; the hand-off's own cost
-(`Telemetry.offer`) alone; and how late a tool started before the daemon joins (what the cache must hold).
+(`TelemetryLink.offer`, the copy into the sidecar's ring) alone; and how late a tool started before the
+daemon joins (what the cache must hold). Every variant uses the daemon's own hand-off: hil.telemetry.link, a
+shared-memory ring read by the telemetry sidecar process (hil.telemetry.sidecar).
 
     python benchmarks/telemetry.py [--out results/bench/telemetry.json] [--repeats 2] [--quick]
 
@@ -8,8 +10,8 @@ Two measurements, because a shared machine's load drifts more than telemetry cos
 * interleaved (the budget's figures): one lockstep closed loop in this process on the engines of the default
   configuration (compiled: what the daemon runs), the variant switched every `--block` cycles, so all see the
   same load. The cycle time is what the daemon times (frames in, command, the rest of the cycle, the
-  hand-off of the binary record); between cycles the loop waits as the daemon waits on its bus, which is
-  when the publisher thread runs;
+  hand-off of the binary record into the sidecar's ring); between cycles the loop waits as the daemon
+  waits on its bus;
 * bench: two-process bench runs (`hil bench run` machinery), alternating the variants; `compute_us` of
   the daemon's own record. End to end, but at the mercy of the machine's load.
 * join gap: a tool waits for a daemon that is not up (hil.telemetry.session.wait_session, the tools' back-off);
@@ -150,17 +152,16 @@ def start_subscriber(endpoint: str, vehicle: str, block: float) -> subprocess.Po
 def interleaved(duration: float, block: int) -> dict[str, Any]:
     """One lockstep closed loop in this process (hil.bench.inprocess's cores and codecs, no bus), the
     telemetry variant switched every `block` cycles: off, full rate to a live subscriber, full rate to a
-    subscriber stuck in its callback. The same run for all three, so machine load drifts alike. Between
-    cycles the loop waits BUS_WAIT_S as the daemon waits on its bus (the publisher thread's turn at the
-    GIL), and after each block until that block's samples are published, so no block pays for another."""
+    subscriber stuck in its callback. The same run for all three, so machine load drifts alike. Each
+    telemetry variant has its own sidecar process (hil.telemetry.link), as the daemon has. Between cycles
+    the loop waits BUS_WAIT_S as the daemon waits on its bus, and after each block until that block's
+    samples are published, so no block pays for another."""
     from controller.engine import make_engine as make_controller
     from hil.bench.cli import load_scenario
     from hil.bench.run import effective_configs
     from hil.config.common import TelemetryConfig, ZenohConfig
     from hil.config.scenario import ScenarioConfig
-    from hil.telemetry.keys import Keys
-    from hil.telemetry.publisher import Telemetry
-    from hil.telemetry.session import open_session
+    from hil.telemetry.link import TelemetryLink
     from plant_emulator.engine import make_engine as make_plant
 
     d = load_scenario("ci-vcan-short.toml").model_dump(mode="json") | {
@@ -169,13 +170,13 @@ def interleaved(duration: float, block: int) -> dict[str, Any]:
     }
     with tempfile.TemporaryDirectory() as tmp:
         plant_cfg, ctrl_cfg = effective_configs(ScenarioConfig.model_validate(d), Path(tmp), "virtual:x")
-    sinks: dict[str, Telemetry | None] = {"off": None}
+    sinks: dict[str, TelemetryLink | None] = {"off": None}
     children = []
     for variant, wait, history in (("live", 0.0, 2.0), ("live_nocache", 0.0, 0.0), ("stalled", BLOCK_S, 2.0)):
         ep, vehicle = f"tcp/127.0.0.1:{free_port()}", f"inproc-{variant}"
         children.append(start_subscriber(ep, vehicle, wait))
         tcfg = TelemetryConfig(vehicle=vehicle, history_s=history, zenoh=ZenohConfig(connect=(ep,)))
-        sinks[variant] = Telemetry(open_session(tcfg.zenoh), Keys("mobman", vehicle), tcfg, "{}", None)
+        sinks[variant] = TelemetryLink(tcfg)
     # the engines the configurations name (compiled by default), driven as the daemon drives its engine:
     # the frames in, the command, the rest of the cycle, then the telemetry hand-off of the binary record
     plant, ctrl = make_plant(plant_cfg, secure=False), make_controller(ctrl_cfg)
@@ -187,18 +188,17 @@ def interleaved(duration: float, block: int) -> dict[str, Any]:
         variant = INPROC_VARIANTS[((k - warmup) // block) % len(INPROC_VARIANTS)] if k >= warmup else "warmup"
         sink = sinks.get(variant)
         t0 = time.perf_counter()
-        if sink is not None:
-            sink.begin_cycle()
         ctrl.receive(tx)
         rx = ctrl.command(k * plant_cfg.dt)
         tail = ctrl.finish()
+        _, refused = ctrl.state, ctrl.refused  # the daemon reads both every cycle (its journal)
         if sink is not None:
-            sink.offer_raw(ctrl.record_raw(sink.offered & 0xFFFFFFFF), ctrl.refused)
+            sink.offer_raw(ctrl.record_raw(sink.offered & 0xFFFFFFFF), refused)
         if k >= warmup:
             times[variant].append(time.perf_counter() - t0)
-        time.sleep(BUS_WAIT_S)  # the daemon waits on the bus here (GIL released): the publisher's turn
+        time.sleep(BUS_WAIT_S)  # the daemon waits on the bus here
         if k >= warmup and (k - warmup + 1) % block == 0 and sink is not None:
-            while sink.backlog:  # untimed: the next block must not pay for this one's publishing
+            while not published(sink):  # untimed: the next block must not pay for this one's publishing
                 time.sleep(1e-3)
         tx = plant.cycle(rx + tail if tail else rx, True)
     counters = {}
@@ -221,12 +221,18 @@ def interleaved(duration: float, block: int) -> dict[str, Any]:
     return out
 
 
+def published(link: Any) -> bool:
+    """Whether the sidecar has published every sample the link's ring took."""
+    return bool(link.counters()["published_raw"] + link.counters()["errors"] >= link.offered - link.dropped)
+
+
 def offer_cost(n: int) -> dict[str, float]:
-    """Telemetry.offer alone, with a real session and a live subscriber in this process."""
+    """TelemetryLink.offer alone (pack the record, copy it into the ring), with its sidecar publishing to a
+    live subscriber in this process."""
     from controller.record import CycleRecord
     from hil.config.common import TelemetryConfig, ZenohConfig
     from hil.telemetry.keys import Keys
-    from hil.telemetry.publisher import Telemetry
+    from hil.telemetry.link import TelemetryLink
     from hil.telemetry.session import open_session, release
 
     ep = f"tcp/127.0.0.1:{free_port()}"
@@ -235,7 +241,7 @@ def offer_cost(n: int) -> dict[str, float]:
     got = [0]
     sub = sub_s.declare_subscriber(keys.raw, lambda _: got.__setitem__(0, got[0] + 1))
     tcfg = TelemetryConfig(vehicle="bench-offer", queue=100000, zenoh=ZenohConfig(connect=(ep,)))
-    tel = Telemetry(open_session(tcfg.zenoh), keys, tcfg, "{}", None)
+    tel = TelemetryLink(tcfg)
     rec = CycleRecord()
     ts = np.empty(n)
     for i in range(n):
@@ -260,10 +266,10 @@ def join_gap(trials: int, seed: int = 18) -> dict[str, Any]:
     from controller.record import CycleRecord
     from hil.config.common import TelemetryConfig, ZenohConfig
     from hil.telemetry.keys import Keys
-    from hil.telemetry.publisher import Telemetry
+    from hil.telemetry.link import TelemetryLink
     from hil.telemetry.reliable import Follower
     from hil.telemetry.schema import unpack_raw
-    from hil.telemetry.session import open_session, release, wait_session
+    from hil.telemetry.session import release, wait_session
 
     rng = random.Random(seed)
     out: list[dict[str, Any]] = []
@@ -290,7 +296,7 @@ def join_gap(trials: int, seed: int = 18) -> dict[str, Any]:
         th.start()
         time.sleep(rng.uniform(0.3, 2.5))  # the daemon starts some time after the tool began waiting
         tcfg = TelemetryConfig(vehicle=keys.vehicle, queue=100000, zenoh=ZenohConfig(listen=(ep,)))
-        tel = Telemetry(open_session(tcfg.zenoh), keys, tcfg, "{}", None)
+        tel = TelemetryLink(tcfg)
         t_up, rec = time.monotonic(), CycleRecord()
         for k in range(3000):  # 3 s at 1 kHz from the daemon's first instant
             rec.t = k * 1e-3
@@ -395,7 +401,7 @@ def main(argv: list[str] | None = None) -> int:
         bench_cell = f"{b50[v]:.0f} / {b99[v]:.0f}" if v in b50 else "—"
         print(f"| {label} | {i50[v]:.0f} | {i99[v]:.0f} | {f'{100 * rise:+.1f} %' if rise is not None else 'reference'} | "
               f"{'<= 10 %: ' + verdict if verdict else ''} | {bench_cell} |")  # fmt: skip
-    print(f"| `Telemetry.offer` alone | {offer['p50_us']:.1f} | {offer['p99_us']:.1f} | "
+    print(f"| `TelemetryLink.offer` alone | {offer['p50_us']:.1f} | {offer['p99_us']:.1f} | "
           f"{100 * doc['offer_p99_over_loop_p99']:.2f} % of loop p99 | | |")  # fmt: skip
     print(
         f"\nLoop p50/p99: medians over {len(inprocs)} in-process lockstep runs of {inproc['duration_s']:g} s plant "

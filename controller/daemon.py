@@ -77,7 +77,6 @@ class TelemetrySink(Protocol):
     offered: int
     runtime: dict[str, Any]
 
-    def begin_cycle(self) -> None: ...
     def offer_raw(self, raw: bytes, refused: str) -> None: ...
     def close(self) -> None: ...
 
@@ -119,8 +118,6 @@ class Daemon:
     def cycle(self, now: float) -> None:
         t0 = time.perf_counter()
         eng = self.engine
-        if self.telemetry is not None:
-            self.telemetry.begin_cycle()  # operator requests from the sidecar into the inbox, if any came
         if self.goals is not None:
             self.goals.apply(eng, now)
         guard = self.guard

@@ -7,9 +7,10 @@ Why it never blocks control, and costs the loop little:
   (`dropped`), it never waits. No lock, no system call, no Python object shared with another thread;
 * everything else (Zenoh, the JSON, the queryables, the operator server) runs in the sidecar's interpreter,
   so it never takes the loop's GIL;
-* `begin_cycle` reads one word of the ring's header; only when the sidecar has posted mail (operator goals,
-  a request for the runtime report) does it read the control connection, and then hands the goals to the
-  daemon's GoalInbox, whose `apply` follows at once; `offer_raw` sends the verdicts the cycle settled.
+* then `offer_raw` sends the verdicts the cycle settled (if any) and reads one word of the ring's header:
+  only when the sidecar has posted mail (operator goals, a request for the runtime report) does it read
+  the control connection, and hands the goals to the daemon's GoalInbox, whose `apply` at the start of the
+  next cycle takes them, as it took the operator thread's before.
 If the sidecar dies, the loop goes on: the ring fills and every further sample is counted as dropped, goals
 no longer arrive (control never depends on telemetry); `close` reports its exit.
 """
@@ -41,7 +42,7 @@ CLOSE_TIMEOUT = 10.0  # s for it to publish the rest, send the final sample and 
 
 
 class TelemetryLink:
-    """Starts and owns the sidecar; `begin_cycle` / `offer_raw` are the loop's, the rest start-up's and exit's.
+    """Starts and owns the sidecar; `offer_raw` is the loop's, the rest start-up's and exit's.
 
     Raises ConfigError (exit 2) when the sidecar cannot open its Zenoh session."""
 
@@ -54,6 +55,7 @@ class TelemetryLink:
         self._runtime: dict[str, Any] = {}
         self._final: dict[str, int] | None = None
         self.ring, fd = Ring.create(tcfg.queue)
+        self._put, self._requests = self.ring.put, self.ring.q  # the loop's path: no attribute chains
         ours, theirs = socket.socketpair()
         try:
             self._proc = subprocess.Popen(
@@ -81,22 +83,20 @@ class TelemetryLink:
         self.pid = self._proc.pid
 
     # -- the loop's side -------------------------------------------------------------------------------
-    def begin_cycle(self) -> None:
-        """Before the cycle (and its GoalInbox.apply): take the sidecar's mail, if it posted any."""
-        if self.ring.q[REQUESTS] != self._req_seen:
-            self._mail()
-
     def offer(self, record: CycleRecord) -> None:
         """`offer_raw` of a CycleRecord (packed here)."""
         self.offer_raw(pack_raw(self.offered, record), record.refused)
 
     def offer_raw(self, raw: bytes, refused: str) -> None:
-        """Hand one cycle's record over (an engine's `record_raw(link.offered)`); never blocks: a full ring
-        drops it and counts it. Then the verdicts the cycle settled go back."""
+        """At the end of a cycle: hand its record over (an engine's `record_raw(link.offered)`), never
+        blocking (a full ring drops it and counts it); send the verdicts the cycle settled; and take the
+        sidecar's mail if it posted any, so that the next cycle's GoalInbox.apply sees its goals."""
         self.offered += 1
-        self.ring.put(raw, refused)
+        self._put(raw, refused)
         if self._tickets:
             self._send_verdicts()
+        if self._requests[REQUESTS] != self._req_seen:
+            self._mail()
 
     @property
     def dropped(self) -> int:

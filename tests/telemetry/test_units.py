@@ -165,7 +165,6 @@ def test_the_loop_goes_on_when_the_sidecar_dies(vehicle: str, endpoint: str) -> 
     tel._proc.wait(30)
     rec = record(6)
     for _ in range(100):
-        tel.begin_cycle()
         tel.offer(rec)
     tel.close()
     c = tel.counters()
