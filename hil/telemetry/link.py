@@ -71,12 +71,17 @@ class TelemetryLink:
                 "goals": goals is not None, "loop_hz": loop_hz, "pid": os.getpid(), "started": time.time(),
                 "log_level": log_level}  # fmt: skip
         self._send(("init", init))
-        try:
-            reply = self._conn.recv() if self._conn.poll(START_TIMEOUT) else ("error", "no answer")
+        reply: tuple[Any, ...] = ("runtime?",)
+        t_end = time.monotonic() + START_TIMEOUT
+        try:  # a status query may come in before "ready" (its request for the runtime: sent below anyway)
+            while reply[0] == "runtime?":
+                left = t_end - time.monotonic()
+                reply = self._conn.recv() if left > 0 and self._conn.poll(left) else ("error", "no answer")
         except (EOFError, OSError):
             reply = ("error", f"exited with {self._proc.wait()} before it was ready")
         if reply[0] != "ready":
-            self._stop_process()
+            self._proc.kill()
+            self._proc.wait()
             self.ring.close()
             self._conn.close()
             raise ConfigError(f"telemetry sidecar: {reply[1]}")
