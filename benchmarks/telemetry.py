@@ -156,6 +156,7 @@ def interleaved(duration: float, block: int) -> dict[str, Any]:
     telemetry variant has its own sidecar process (hil.telemetry.link), as the daemon has. Between cycles
     the loop waits BUS_WAIT_S as the daemon waits on its bus, and after each block until that block's
     samples are published, so no block pays for another."""
+    from controller.engine import RING_MAIL
     from controller.engine import make_engine as make_controller
     from hil.bench.cli import load_scenario
     from hil.bench.run import effective_configs
@@ -184,16 +185,20 @@ def interleaved(duration: float, block: int) -> dict[str, Any]:
     warmup = round(WARMUP_S / plant_cfg.dt)  # start, enable at 0.2 s, the move of 0.3-0.9 s: not steady
     times: dict[str, list[float]] = {v: [] for v in INPROC_VARIANTS}
     tx = plant.sample(True)
+    attached = None
     for k in range(steps):
         variant = INPROC_VARIANTS[((k - warmup) // block) % len(INPROC_VARIANTS)] if k >= warmup else "warmup"
         sink = sinks.get(variant)
+        if sink is not None and sink is not attached:  # untimed: the engine writes into this block's ring
+            sink.attach(ctrl)
+            attached = sink
         t0 = time.perf_counter()
         ctrl.receive(tx)
         rx = ctrl.command(k * plant_cfg.dt)
         tail = ctrl.finish()
-        _, refused = ctrl.state, ctrl.refused  # the daemon reads both every cycle (its journal)
-        if sink is not None:
-            sink.offer_raw(ctrl.record_raw(sink.offered & 0xFFFFFFFF), refused)
+        _ = ctrl.state, ctrl.refused  # the daemon reads both every cycle (its journal)
+        if sink is not None and (ctrl.offer_ring() & RING_MAIL or sink.pending):  # the daemon's hand-off
+            sink.service()
         if k >= warmup:
             times[variant].append(time.perf_counter() - t0)
         time.sleep(BUS_WAIT_S)  # the daemon waits on the bus here
@@ -223,7 +228,8 @@ def interleaved(duration: float, block: int) -> dict[str, Any]:
 
 def published(link: Any) -> bool:
     """Whether the sidecar has published every sample the link's ring took."""
-    return bool(link.counters()["published_raw"] + link.counters()["errors"] >= link.offered - link.dropped)
+    c = link.counters()
+    return bool(c["published_raw"] + c["errors"] >= c["offered"] - c["dropped"])
 
 
 def offer_cost(n: int) -> dict[str, float]:

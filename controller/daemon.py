@@ -23,7 +23,7 @@ from typing import Any, ClassVar, Protocol
 
 import can
 
-from controller.engine import RX_ENCODER, RX_SYNC, ControllerEngine, engine_from_security
+from controller.engine import RING_MAIL, RX_ENCODER, RX_SYNC, ControllerEngine, engine_from_security
 from controller.goals import GoalInbox
 from controller.record import CycleLog
 from controller.safety import Fault, State
@@ -71,13 +71,15 @@ def make_engine(cfg: ControllerConfig) -> ControllerEngine:
 
 
 class TelemetrySink(Protocol):
-    """What the loop needs of telemetry (hil.telemetry.link.TelemetryLink: the hand-off to the telemetry
-    sidecar process, which never blocks)."""
+    """What the loop needs of telemetry (hil.telemetry.link.TelemetryLink: the ring to the telemetry sidecar
+    process, which the engine writes each cycle's record into, `offer_ring`; it never blocks)."""
 
-    offered: int
     runtime: dict[str, Any]
 
-    def offer_raw(self, raw: bytes, refused: str) -> None: ...
+    @property
+    def pending(self) -> bool: ...
+    def attach(self, engine: ControllerEngine) -> None: ...
+    def service(self) -> None: ...
     def close(self) -> None: ...
 
 
@@ -98,6 +100,8 @@ class Daemon:
         self.engine = engine
         self.bus = bus
         self.telemetry = telemetry
+        if telemetry is not None:
+            telemetry.attach(engine)
         self.goals = goals  # operator requests from Zenoh, applied here between cycles, never from its thread
         self.running = True
         self.log = CycleLog() if cfg.daemon.record is not None else None
@@ -131,8 +135,9 @@ class Daemon:
             self._send(status)
         dt = time.perf_counter() - t0
         state, refused = eng.state, eng.refused
-        if self.telemetry is not None:
-            self.telemetry.offer_raw(eng.record_raw(self.telemetry.offered & 0xFFFFFFFF), refused)
+        tel = self.telemetry
+        if tel is not None and (eng.offer_ring() & RING_MAIL or tel.pending):  # the record into the ring
+            tel.service()  # operator requests came, or verdicts go back
         if self.cfg.cycle.clock == "realtime" and dt > self.cfg.cycle.dt:
             eng.overruns += 1
         if self.log is not None:

@@ -50,6 +50,7 @@ if TYPE_CHECKING:
 Array = NDArray[np.float64]
 EngineName = Literal["compiled", "python"]
 RX_ENCODER, RX_SYNC = 1, 2
+RING_WRITTEN, RING_MAIL = 1, 2  # offer_ring's flags (native/hil/telemetry_ring.hpp: RingProducer)
 NODE = "CTRL"
 SENDS = ("VALVE_CMD", "CTRL_STATUS")  # what the controller sends: checked against the DBC at start-up
 NEUTRAL = {"ACTIVE": 0.0, "VALVE_J1": 0.0, "VALVE_J2": 0.0, "VALVE_J3": 0.0}
@@ -94,6 +95,8 @@ class ControllerEngine(Protocol):
     def codec_stats(self) -> Counter[tuple[str, str]]: ...  # (message or 0x..id, reason) -> count
     def request_goal(self, goal: Goal, now: float) -> Verdict: ...
     def request_enable(self, on: bool, now: float) -> Verdict | None: ...
+    def attach_ring(self, ring: Any) -> None: ...  # a hil.telemetry.ring.Ring, or None to detach
+    def offer_ring(self) -> int: ...  # the last cycle's record into that ring: RING_WRITTEN | RING_MAIL
 
 
 def make_engine(
@@ -187,6 +190,7 @@ class PythonEngine(_Common):
         self._log: list[bytes] | None = None
         self._refusals: list[tuple[float, str]] = []
         self._refused = ""
+        self._ring: Any = None  # hil.telemetry.ring.Ring (attach_ring)
 
     def receive(self, frames: bytes) -> int:
         flags = 0
@@ -255,6 +259,16 @@ class PythonEngine(_Common):
         from hil.telemetry.schema import pack_raw
 
         return pack_raw(seq, self.core.record)
+
+    def attach_ring(self, ring: Any) -> None:
+        self._ring = ring
+
+    def offer_ring(self) -> int:
+        ring = self._ring
+        if ring is None:
+            return 0
+        flags = RING_WRITTEN if ring.put(self.record_raw(ring.offered & 0xFFFFFFFF), self.refused) else 0
+        return flags | (RING_MAIL if ring.mail() else 0)
 
     def status(self) -> dict[str, float]:
         return self.core.status()
@@ -393,6 +407,7 @@ class CompiledEngine(_Common):
         self.hello = self.core.hello  # type: ignore[method-assign]
         self.neutral = self.core.neutral  # type: ignore[method-assign]
         self.record_raw = self.core.record_raw  # type: ignore[method-assign]
+        self.offer_ring = self.core.offer_ring  # type: ignore[method-assign]
         self.start_log = self.core.start_log  # type: ignore[method-assign]
 
     def receive(self, frames: bytes) -> int:
@@ -435,6 +450,17 @@ class CompiledEngine(_Common):
 
     def record_raw(self, seq: int = 0) -> bytes:
         return bytes(self.core.record_raw(seq))
+
+    def attach_ring(self, ring: Any) -> None:
+        """Write each cycle's record into `ring` (hil.telemetry.ring.Ring) from C++; the ring's mapping must
+        stay open until detached (None), which the ring's owner (hil.telemetry.link) does before closing it."""
+        if ring is None:
+            self.core.detach_ring()
+        else:
+            self.core.attach_ring(ring.buffer, ring.slots)
+
+    def offer_ring(self) -> int:
+        return int(self.core.offer_ring())
 
     def start_log(self) -> None:
         self.core.start_log()

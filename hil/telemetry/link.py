@@ -2,15 +2,17 @@
 of its own, and hands it each cycle's binary record through a shared-memory ring (hil.telemetry.ring).
 
 Why it never blocks control, and costs the loop little:
-* a cycle's telemetry work is `offer_raw`: a copy of the record's bytes (an engine's `record_raw`, 288 bytes)
-  into a slot and one store of the write index; a full ring (`queue` slots) drops the sample and counts it
-  (`dropped`), it never waits. No lock, no system call, no Python object shared with another thread;
+* a cycle's telemetry work is the engine's `offer_ring` (`attach`): the record packed into the next slot
+  (288 bytes) and one store of the write index, in one call into C++ for the compiled engine; a full ring
+  (`queue` slots) drops the sample and counts it (`dropped`), it never waits. No lock, no system call, no
+  Python object shared with another thread. (`offer_raw` / `offer` do the same from Python: the reference
+  engine's way, the tools' and the tests');
 * everything else (Zenoh, the JSON, the queryables, the operator server) runs in the sidecar's interpreter,
   so it never takes the loop's GIL;
-* then `offer_raw` sends the verdicts the cycle settled (if any) and reads one word of the ring's header:
-  only when the sidecar has posted mail (operator goals, a request for the runtime report) does it read
-  the control connection, and hands the goals to the daemon's GoalInbox, whose `apply` at the start of the
-  next cycle takes them, as it took the operator thread's before.
+* the same call compares one word of the ring's header: only when the sidecar has posted mail (operator
+  goals, a request for the runtime report) does the loop call `service`, which reads the control connection
+  and hands the goals to the daemon's GoalInbox, whose `apply` at the start of the next cycle takes them, as
+  it took the operator thread's before; `service` also sends the verdicts the cycle settled.
 If the sidecar dies, the loop goes on: the ring fills and every further sample is counted as dropped, goals
 no longer arrive (control never depends on telemetry); `close` reports its exit.
 """
@@ -54,6 +56,7 @@ class TelemetryLink:
         self._tickets: list[tuple[int, Ticket]] = []  # requests in the inbox, verdict not yet sent
         self._runtime: dict[str, Any] = {}
         self._final: dict[str, int] | None = None
+        self._engine: Any = None  # the engine writing into the ring (attach)
         self.ring, fd = Ring.create(tcfg.queue)
         self._put, self._requests = self.ring.put, self.ring.q  # the loop's path: no attribute chains
         ours, theirs = socket.socketpair()
@@ -88,6 +91,24 @@ class TelemetryLink:
         self.pid = self._proc.pid
 
     # -- the loop's side -------------------------------------------------------------------------------
+    def attach(self, engine: Any) -> None:
+        """The daemon's path: the engine writes each cycle's record into the ring itself (`offer_ring`, one
+        call into C++ for the compiled engine); then, when it says the sidecar posted mail or verdicts are
+        pending, the loop calls `service`. Detached again at close, before the ring is unmapped."""
+        engine.attach_ring(self.ring)
+        self._engine = engine
+
+    @property
+    def pending(self) -> bool:
+        """Requests taken into the GoalInbox whose verdicts have not been sent back yet."""
+        return bool(self._tickets)
+
+    def service(self) -> None:
+        """After a cycle whose `offer_ring` reported mail, or while verdicts are pending."""
+        if self._tickets:
+            self._send_verdicts()
+        self._drain()
+
     def offer(self, record: CycleRecord) -> None:
         """`offer_raw` of a CycleRecord (packed here)."""
         self.offer_raw(pack_raw(self.offered, record), record.refused)
@@ -105,7 +126,7 @@ class TelemetryLink:
 
     @property
     def dropped(self) -> int:
-        return self.ring.dropped
+        return self.counters()["dropped"]  # the header's (either writer: this module's or the engine's)
 
     @property
     def backlog(self) -> int:
@@ -114,6 +135,9 @@ class TelemetryLink:
 
     def _mail(self) -> None:
         self._req_seen = self.ring.q[REQUESTS]  # first: a later post is seen next cycle
+        self._drain()
+
+    def _drain(self) -> None:
         try:
             while self._conn.poll(0):
                 msg = self._conn.recv()
@@ -176,6 +200,9 @@ class TelemetryLink:
         """Have the sidecar publish the rest and the final health sample, and wait for it to exit."""
         if self._final is not None:
             return
+        if self._engine is not None:  # before the ring's mapping goes
+            self._engine.attach_ring(None)
+            self._engine = None
         self._send(("close",))
         rc = self._stop_process()
         if rc != 0:

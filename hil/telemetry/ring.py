@@ -11,9 +11,11 @@ Why a memfd and not multiprocessing.shared_memory: the segment has no name, so a
 leaks nothing in /dev/shm, and no resource-tracker process is needed; the sidecar gets it as an inherited
 file descriptor and maps it.
 
-Ordering: each index is one aligned 8-byte store (memoryview 'Q'), and the write index is stored after the
-slot. x86-64 keeps stores in order (TSO), which is what makes the consumer see a slot's bytes once it sees
-the index; a weakly ordered CPU would need a fence here, which CPython does not offer.
+The daemon's producer is the compiled engine itself (native/hil/telemetry_ring.hpp, the same layout:
+the record is packed straight into the slot in one call from the loop); `put` here is the Python engine's
+and the tools'. Ordering: each index is one aligned 8-byte store, and the write index is stored after the
+slot. The compiled writer uses release/acquire atomics; this one relies on x86-64 keeping stores in order
+(TSO), as CPython offers no fence.
 
 Layout: a 128-byte header of u64 words, the producer's words in its own cache line, the consumer's in the
 next (no false sharing), then `slots` slots of SLOT bytes: the record, then u16 length + UTF-8 of the cycle's
@@ -49,6 +51,7 @@ class Ring:
         self._w = self.q[W]  # the producer's own copy of its index
         self._r = self.q[R]  # the producer's last look at the consumer's (the consumer's own copy)
         self.dropped = self.q[DROPPED]
+        self._seen = self.q[REQUESTS]
 
     @classmethod
     def create(cls, slots: int) -> tuple[Ring, int]:
@@ -78,6 +81,24 @@ class Ring:
         self._w = w = w + 1
         self.q[W] = w  # last: the slot is complete before the consumer can see it
         return True
+
+    @property
+    def offered(self) -> int:
+        """The producer's count of samples offered (written + dropped): the next sample's number."""
+        return self._w + self.dropped
+
+    def mail(self) -> bool:
+        """The producer's look at the REQUESTS word: whether the consumer posted mail since the last look."""
+        q = self.q[REQUESTS]
+        if q == self._seen:
+            return False
+        self._seen = q
+        return True
+
+    @property
+    def buffer(self) -> memoryview:
+        """The whole mapping (for the compiled engine's writer, controller.engine.CompiledEngine.attach_ring)."""
+        return self._mv
 
     @property
     def written(self) -> int:

@@ -49,7 +49,7 @@ from hil.telemetry.ring import REQUESTS, Ring
 from hil.telemetry.session import open_session
 
 log = logging.getLogger("hil-controller.telemetry")
-POLL_S = float(os.environ.get("HIL_TEL_POLL", "1e-3"))  # s between looks at the ring while the loop cycles
+POLL_S = 1e-3  # s between looks at the ring while the loop cycles
 IDLE_POLL_S = 0.01  # s between looks while it does not
 REQUEST_MARGIN = 0.1  # s: the loop stops taking a request this long before the operator thread gives up
 
@@ -133,9 +133,6 @@ def setup_logging(level: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    if os.environ.get("HIL_TEL_BATCH"):
-        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
-        os.nice(int(os.environ["HIL_TEL_BATCH"]))
     ap = argparse.ArgumentParser(prog="python -m hil.telemetry.sidecar", description=__doc__.split("\n")[0])
     ap.add_argument("control_fd", type=int)
     ap.add_argument("ring_fd", type=int)

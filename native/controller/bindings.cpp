@@ -2,6 +2,7 @@
 // implement) and the filter's equality tests against filterpy (tests/native/test_controller_native.py).
 #include <nanobind/eigen/dense.h>
 #include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
 #include <nanobind/stl/function.h>
 #include <nanobind/stl/map.h>
 #include <nanobind/stl/pair.h>
@@ -262,6 +263,18 @@ NB_MODULE(_native, m) {
              return std::vector<double>(v.begin(), v.begin() + dbc::MESSAGES[dbc::CTRL_STATUS::INDEX].n_signals);
            })
       .def("record_raw", &record_raw, "seq"_a = 0)
+      .def(
+          "attach_ring",
+          [](Engine& e, nb::ndarray<uint8_t, nb::ndim<1>, nb::c_contig, nb::device::cpu> buf, uint64_t slots) {
+            if (buf.shape(0) < hil::RingProducer::HEADER + slots * hil::RingProducer::SLOT)
+              throw nb::value_error("attach_ring: the buffer is smaller than its slots");
+            e.ring.attach(buf.data(), slots);
+          },
+          "buffer"_a, "slots"_a,
+          "Write each cycle's record into this telemetry ring (hil.telemetry.ring); the buffer must outlive "
+          "detach_ring.")
+      .def("detach_ring", [](Engine& e) { e.ring.detach(); })
+      .def("offer_ring", &Engine::offer_ring, "The last cycle's record into the ring: WRITTEN | MAIL flags.")
       .def("codec_stats", [](Engine& e) { return e.codec().stats(); })
       .def_prop_ro("codec_rejected_total", [](Engine& e) { return e.codec().rejected_total(); })
       .def_prop_ro("refused", [](Engine& e) { return e.core().record().refused; })

@@ -10,6 +10,7 @@
 #include "controller/core.hpp"
 #include "hil/codec.hpp"
 #include "hil/frames.hpp"
+#include "hil/telemetry_ring.hpp"
 
 namespace ctrl {
 
@@ -73,6 +74,22 @@ class Engine {
 
   ControllerCore& core() { return core_; }
   hil::Codec& codec() { return codec_; }
+
+  // telemetry (controller.engine.CompiledEngine.offer_ring): the last cycle's record into the sidecar's
+  // ring, numbered by the ring's count of offered samples; returns RingProducer's WRITTEN | MAIL flags
+  int offer_ring() {
+    if (!ring.attached()) return 0;
+    int flags = 0;
+    if (uint8_t* slot = ring.next()) {
+      const CycleRecord& r = core_.record();
+      pack_raw(r, static_cast<uint32_t>(ring.offered()), slot);
+      ring.commit(slot, r.refused);
+      flags |= hil::RingProducer::WRITTEN;
+    }
+    if (ring.mail()) flags |= hil::RingProducer::MAIL;
+    return flags;
+  }
+  hil::RingProducer ring;
 
  private:
   hil::Codec codec_;

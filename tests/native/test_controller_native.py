@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import os
 from functools import cache
 from pathlib import Path
 
@@ -23,12 +24,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from controller import _native
-from controller.engine import CompiledEngine, PythonEngine, make_engine
+from controller.engine import RING_MAIL, RING_WRITTEN, CompiledEngine, PythonEngine, make_engine
 from controller.safety import State
 from hil.bench.cli import scenario_dir
 from hil.codec import Codec
 from hil.config.controller import ControllerConfig
 from hil.frames import pack
+from hil.telemetry.ring import DROPPED, REFUSED_MAX, REQUESTS, Ring, W
 from tests.native.pair import continuous_state, run_pair
 
 NX = 21
@@ -217,6 +219,12 @@ def test_bus_moves_and_goals_are_refused_alike() -> None:
     a = make_engine(cfg.model_copy(update={"engine": "python"}))
     b = make_engine(cfg.model_copy(update={"engine": "compiled"}))
     seen: list[str] = []
+    rings = [Ring.create(8) for _ in (a, b)]  # the telemetry hand-off: each engine writes its own ring
+    for eng, (ring, fd) in zip((a, b), rings, strict=True):
+        eng.attach_ring(ring)
+        os.close(fd)
+    readers = [ring for ring, _ in rings]  # the sidecar's side (take), on the same mapping here
+    offered = [0]
 
     def step(n: int = 1) -> None:
         for _ in range(n):
@@ -224,6 +232,12 @@ def test_bus_moves_and_goals_are_refused_alike() -> None:
             a.step(blob, rig.now)
             b.step(blob, rig.now)
             assert (a.state, a.latched, a.refused) == (b.state, b.latched, b.refused), rig.k
+            # each engine's slot is its own record with this sample's number, and its refusal text
+            assert a.offer_ring() == b.offer_ring() == RING_WRITTEN, rig.k
+            for eng, reader in zip((a, b), readers, strict=True):
+                cut = eng.refused.encode()[:REFUSED_MAX].decode(errors="ignore")
+                assert reader.take(2) == [(eng.record_raw(offered[0]), cut)], rig.k
+            offered[0] += 1
             if a.refused and (not seen or seen[-1] != a.refused):
                 seen.append(a.refused)
             rig.k += 1
@@ -258,6 +272,19 @@ def test_bus_moves_and_goals_are_refused_alike() -> None:
     assert any("move 9 refused: not configured" in r for r in seen), seen
     assert any("move 1 (far) refused" in r and "reach" in r for r in seen), seen
     assert any("move 2 (rush) refused" in r for r in seen), seen
+    # a full ring drops and counts, mail is reported once, and both engines say so alike
+    for _ in range(8):
+        assert a.offer_ring() == b.offer_ring() == RING_WRITTEN
+    assert a.offer_ring() == b.offer_ring() == 0
+    for reader in readers:
+        assert reader.q[DROPPED] == 1 and reader.q[W] == offered[0] + 8
+        reader.q[REQUESTS] += 1
+        reader.take(1)
+    assert a.offer_ring() == b.offer_ring() == RING_WRITTEN | RING_MAIL
+    assert a.offer_ring() == b.offer_ring() == 0  # full again, and no new mail
+    for eng, (ring, _) in zip((a, b), rings, strict=True):
+        eng.attach_ring(None)
+        ring.close()
 
 
 def test_bus_fault_and_authentication_rules_alike() -> None:
