@@ -34,11 +34,26 @@ def _results_dir(base: str | None, name: str) -> Path:
     return Path("results") / f"{time.strftime('%Y%m%d-%H%M%S')}-{name}"
 
 
+def _launch(args: argparse.Namespace) -> None:
+    """--launch reaches every run of this command (and its threads) through the launcher's variable."""
+    from hil.bench.launch import ENV
+
+    if args.launch:
+        os.environ[ENV] = args.launch
+
+
+def _launch_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--launch", choices=("fork", "exec"), default=None,
+                   help="how the controller and plant processes start: forked from a preloaded server (default, "
+                   "saves their ~1 s of imports each), or as the `python -m` commands a deployment runs")  # fmt: skip
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """Exit 0 PASS, 1 FAIL / FAULT / REFUSED, 2 a bad or infeasible scenario (nothing started), 3 ERROR."""
     from hil.bench.verdict import EXIT_PASS, report_lines
     from hil.preflight import check_scenario
 
+    _launch(args)
     scn = load_scenario(args.scenario)
     if not args.no_check:
         check_scenario(scn, str(args.scenario))
@@ -84,6 +99,7 @@ def _run_inprocess(scn: ScenarioConfig, out: Path, plots: bool) -> int:
 def cmd_paper(args: argparse.Namespace) -> int:
     from hil.bench.paper import run_paper
 
+    _launch(args)
     return run_paper(Path(args.out), jobs=args.jobs, bus=args.bus, plots=not args.no_plots)
 
 
@@ -215,12 +231,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="skip the static checks of the start pose and the moves: run it anyway, to see the controller "
         "refuse or fault at run time",
     )
+    _launch_option(r)
     r.set_defaults(fn=cmd_run)
     p = bs.add_parser("paper", help="the paper's suite: table and figures side by side with the paper")
     p.add_argument("--out", default="results/paper")
     p.add_argument("--jobs", type=int, default=2, help="scenarios run at once (each on its own bus)")
     p.add_argument("--bus", default=None, help="base bus spec; udp_multicast ports are offset per scenario")
     p.add_argument("--no-plots", action="store_true")
+    _launch_option(p)
     p.set_defaults(fn=cmd_paper)
     rp = bs.add_parser("replay", help="replay a run's CAN log through a controller engine, compare commands")
     rp.add_argument("run", help="a results folder of `hil bench run` (with can.blf and controller.toml)")

@@ -12,7 +12,6 @@ and a restarted controller's counters beginning again must not hide its first fr
 from __future__ import annotations
 
 import signal
-import subprocess
 import threading
 import time
 from collections.abc import Callable
@@ -22,6 +21,8 @@ from typing import Any
 import can
 import numpy as np
 
+from hil.bench.buslog import receipt
+from hil.bench.launch import Child
 from hil.config.scenario import EventConfig, ScenarioConfig
 from hil.contract import default_contract
 
@@ -30,7 +31,7 @@ STATES = ("INIT", "READY", "ENABLED", "FAULT", "ESTOP")
 
 @dataclass(frozen=True, slots=True)
 class Status:
-    wall: float  # time.monotonic() at receipt
+    wall: float  # the frame's receipt on time.monotonic()'s clock
     step: int  # plant steps seen so far (lockstep: BENCH_SYNC frames; real time: encoder frames)
     generation: int  # 0: the first controller process, 1: the one after the first restart, ...
     state: str
@@ -73,7 +74,7 @@ class Tap(can.Listener):
         except Exception:  # a frame the tap cannot read is simply not recorded
             return
         assert isinstance(v, dict)
-        now = time.monotonic()
+        now = receipt(msg)  # the bench's tap reads in batches: the frame's own time, not the batch's
         with self.lock:
             if name == "CTRL_STATUS":
                 self.statuses.append(
@@ -90,26 +91,24 @@ class Tap(can.Listener):
 class EventRunner:
     """Fires the scenario's [[events]] at their plant time and keeps the current controller process."""
 
-    def __init__(
-        self, scn: ScenarioConfig, dt: float, start_controller: Callable[[], subprocess.Popen[bytes]]
-    ):
+    def __init__(self, scn: ScenarioConfig, dt: float, start_controller: Callable[[], Child]):
         self.scn = scn
         self.dt = dt
         self._start = start_controller
         self.todo: list[EventConfig] = sorted(scn.events, key=lambda e: e.t)
         self.tap = Tap(scn.clock)
-        self.ctrl: subprocess.Popen[bytes] | None = None
-        self.plant: subprocess.Popen[bytes] | None = None
+        self.ctrl: Child | None = None
+        self.plant: Child | None = None
         self.fired: list[dict[str, Any]] = []
         self.controller_down = False
         self.plant_killed = False
         self._restart_at: float | None = None
 
-    def start_controller(self) -> subprocess.Popen[bytes]:
+    def start_controller(self) -> Child:
         self.ctrl = self._start()
         return self.ctrl
 
-    def poll(self, step: int) -> subprocess.Popen[bytes]:
+    def poll(self, step: int) -> Child:
         """Fire what is due at plant step `step`; returns the controller process now running (or dead)."""
         assert self.ctrl is not None
         if self._restart_at is not None and time.monotonic() >= self._restart_at:

@@ -24,7 +24,9 @@ from typing import Any
 import can
 import numpy as np
 
+from hil.bench import launch
 from hil.bench.busaddr import own_udp_bus
+from hil.bench.buslog import BusTap
 from hil.bench.events import EventRunner, judge_outcome
 from hil.bench.metrics import compute
 from hil.bench.tomlio import write_config
@@ -180,15 +182,16 @@ def run_scenario(
     listener = Progress(scn.clock)
     logbus = open_bus(bus_spec)
     writer = can.Logger(str(out / "can.blf"))
-    py = sys.executable
-    logs = {n: (out / f"{n}.log").open("w") for n in ("controller", "plant")}
-    events = EventRunner(scn, plant_cfg.dt, lambda: subprocess.Popen(
-        [py, "-m", "controller.daemon", "--config", str(out / "controller.toml")],
-        stdout=logs["controller"], stderr=subprocess.STDOUT))  # fmt: skip
-    notifier = can.Notifier(logbus, [writer, listener, events.tap], timeout=0.1)
+    logs = {n: out / f"{n}.log" for n in ("controller", "plant")}
+    for path in logs.values():
+        path.write_text("")
+    events = EventRunner(scn, plant_cfg.dt, lambda: launch.start(
+        "controller.daemon", ["--config", str(out / "controller.toml")], logs["controller"]))  # fmt: skip
+    tap = BusTap(logbus, [writer, listener, events.tap])
     ctrl = events.start_controller()
-    plant = subprocess.Popen([py, "-m", "plant_emulator.process", "run", "--config", str(out / "plant.toml")],
-                             stdout=logs["plant"], stderr=subprocess.STDOUT)  # fmt: skip
+    plant = launch.start(
+        "plant_emulator.process", ["run", "--config", str(out / "plant.toml")], logs["plant"]
+    )
     events.plant = plant
     steps = round(scn.duration / plant_cfg.dt)
     bar = _progress_bar(scn.name, steps) if progress else None
@@ -224,10 +227,10 @@ def run_scenario(
         for p in (plant, ctrl):
             if p.poll() is None:
                 p.kill()
-        notifier.stop()
+        tap.stop()
         logbus.shutdown()
-        for fh in logs.values():
-            fh.close()
+        if tap.error is not None:
+            infra.append(f"the bench's bus tap failed: {tap.error!r}")
         if bar is not None:
             bar.update(min(listener.step, steps) - bar.n)
             bar.close()

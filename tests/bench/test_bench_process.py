@@ -1,8 +1,9 @@
 """The bench proper: plant and controller as two processes on a real bus (udp_multicast on the host).
 
-One short closed-loop scenario (JT, ideal sensing, a 0.2 m move) runs twice through `hil bench run`: the
-results folder holds what the issue promises, the two runs' metrics are identical (lockstep is
-deterministic), they equal the in-process harness's (so the fast tests in test_paper_outcome.py stand for
+One short closed-loop scenario (JT, ideal sensing, a 0.2 m move) runs twice through `hil bench run`, once
+with the processes forked from the preloaded fork server (the default) and once as `python -m` commands
+(`--launch exec`, what a deployment runs): the results folder holds what the issue promises, the two runs'
+metrics are identical (lockstep is deterministic, and the launcher changes nothing), they equal the in-process harness's (so the fast tests in test_paper_outcome.py stand for
 the bench), and replaying the recorded CAN log through a fresh controller core reproduces every valve
 command the live controller sent.
 """
@@ -26,9 +27,10 @@ pytestmark = pytest.mark.slow
 SCENARIO = "ci-vcan-short.toml"
 
 
-def _bench_run(out: Path, bus: str) -> tuple[int, dict[str, Any]]:
+def _bench_run(out: Path, bus: str, launch: str) -> tuple[int, dict[str, Any]]:
     p = subprocess.run(
-        [sys.executable, "-m", "hil.cli", "bench", "run", SCENARIO, "--bus", bus, "--out", str(out), "--quiet"],
+        [sys.executable, "-m", "hil.cli", "bench", "run", SCENARIO, "--bus", bus, "--out", str(out), "--quiet",
+         "--launch", launch],
         capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     metrics = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else {}
@@ -44,9 +46,9 @@ def two_runs(tmp_path_factory: pytest.TempPathFactory) -> list[tuple[Path, int, 
         43100 + zlib.crc32(str(tmp_path_factory.getbasetemp()).encode()) % 100
     )  # apart from conftest's range
     out = []
-    for i in range(2):
+    for i, launch in enumerate(("fork", "exec")):
         d = tmp_path_factory.mktemp(f"run{i}")
-        rc, m = _bench_run(d, f"udp_multicast:239.74.164.{1 + i}:{port + i}")
+        rc, m = _bench_run(d, f"udp_multicast:239.74.164.{1 + i}:{port + i}", launch)
         out.append((d, rc, m))
     return out
 
