@@ -66,7 +66,9 @@ def run_figure(cols: dict[str, Array], ref: Reference, title: str, path: Path, r
     ax[2].set_xlabel("time [s]")
     ax[2].legend(loc="upper right", fontsize=8)
     fig.suptitle(title)
-    fig.tight_layout()
+    # fixed margins: tight_layout measured every tick label first, a third of the figure's 0.4 s of CPU
+    # (one per run: nine in `make demo`)
+    fig.subplots_adjust(left=0.08, right=0.98, top=0.94, bottom=0.07, hspace=0.1)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
