@@ -6,8 +6,9 @@ the two processes whose lockstep is the run (every wake-up of a sleeping core is
 interrupt, tens of microseconds on a virtual machine). The tap sleeps PERIOD instead and then takes
 everything queued, without blocking: the frames wait in the socket's queue (they carry their receive
 timestamps, so nothing downstream learns a later time), and the lockstep's own wake-ups are left alone.
-Measured (`hil bench run 3-jt-ideal.toml`, two-process lockstep on udp_multicast): 2.0x real time with
-the Notifier, 2.6-3.0x with the batched tap.
+Measured (`hil bench run 3-jt-ideal.toml` at SCHED_FIFO 40 on the shared VM, two-process lockstep on
+udp_multicast): 2.0-2.3x real time with
+the Notifier, 2.6-3.1x with the batched tap.
 
 A listener that raises stops nothing: the first error is kept (`error`) and the run reports it; a queue
 that overflowed between two batches shows as frames missing from the log, which the bench checks against

@@ -1,0 +1,66 @@
+"""The bench's batched bus tap (hil.bench.buslog): every frame reaches every listener in order, a failing
+listener is reported without losing the log, and a log that lost frames fails the run instead of passing
+on a partial record."""
+
+from __future__ import annotations
+
+import functools
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from hil.bench import buslog
+from hil.bench import run as bench_run
+from hil.bench.cli import load_scenario
+from hil.bench.run import run_scenario
+
+
+class _Keep(can.Listener):
+    def __init__(self, fail_at: int | None = None) -> None:
+        self.ids: list[int] = []
+        self.fail_at = fail_at
+        self.stopped = False
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.ids.append(msg.arbitration_id)
+        if len(self.ids) == self.fail_at:
+            raise RuntimeError("listener bug")
+
+    def stop(self) -> None:
+        self.stopped = True
+
+
+def test_every_frame_reaches_every_listener_in_order(virtual_spec: str) -> None:
+    channel = virtual_spec.split(":", 1)[1]
+    with (
+        can.Bus(interface="virtual", channel=channel) as tx,
+        can.Bus(interface="virtual", channel=channel) as rx,
+    ):
+        good, bad = _Keep(), _Keep(fail_at=3)
+        tap = buslog.BusTap(rx, [bad, good])
+        for i in range(500):
+            tx.send(can.Message(arbitration_id=i, data=b"", is_extended_id=False))
+        tap.stop()  # takes what is still queued
+    assert good.ids == list(range(500)) and bad.ids == list(range(500))  # the failing one goes on too
+    assert tap.frames == 500 and good.stopped and bad.stopped
+    assert isinstance(tap.error, RuntimeError)
+
+
+def test_a_receipt_time_is_on_the_monotonic_clock() -> None:
+    msg = can.Message(timestamp=time.time() - 0.25)
+    assert buslog.receipt(msg) == pytest.approx(time.monotonic() - 0.25, abs=0.01)
+
+
+@pytest.mark.slow
+def test_a_log_that_lost_frames_is_an_error_not_a_pass(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, udp_spec: str
+) -> None:
+    """A tap that reads only every 3 s lets the socket's queue overflow: the run is ERROR, named."""
+    monkeypatch.setattr(bench_run, "BusTap", functools.partial(buslog.BusTap, period=3.0))
+    res = run_scenario(
+        load_scenario("ci-vcan-short.toml"), tmp_path, bus=udp_spec, progress=False, plots=False
+    )
+    assert res.rc == bench_run.EXIT_INFRA and not res.passed
+    assert any("the bench's CAN log lost frames" in f for f in res.failures), res.failures
