@@ -50,7 +50,7 @@ class Fault(IntFlag):
     TRACKING_ERROR = 1 << 9
     JOINT_LIMIT = 1 << 10
     ESTIMATOR_FAULT = 1 << 11
-    PLANT_FAULT = 1 << 12  # the valve unit reports watchdog, e-stop or authentication fault while enabled
+    PLANT_FAULT = 1 << 12  # valve unit: watchdog tripped or e-stop latched (AUTH_FAULT is a report)
     PLANT_INACTIVE = 1 << 13  # the valve unit does not follow commands while enabled
     LOCKSTEP = 1 << 14  # bench: the plant went on without our command
     BUS_FAULT = 1 << 15  # the bus edge (hil.busguard): bus-off, error-passive, error frames, sends failing
