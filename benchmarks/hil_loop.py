@@ -152,9 +152,9 @@ def realtime_run(
     }
 
 
-def lockstep_factor(bus: str, work: Path) -> dict[str, Any]:
-    out = work / "lockstep"
-    scn = load_scenario("3-jt-ideal.toml")
+def lockstep_factor(bus: str, work: Path, scenario: str = "3-jt-ideal.toml") -> dict[str, Any]:
+    out = work / f"lockstep-{scenario.removesuffix('.toml')}"
+    scn = load_scenario(scenario)
     run_scenario(scn, out, bus=bus, progress=False, plots=False)
     ts, ids = read_log(out / "can.blf")
     sync = ts[ids == ID["BENCH_SYNC"]]
@@ -162,6 +162,7 @@ def lockstep_factor(bus: str, work: Path) -> dict[str, Any]:
     sim = (len(sync) - 1) * 1e-3
     info = json.loads((out / "metrics.json").read_text())["info"]
     return {
+        "scenario": scn.name,
         "sim_s": sim,
         "stepping_wall_s": stepping,
         "realtime_factor_stepping": sim / stepping,

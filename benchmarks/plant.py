@@ -18,6 +18,8 @@ Reports, as JSON (--out; the keys the issue names are marked *) and a markdown t
   group against a minimal responder (one SecOC VALVE_CMD per BENCH_SYNC);
 * `rtf.two_process`*: plant and controller processes in lockstep over udp_multicast (`hil bench run` of the
   paper's jt-ideal case: benchmarks/hil_loop.py's measurement), with the engines it ran;
+  `rtf.two_process_kalman`: the same for the Kalman case (6-jt-limited-kalman: the real sensor frames
+  only, the deployable sensing, fewer frames a step than jt-ideal's bench-only truth);
 * `floor.bus_roundtrip_us`*: a frame to another process and back on python-can's udp_multicast, p50/p99;
   `floor.frame_cpu_us`: its CPU per frame, a send to three sockets on the group and a queued receive;
   `rtf.two_process_bound`: the two-process lockstep's factor from those costs alone (two_process_bound).
@@ -342,6 +344,8 @@ def two_process(port: int, tmp: Path) -> dict[str, Any]:
         "plant": PlantConfig().engine,
         "controller": ControllerConfig().engine,
     }
+    # the deployable sensing: the Kalman filter on the real sensor frames, no bench-only truth frames
+    r["kalman"] = lockstep_factor(f"udp_multicast:239.74.163.253:{port + 1}", tmp, "6-jt-limited-kalman.toml")
     return r
 
 
@@ -377,6 +381,9 @@ def table(doc: dict[str, Any]) -> str:
         if "two_process_bound" in rtf:
             lines.append(f"| ... its bound from the frame costs alone ({rtf['two_process_detail']['plant_frames_per_step']:.2f} "
                          f"plant frames a step, no compute, no wake-ups) | {rtf['two_process_bound']:.2f} | |")  # fmt: skip
+        k = rtf["two_process_detail"]["kalman"]
+        lines.append(f"| plant + controller processes, the Kalman case ({k['plant_frames_per_step']:.2f} plant frames "
+                     f"a step) | {rtf['two_process_kalman']:.2f} | |")  # fmt: skip
     lines.append(
         f"\nspeed-up of the compiled plant cycle at p50: {st['python']['p50'] / st['compiled']['p50']:.0f}x"
     )
@@ -426,6 +433,7 @@ def main() -> int:
             "plant_process": procs,
             "two_process": None if two is None else two["realtime_factor_stepping"],
             "two_process_detail": two,
+            "two_process_kalman": None if two is None else two["kalman"]["realtime_factor_stepping"],
         },
         "floor": {},
     }
