@@ -35,11 +35,14 @@ def _results_dir(base: str | None, name: str) -> Path:
 
 
 def _launch(args: argparse.Namespace) -> None:
-    """--launch reaches every run of this command (and its threads) through the launcher's variable."""
-    from hil.bench.launch import ENV
+    """--launch reaches every run of this command (and its threads) through the launcher's variable; the
+    fork server starts importing while this process imports the bench."""
+    from hil.bench import launch
 
     if args.launch:
-        os.environ[ENV] = args.launch
+        os.environ[launch.ENV] = args.launch
+    if not getattr(args, "inprocess", False):
+        launch.warm()
 
 
 def _launch_option(p: argparse.ArgumentParser) -> None:
@@ -53,10 +56,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     from hil.bench.verdict import EXIT_PASS, report_lines
     from hil.preflight import check_scenario
 
-    _launch(args)
     scn = load_scenario(args.scenario)
     if not args.no_check:
         check_scenario(scn, str(args.scenario))
+    _launch(args)
     out = _results_dir(args.out, scn.name)
     if args.inprocess:
         return _run_inprocess(scn, out, plots=not args.no_plots)
@@ -97,9 +100,9 @@ def _run_inprocess(scn: ScenarioConfig, out: Path, plots: bool) -> int:
 
 
 def cmd_paper(args: argparse.Namespace) -> int:
+    _launch(args)
     from hil.bench.paper import run_paper
 
-    _launch(args)
     return run_paper(Path(args.out), jobs=args.jobs, bus=args.bus, plots=not args.no_plots)
 
 

@@ -54,6 +54,13 @@ def launch_mode() -> Launch:
     return mode
 
 
+def warm() -> None:
+    """Start the fork server now, on a thread: its imports overlap the caller's own (`hil bench paper`
+    imports the bench while the server imports the nodes), instead of delaying the first run."""
+    if launch_mode() == "fork":
+        threading.Thread(target=_Zygote.get, name="zygote-start", daemon=True).start()
+
+
 def start(module: str, argv: Sequence[str], log: Path, mode: Launch | None = None) -> Child:
     """Run `python -m module *argv` with stdout and stderr appended to `log`."""
     mode = mode or launch_mode()

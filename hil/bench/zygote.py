@@ -64,9 +64,16 @@ def _child(req: dict[str, Any], wake_fds: tuple[int, int]) -> None:
         os._exit(code if isinstance(code, int) else (0 if code is None else 1))
 
 
+class _ParentGoneError(Exception):
+    pass
+
+
 def _reply(doc: dict[str, Any]) -> None:
-    sys.stdout.write(json.dumps(doc) + "\n")
-    sys.stdout.flush()
+    try:
+        sys.stdout.write(json.dumps(doc) + "\n")
+        sys.stdout.flush()
+    except BrokenPipeError:  # the bench has exited (a bad scenario found after the server was started)
+        raise _ParentGoneError from None
 
 
 def serve(modules: list[str]) -> int:
@@ -112,5 +119,13 @@ def serve(modules: list[str]) -> int:
                 _reply({"id": req["id"], "pid": pid})
 
 
+def main(modules: list[str]) -> int:
+    try:
+        return serve(modules)
+    except (_ParentGoneError, KeyboardInterrupt):
+        os.dup2(os.open(os.devnull, os.O_WRONLY), 1)  # the exit's flush goes nowhere (Python's advice)
+        return 0
+
+
 if __name__ == "__main__":
-    sys.exit(serve(sys.argv[1:]))
+    sys.exit(main(sys.argv[1:]))
