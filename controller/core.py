@@ -219,7 +219,7 @@ class ControllerCore:
             u_sigma = vm.reaction_sigma(
                 H, nle, self.q, self.obs.qdd, e.reaction_uncertainty, e.payload_uncertainty
             )
-            est.predict(M_eff, vm.stiffness(self.q), u, W, vm.arm_weight(self.q), u_sigma)
+            est.predict(M_eff, vm.stiffness(self.q), u, W, u_sigma)
             arm_force = not held and q_meas is not None and self._arm_force_due(now)
             self._late = _Late(now, H if arm_force else None, new_incl, new_usnd)
         else:
@@ -234,7 +234,13 @@ class ControllerCore:
         if est is None:
             return
         if late.H is not None:
-            est.update_arm_force(late.H[6:9, 6:9] @ self.obs.a_d, self.mm.kin(self.q)[1][0:3].T, now)
+            assert self.vm is not None
+            H_mm, e = late.H[6:9, 6:9], self.cfg.estimator
+            J = self.mm.kin(self.q)[1][0:3]
+            inertial = self.vm.inertial_torque_sigma(
+                H_mm, J, self.obs.qdd, e.reaction_uncertainty, e.payload_uncertainty
+            )
+            est.update_arm_force(H_mm @ self.obs.a_d, self.vm.mass_shapes(self.q)[6:9], now, inertial)
         if late.incl is not None:
             est.update_inclinometer(late.incl["PITCH"], late.incl["ROLL"], now)
             self.monitor.frame(est.incl.last_nis, now)
@@ -520,9 +526,9 @@ class ControllerCore:
     def _learnt(self) -> Array | None:
         """The joint torque the estimator's load states say the model's G misses (controller.mass_model), when
         the law compensates and the estimate is trusted."""
-        if not self.cfg.jt.mass_compensation or self.est is None or self.degraded:
+        if not self.cfg.jt.mass_compensation or self.est is None or self.vm is None or self.degraded:
             return None
-        return learnt_torque(self.mm.kin(self.q)[1], self.est.est.ee_force)
+        return learnt_torque(self.vm.mass_shapes(self.q), self.est.est.mass)
 
     def _control(self, now: float) -> tuple[Array, Array, Array, float]:
         """Torques of the active law; returns (m, x_des, x_e, tracking error)."""

@@ -39,6 +39,7 @@ from controller.goals import Goal, Verdict, apply_enable, apply_goal
 from controller.model_cache import CachedModel
 from controller.safety import Fault, State
 from controller.sensing import Law, Sensing
+from controller.vehicle_model import mass_shape_models
 from hil.codec import Codec, Frame, Rejection, check_sends, security_parts
 from hil.config.controller import ControllerConfig
 from hil.contract import default_contract
@@ -314,6 +315,7 @@ def native_config(cfg: ControllerConfig) -> dict[str, object]:
         "moves": [m.model_dump() | {"profile": PROFILES[m.profile]} for m in cfg.moves],
         "operator_heartbeat": cfg.safety.operator_heartbeat,
         "plant_status_required": cfg.safety.plant_status_required,
+        "mass_models": [m.saveToString() for m in mass_shape_models(CachedModel(cfg.model).model)],
     }
 
 

@@ -1,27 +1,29 @@
 """Kalman filter of the vehicle's motion on its suspension (filterpy), multirate, gated.
 
 State (21): delta (6, vehicle pose about the reference), delta_dot (6), d (3: unmodelled static loads on
-z, roll, pitch as random walks), y (2: the inclinometer's internally low-pass filtered pitch and roll), F (3:
-an unmodelled force at the end-effector, vehicle axes, a random walk: an unknown payload), eps (1: the
-relative error of the arm's masses, a random constant of prior sigma `mass_uncertainty`).
+z, roll, pitch as random walks), y (2: the inclinometer's internally low-pass filtered pitch and roll), theta
+(4, MASS: the mass parameters of VehicleModel.mass_shapes: the upper arm's and the forearm's relative mass
+errors, the payload at the end-effector in kg, the turret's relative mass error; random constants of prior
+sigma `mass_uncertainty` and, the payload, `payload_uncertainty`, which walks by `sigma_ee_force` / g).
 
 Process model: the linearised suspension of `VehicleModel`, driven by the arm's reaction u (computed from
 the encoders every cycle). Why this model: the arm's weight shift is what moves a vehicle on a soft
 suspension, and it is known from the joints; the filter then only has to correct model errors, and each
 kind of error has the state of its own shape:
-  d    the vehicle's own loads (constant as the arm moves);
-  F    a payload: a force at the end-effector, reaching the vehicle through the arm's pose (W);
-  eps  a mass error of the arm: a scale on the arm's known weight on the vehicle, u_true = u + eps g_arm(q_m),
-       so the static load the filter expects moves with the pose as it really does. (Before eps, the
-       disturbance random walk was widened while the arm moved; after each move the filter had to relearn
-       d from the sensors, and the estimate lagged for 0.5 s: JT+Kalman+model errors missed the 0.4 s
-       settling spec. With eps nothing is relearnt: the same frames identify eps once and for all.)
+  d      the vehicle's own loads (constant as the arm moves);
+  theta  the arm's: the gravity regressor S(q_m) (each parameter's weight as a generalized force on the
+         vehicle and on the joints, from Pinocchio) is exact at every pose with the same theta, so nothing
+         is relearnt after a move. (Issue 15: an end-effector force F and one scale eps on the whole arm's
+         weight, the states before, fit a per-link mass error only at one pose; after each move F and the
+         vehicle's loads had to be relearnt, over 1-1.6 s, and 32 % of the model-error sweep missed the
+         0.4 s settling. With the true theta put in, those runs settled at once: the shape was the limit.)
 
-F acts on the vehicle through the arm (W = [I; [r_e]x] - H_vm H_mm^-1 J^T while the arm moves under its
-torques, [I; [r_e]x] while its valves hold it) and on the joints as J^T F, which the joint observer measures
-as its torque discrepancy H_mm a_d. Held, the filter sees only the sum of the static loads; once the arm
-moves, the torque discrepancy and the changing pose tell the payload and the mass error from vehicle-side
-errors (no double counting: the cross-covariances carry what was learnt while held).
+theta acts on the vehicle through the arm (W = S_v - H_vm H_mm^-1 S_m while the arm moves under its
+torques, S_v while its valves hold it) and on the joints as S_m theta, which the joint observer measures as
+its torque discrepancy H_mm a_d (within sigma_joint_torque at rest, plus the arm's inertial torque's
+uncertainty while it accelerates: VehicleModel.inertial_torque_sigma). Three joint torques see two
+combinations of the upper arm, forearm and payload; the third direction (and the turret) moves only the
+vehicle's z load and a constant moment, as d does: held or moving, only their sum is observable there.
 
 Measurements, as they arrive:
   inclinometer: tilt of the specific force, pitch = theta - a_x/g, roll = phi + a_y/g at the sensor, with the
@@ -50,14 +52,14 @@ from filterpy.kalman import KalmanFilter
 from filterpy.kalman import predict as kf_predict
 from numpy.typing import NDArray
 
-from controller.vehicle_model import VehicleModel, inv_spd, solve_small
+from controller.vehicle_model import NMASS, VehicleModel, inv_spd, solve_small
 from hil.config.controller import EstimatorConfig
 
 Array = NDArray[np.float64]
 NX = 21
 Y = slice(15, 17)  # inclinometer filter states
-FE = slice(17, 20)  # end-effector force states
-EPS = 20  # relative error of the arm's masses
+MASS = slice(17, 21)  # the mass parameters theta (controller.vehicle_model.mass_shapes): upper arm, forearm
+PAYLOAD = 19  # ... the payload at the end-effector (kg) among them
 
 
 class Health(IntEnum):
@@ -89,7 +91,7 @@ class Estimate:
     delta: Array = field(default_factory=lambda: np.zeros(6))
     delta_dot: Array = field(default_factory=lambda: np.zeros(6))
     disturbance: Array = field(default_factory=lambda: np.zeros(3))
-    ee_force: Array = field(default_factory=lambda: np.zeros(3))
+    mass: Array = field(default_factory=lambda: np.zeros(NMASS))
     sigma: Array = field(default_factory=lambda: np.zeros(NX))
 
 
@@ -114,11 +116,13 @@ class VehicleEstimator:
                 np.full(6, 0.01),
                 np.full(3, 500.0),
                 np.full(2, 0.01),
-                np.full(3, 500.0),
+                [max(cfg.mass_uncertainty, 1e-6)] * 2,
+                [max(cfg.payload_uncertainty, 1e-6)],
                 [max(cfg.mass_uncertainty, 1e-6)],
             )
         )
         self.P0 = np.diag(p0**2)
+        self._P0_mass = p0[MASS] ** 2
         kf.P = self.P0.copy()
         kf.x = np.zeros(NX)  # 1-D state: filterpy keeps the shape it is given
         kf.inv = inv_spd  # filterpy's hook for its inverse: numpy's own gufunc, without inv's per-call checks
@@ -130,7 +134,7 @@ class VehicleEstimator:
         Q[0:6, 6:12] = Q[6:12, 0:6] = np.diag(sa2) * dt**2 / 2
         Q[6:12, 6:12] = np.diag(sa2) * dt
         Q[12:15, 12:15] = np.eye(3) * sd2 * dt
-        Q[FE, FE] = np.eye(3) * cfg.sigma_ee_force**2 * dt
+        Q[PAYLOAD, PAYLOAD] = (cfg.sigma_ee_force / g) ** 2 * dt  # a payload may change; the links do not
         self.R_force = np.eye(3) * cfg.sigma_joint_torque**2
         self._corr_cycles = cfg.reaction_correlation / dt
         self.Q = Q
@@ -194,25 +198,24 @@ class VehicleEstimator:
         self._published = False
 
     # -- model ---------------------------------------------------------------------------------------
-    def _discretise(self, M: Array, K: Array, W: Array, g_arm: Array) -> None:
+    def _discretise(self, M: Array, K: Array, W: Array) -> None:
         """F = I + A dt + A^2 dt^2 / 2 and B likewise, for the arm's current pose.
 
-        A is sparse: its position rows are [0 I 0], its velocity rows R = M^-1 [-K -C E 0 W g_arm], every
+        A is sparse: its position rows are [0 I 0], its velocity rows R = M^-1 [-K -C E 0 W], every
         other row zero (random walks, a constant; the sensor filter's rows are exact, below). So A^2 has
         velocity rows A_v R + [0 A_p 0] and position rows R, and F, B follow from a few 6 x 21 products,
         written in place into the preallocated F, B (the dense 19 x 19 version cost 3x as much). When the
         inputs repeat bit for bit (a still arm), F and B do too and are kept.
         """
-        key = (M.tobytes(), K.tobytes(), W.tobytes(), g_arm.tobytes())
+        key = (M.tobytes(), K.tobytes(), W.tobytes())
         if key == self._disc_key:  # a still arm: 17-bit encoders repeat, and so do F and B, exactly
             return
         self._disc_key = key
         Minv = inv_spd(M)
         dt, h = self.dt, self.dt * self.dt / 2
-        rhs = self._rhs  # [-K -C E 0 W g_arm] over all 21 columns (the y columns stay zero)
+        rhs = self._rhs  # [-K -C E 0 W] over all 21 columns (the y columns stay zero)
         np.negative(K, out=rhs[:, 0:6])
-        rhs[:, FE] = W
-        rhs[:, EPS] = g_arm  # the arm's weight on the vehicle, scaled by (1 + eps)
+        rhs[:, MASS] = W  # the weights of the mass parameters on the vehicle
         R = np.matmul(Minv, rhs, out=self._A[6:12, :])  # the acceleration rows of A
         self._Bc[6:12, :] = Minv
         A_v = R[:, 6:12]
@@ -240,17 +243,15 @@ class VehicleEstimator:
         F[Y, :] += self._T_tilt_y
         np.matmul(self._acc_sel_a, Minv, out=B[Y, :])
 
-    def predict(
-        self, M_eff: Array, K: Array, u: Array, W: Array, g_arm: Array, u_sigma: Array | None = None
-    ) -> None:
+    def predict(self, M_eff: Array, K: Array, u: Array, W: Array, u_sigma: Array | None = None) -> None:
         """One cycle of the process model with this cycle's inertia, stiffness, arm reaction, the map
-        W of an end-effector force onto the vehicle coordinates, the arm's weight g_arm on the vehicle
-        (which the mass-error state eps scales: the static load moves with the arm's pose, as modelled) and
-        how uncertain the reaction is, u_sigma (1 sigma per coordinate: the process noise it adds).
+        W of the mass parameters onto the vehicle coordinates (their weights' load moves with the arm's pose,
+        as modelled: VehicleModel.reaction) and how uncertain the reaction is, u_sigma (1 sigma per
+        coordinate: the process noise it adds).
 
         filterpy's `predict` function, not the method: same equations, without the prior copies."""
         self.W = W
-        self._discretise(M_eff, K, W, g_arm)
+        self._discretise(M_eff, K, W)
         self.u = u
         kf = self.kf
         Q = self.Q if u_sigma is None else self._reaction_noise(u_sigma)
@@ -283,6 +284,7 @@ class VehicleEstimator:
         z: Array,
         now: float,
         observed: tuple[int, ...],
+        widen: Array | None = None,
     ) -> bool:
         S = H @ self.kf.P @ H.T + R
         nis = float(y @ solve_small(S, y))
@@ -295,8 +297,8 @@ class VehicleEstimator:
                 return False
             # lost, not a bad sensor: widen what this sensor observes, then take the frame
             track.resets += 1
-            for i in observed:
-                self.kf.P[i, i] += float(y @ y)
+            for k, i in enumerate(observed):
+                self.kf.P[i, i] += float(y @ y) if widen is None else float(widen[k])
         track.gated_in_row = 0
         self.kf.dim_z = len(z)  # the inclinometer gives 2 values, the ultrasonic 1: one filter for both
         self.kf.update(z, R=R, H=H)
@@ -315,11 +317,18 @@ class VehicleEstimator:
         # consistency monitor's to reset (controller.consistency: back to its prior, a consistent state).
         return self._update(self.incl, z - self.H_incl @ self.kf.x, self.H_incl, self.R_incl, z, now, ())
 
-    def update_arm_force(self, d_tau: Array, J_T: Array, now: float) -> bool:
-        """Fuse the joint observer's torque discrepancy d_tau = J^T F (only while the arm moves)."""
+    def update_arm_force(
+        self, d_tau: Array, S_m: Array, now: float, sigma_extra: Array | None = None
+    ) -> bool:
+        """Fuse the joint observer's torque discrepancy d_tau = S_m theta, the joint rows of the mass
+        parameters' weights (only while the arm is driven), within sigma_joint_torque and, per joint, the
+        uncertainty of the arm's inertial torque `sigma_extra` (VehicleModel.inertial_torque_sigma)."""
         H = np.zeros((3, NX))
-        H[:, FE] = J_T
-        return self._update(self.arm, d_tau - H @ self.kf.x, H, self.R_force, d_tau, now, (17, 18, 19))
+        H[:, MASS] = S_m
+        R = self.R_force if sigma_extra is None else self.R_force + np.diag(sigma_extra**2)
+        # lost: the mass parameters back to their prior uncertainty (relearnt), not widened by a torque
+        return self._update(self.arm, d_tau - H @ self.kf.x, H, R, d_tau, now, (17, 18, 19, 20),
+                            self._P0_mass)  # fmt: skip
 
     def update_ultrasonic(self, rng: float, now: float) -> bool:
         """Fuse one range frame against the estimate of one sensor latency ago."""
@@ -336,7 +345,7 @@ class VehicleEstimator:
         predict or an update: not every cycle needs them)."""
         if not self._published:
             x, e = self.kf.x.copy(), self._est  # one copy; the fields are views of it
-            e.delta, e.delta_dot, e.disturbance, e.ee_force = x[0:6], x[6:12], x[12:15], x[FE]
+            e.delta, e.delta_dot, e.disturbance, e.mass = x[0:6], x[6:12], x[12:15], x[MASS]
             sigma = np.maximum(self.kf.P.diagonal(), 0.0)
             e.sigma = np.sqrt(sigma, out=sigma)
             self._published = True

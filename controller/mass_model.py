@@ -1,16 +1,16 @@
-"""The payload as the controller has learnt it: eq. 8's gravity term with the estimated end-effector force
+"""The masses as the controller has learnt them: eq. 8's gravity term with the estimator's mass parameters
 (JT `mass_compensation`).
 
 The paper's law adds the model's G(v, q_m) to J_fb^T F_e_des; with the masses wrong or a payload unmodelled,
 the difference G_true - G is held by K_p (x_e_des - x_e) alone: a steady-state error of K_p^-1 J_fb^-T dG
 (3 mm on the reference system with the masses 10 % low and the 25 kg payload unknown). The vehicle
-estimator's force states F (controller.estimator: an unmodelled force at the end-effector, vehicle axes) are
-fused from the joint observer's torque discrepancy while the arm is driven, d_tau = H_mm a_d = J_fb^T F: the
-torque the model's G misses on the joints, in the shape of a payload (a mass error of the links shows there
-as the end-effector force with the same joint torques, three components for three joints). So the law can
-hold the arm with what it has learnt:
+estimator's mass parameters theta (controller.estimator MASS: the upper arm's and the forearm's mass errors,
+the payload at the end-effector, the turret's) are fused from the joint observer's torque discrepancy while
+the arm is driven, d_tau = H_mm a_d = S_m(q_m) theta, S the gravity regressor of those parameters
+(controller.vehicle_model.mass_shapes): the torque the model's G misses on the joints, at every pose with
+the same theta. So the law can hold the arm with what it has learnt:
 
-    G_comp(v, q_m) = G(v, q_m) - J_fb^T(q_m) F                                       (eq. 8, learnt)
+    G_comp(v, q_m) = G(v, q_m) - S_m(q_m) theta                                      (eq. 8, learnt)
 """
 
 from __future__ import annotations
@@ -21,17 +21,17 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 
 
-def learnt_torque(J_fb: Array, ee_force: Array) -> Array:
-    """J_fb^T F: the joint torque of the estimated end-effector force (the negated part of G_true that the
-    model's G misses)."""
-    return np.asarray(J_fb[0:3].T @ ee_force)
+def learnt_torque(S: Array, theta: Array) -> Array:
+    """S_m theta: the joint rows of the learnt mass parameters' weights (controller.vehicle_model.mass_shapes),
+    the generalized force the model's G misses on the joints (its negation is G_true - G)."""
+    return np.asarray(S[6:9] @ theta)
 
 
 def compensated_gravity(G_m: Array, learnt: Array) -> Array:
-    """G(v, q_m) - J_fb^T F: the arm rows of eq. 8's gravity term with the learnt payload."""
+    """G(v, q_m) - S_m theta: the arm rows of eq. 8's gravity term with the learnt masses."""
     return np.asarray(G_m - learnt)
 
 
-def payload_mass(ee_force: Array, g: float) -> float:
-    """The payload an end-effector force amounts to, kg (its downward part over g): for the operator."""
-    return float(-ee_force[2] / g)
+def payload_mass(theta: Array) -> float:
+    """The learnt payload at the end-effector, kg: for the operator."""
+    return float(theta[2])

@@ -26,6 +26,14 @@ from hil.model.suspension import Suspension, vehicle_linearisation
 
 Array = NDArray[np.float64]
 DISTURBED = (2, 3, 4)  # z, roll, pitch rows carry the disturbance states
+# the mass parameters the estimator learns (controller.estimator MASS), in this order: the upper arm's and the
+# forearm's mass scale errors (relative), the payload at the end-effector (kg), the turret's scale error
+UPPER_ARM, FOREARM, TURRET = (
+    3,
+    4,
+    2,
+)  # their bodies (joint indices; the fixed payload is merged into the forearm)
+NMASS = 4
 _inv = np.linalg._umath_linalg.inv
 _solve1 = np.linalg._umath_linalg.solve1
 
@@ -41,6 +49,25 @@ def solve_small(a: Array, b: Array) -> Array:
     """x of a x = b for a small, well-conditioned a and a vector b: numpy.linalg.solve's own gufunc, bit for
     bit its result, without its per-call checks (same caveat as `inv_spd`)."""
     return np.asarray(_solve1(a, b, signature="dd->d"))
+
+
+def mass_shape_models(model: pin.Model) -> list[pin.Model]:
+    """Copies of the model with one mass each, in the order of the mass parameters: the upper arm's, the
+    forearm's (their own inertias), 1 kg at the end-effector (the payload), the turret's. Their generalized
+    gravity is `VehicleModel.mass_shapes` (the compiled core gets them serialized: controller.engine)."""
+
+    def one(body: int, point: Array | None) -> pin.Model:
+        m = pin.Model(model)
+        for i in range(1, m.njoints):
+            if i != body or point is not None:
+                m.inertias[i] = pin.Inertia.Zero()
+        if point is not None:
+            m.inertias[body] = pin.Inertia(1.0, point, np.zeros((3, 3)))
+        return m
+
+    ee = model.frames[model.getFrameId("ee")]
+    return [one(UPPER_ARM, None), one(FOREARM, None), one(ee.parentJoint, np.array(ee.placement.translation)),
+            one(TURRET, None)]  # fmt: skip
 
 
 class VehicleModel:
@@ -72,12 +99,30 @@ class VehicleModel:
         self._W_key = b""
         self._g_key = b""
         self._g_arm = np.zeros(6)
-        self._X = np.zeros((3, 10))
         self.H_mm_inv = np.eye(3)  # of the last `arm_dynamics`: shared by the joint observer and `reaction`
         self._W = np.zeros((6, 3))
         self._W[0:3, 0:3] = np.eye(3)
-        self._rhs = np.zeros((3, 10))
         self._W_rigid = self._W
+        self._rhs = np.zeros((3, 6 + 1 + NMASS))
+        self._X = np.zeros((3, 6 + 1 + NMASS))
+        self._shape_models = [(m, m.createData()) for m in mass_shape_models(mm.model)]
+        self._S = np.zeros((9, NMASS))
+        self._S_key = b""
+
+    def mass_shapes(self, q_m: Array) -> Array:
+        """S (9 x 4): the generalized force of each learnt mass parameter's weight on the vehicle (rows 0-5)
+        and the joints (rows 6-8) with the arm at q_m: the upper arm's and the forearm's weight (per unit scale
+        error), 1 kg at the end-effector (the payload), the turret's weight. The gravity regressor of the
+        errors the model can have: a wrong link mass or an unknown payload moves the vehicle's static load
+        and the joint torques by S theta at every pose, with the same theta (an end-effector force equivalent
+        to a link's error at one pose is not at the next: it had to be relearnt after every move)."""
+        key = np.asarray(q_m, dtype=float).tobytes()
+        if key != self._S_key:
+            self._q[7:10] = q_m
+            for k, (m, d) in enumerate(self._shape_models):
+                self._S[:, k] = -np.array(pin.computeGeneralizedGravity(m, d, self._q))
+            self._S_key = key
+        return self._S
 
     def gravity_stiffness(self, q_m: Array) -> Array:
         """-d(gravity wrench)/d(delta) for the whole system with the arm at q_m.
@@ -118,30 +163,31 @@ class VehicleModel:
 
     def reaction(self, H: Array, nle: Array, q_m: Array, tau_net: Array | None) -> tuple[Array, Array, Array]:
         """Effective vehicle inertia, the arm's generalized force on the vehicle (relative to the reference
-        load) and the map W of an end-effector force onto the vehicle, for an arm driven by the net joint
-        torques `tau_net` (actuators minus friction), or held rigid by its valves when `tau_net` is None.
+        load) and the map W of the mass parameters theta (`mass_shapes`: S_v on the vehicle, S_m on the joints)
+        onto the vehicle, for an arm driven by the net joint torques `tau_net` (actuators minus friction), or
+        held rigid by its valves when `tau_net` is None.
 
-        Eliminating q_ddot from eq. 5 with an end-effector force F (J^T F on the joints):
+        Eliminating q_ddot from eq. 5 with the weights' generalized force S theta:
           M_eff = H_vv - H_vm H_mm^-1 H_mv,  u = G_ref - (C+G)_v - H_vm H_mm^-1 (tau_net - (C+G)_m),
-          W = [I; [r_e]x] - H_vm H_mm^-1 J^T;   held: M_eff = H_vv, u = G_ref - (C+G)_v, W = [I; [r_e]x].
+          W = S_v - H_vm H_mm^-1 S_m;   held: M_eff = H_vv, u = G_ref - (C+G)_v, W = S_v.
         """
         H_vv, H_vm = H[0:6, 0:6], H[0:6, 6:9]
-        r, J = self._kin(q_m)
+        r, _ = self._kin(q_m)
         key = r.tobytes()
         if key != self._W_key:  # [I; [r_e]x] changes only with the pose: built once per encoder change
             W_rigid = self._W.copy()
             W_rigid[3:6] = skew(r)
             W_rigid.flags.writeable = False
             self._W_rigid, self._W_key = W_rigid, key
-        W_rigid = self._W_rigid
+        S = self.mass_shapes(q_m)
         if tau_net is None:
-            return H_vv, self.G_ref - nle[0:6], W_rigid
-        rhs = self._rhs  # [H_mv, tau_net - (C+G)_m, J^T], solved with the H_mm^-1 of `arm_dynamics`
+            return H_vv, self.G_ref - nle[0:6], S[0:6].copy()
+        rhs = self._rhs  # [H_mv, tau_net - (C+G)_m, S_m], solved with the H_mm^-1 of `arm_dynamics`
         rhs[:, 0:6] = H_vm.T
         rhs[:, 6] = tau_net - nle[6:9]
-        rhs[:, 7:10] = J[0:3].T
+        rhs[:, 7:] = S[6:9]
         X = np.matmul(self.H_mm_inv, rhs, out=self._X)
-        return H_vv - H_vm @ X[:, 0:6], self.G_ref - nle[0:6] - H_vm @ X[:, 6], W_rigid - H_vm @ X[:, 7:10]
+        return H_vv - H_vm @ X[:, 0:6], self.G_ref - nle[0:6] - H_vm @ X[:, 6], S[0:6] - H_vm @ X[:, 7:]
 
     def reaction_sigma(
         self, H: Array, nle: Array, q_m: Array, qdd: Array, rel: float, payload: float
@@ -153,6 +199,15 @@ class VehicleModel:
         inertial = nle[0:6] - self.G_body + self.arm_weight(q_m) + H[0:6, 6:9] @ qdd
         a_e = self._kin(q_m)[1][0:3] @ qdd
         return np.asarray(np.abs(inertial) * rel + np.abs(self._W_rigid @ a_e) * payload)
+
+    @staticmethod
+    def inertial_torque_sigma(H_mm: Array, J: Array, qdd: Array, rel: float, payload: float) -> Array:
+        """How uncertain the arm's own inertial torque is, per joint (1 sigma): H_mm qdd scaled by the relative
+        mass uncertainty `rel`, and an unknown payload's J^T payload a_e. The joint observer's torque
+        discrepancy d_tau is the weights' S_m theta only to within this while the arm accelerates (the
+        counterpart on the joints of `reaction_sigma`): fused as if static, the move's inertial torques
+        were learnt as weights and the vehicle's loads followed them, to be relearnt after the move."""
+        return np.asarray(np.abs(H_mm @ qdd) * rel + np.abs(J.T @ (J @ qdd)) * payload)
 
     def u_static(self, q_m: Array) -> Array:
         """The arm's gravity load on the vehicle at rest relative to the reference load (pose only)."""

@@ -45,16 +45,19 @@ class EstimatorConfig(ConfigModel):
     sigma_accel: tuple[Pos, Pos, Pos, Pos, Pos, Pos] = (0.01, 0.01, 0.01, 0.01, 0.01, 0.01)  # m/s2, rad/s2
     sigma_disturbance: Pos = 2.0  # N (or N m) per sqrt(s): random walk of the unmodelled static loads
     mass_uncertainty: Annotated[float, Field(ge=0.0, le=2.0)] = (
-        0.3  # relative, 1 sigma: prior of the arm's mass-error state (controller.estimator eps)
+        0.3  # relative, 1 sigma: prior of each link's mass-scale error (controller.estimator MASS)
     )
-    sigma_ee_force: Pos = 1.0  # N per sqrt(s): random walk of the unmodelled end-effector force (a payload)
+    sigma_ee_force: Pos = 1.0  # N per sqrt(s): random walk of the payload's weight (a payload may change)
     # the arm's reaction on the vehicle is known to within reaction_uncertainty x its inertial part (relative)
     # plus payload_uncertainty (kg) x the end-effector's acceleration: process noise correlated over
-    # reaction_correlation s (controller.estimator, VehicleModel.reaction_sigma)
+    # reaction_correlation s (controller.estimator, VehicleModel.reaction_sigma); payload_uncertainty is also
+    # the prior (1 sigma, kg) of the payload state
     reaction_uncertainty: NonNeg = 0.3
     payload_uncertainty: NonNeg = 25.0
     reaction_correlation: NonNeg = 0.003  # s (0.01 cost 1.4 mm on test_preflight.py's 0.6 s move)
-    sigma_joint_torque: Pos = 100.0  # N m: the observer torque discrepancy (incl. inertia errors)
+    # N m: the observer's torque discrepancy at rest (measured 3-18 N m on the reference system); while the arm
+    # accelerates its inertial torque's uncertainty is added (VehicleModel.inertial_torque_sigma)
+    sigma_joint_torque: Pos = 20.0
     arm_force_period: Pos = 0.01  # s between fusions of the torque discrepancy
     enable_after: Pos = 0.3  # s of both sensors fused without a gap before the filter may carry an enable
     gate_probability: Annotated[float, Field(gt=0.5, lt=1.0)] = 0.9999  # Mahalanobis gate (chi-square)

@@ -4,6 +4,7 @@
 #include <nanobind/nanobind.h>
 #include <nanobind/stl/function.h>
 #include <nanobind/stl/map.h>
+#include <nanobind/stl/optional.h>
 #include <nanobind/stl/pair.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/tuple.h>
@@ -110,6 +111,7 @@ ControllerConfig parse_config(const nb::dict& c) {
   }
   cfg.operator_heartbeat = flag(c, "operator_heartbeat");
   cfg.plant_status_required = flag(c, "plant_status_required");
+  cfg.mass_models = nb::cast<std::vector<std::string>>(c["mass_models"]);
   return cfg;
 }
 
@@ -332,15 +334,19 @@ NB_MODULE(_native, m) {
       .def_prop_ro("est_inputs",
                    [](Engine& e) {
                      const VehicleEstimator* v = e.core().estimator();
-                     return std::make_tuple(Mat6(v->last_M()), Mat6(v->last_K()), Mat63(v->last_W()),
-                                            Vec6(v->last_g_arm()), Vec6(v->last_u()));
+                     return std::make_tuple(Mat6(v->last_M()), Mat6(v->last_K()), Mat64(v->last_W()),
+                                            Vec6(v->last_u()));
                    })
       .def("est_update_inclinometer",
            [](Engine& e, double p, double r, double now) { return e.core().estimator()->update_inclinometer(p, r, now); })
       .def("est_update_ultrasonic",
            [](Engine& e, double rng, double now) { return e.core().estimator()->update_ultrasonic(rng, now); })
-      .def("est_update_arm_force", [](Engine& e, const Vec3& d_tau, const Mat3& J_T,
-                                      double now) { return e.core().estimator()->update_arm_force(d_tau, J_T, now); })
+      .def(
+          "est_update_arm_force",
+          [](Engine& e, const Vec3& d_tau, const Mat34& S_m, double now, std::optional<Vec3> extra) {
+            return e.core().estimator()->update_arm_force(d_tau, S_m, now, extra ? &*extra : nullptr);
+          },
+          "d_tau"_a, "S_m"_a, "now"_a, "sigma_extra"_a = nb::none())
       .def("est_track",
            [](Engine& e, const std::string& name) {
              VehicleEstimator* v = e.core().estimator();

@@ -108,6 +108,7 @@ struct ControllerConfig {
   std::vector<MoveConfig> moves;
   bool operator_heartbeat = true;
   bool plant_status_required = true;
+  std::vector<std::string> mass_models;  // controller.vehicle_model.mass_shape_models, serialized (one mass each)
 };
 
 }  // namespace ctrl

@@ -181,13 +181,13 @@ uint32_t ControllerCore::ingest_(double now) {  // ControllerCore._ingest
     qd_ = obs_.qd();
     Mat6 M_eff;
     Vec6 u;
-    Mat63 W;
+    Mat64 W;
     const Vec3 tau_net = obs_.net_torque();
     vm.reaction(H, nle, q_, held ? nullptr : &tau_net, M_eff, u, W);
     const EstimatorConfig& ec = cfg_.estimator;
     const Vec6 u_sigma = vm.reaction_sigma(H, nle, q_, obs_.qdd(), ec.reaction_uncertainty, ec.payload_uncertainty);
     const Mat6 K = vm.stiffness(q_);
-    est.predict(M_eff, K, u, W, vm.arm_weight(q_), &u_sigma);
+    est.predict(M_eff, K, u, W, &u_sigma);
     late_.arm_force = !held && have_q_meas && arm_force_due_(now);
     late_.incl = new_incl;
     late_.pitch = pitch;
@@ -203,8 +203,13 @@ void ControllerCore::update_measurements_() {  // ControllerCore._update_measure
   VehicleEstimator& est = *est_;
   const double now = late_.now;
   if (late_.arm_force) {
-    const Vec3 d_tau = vm_->H().block<3, 3>(6, 6) * obs_.a_d();
-    est.update_arm_force(d_tau, mm_.kin(q_).J.topRows<3>().transpose(), now);
+    const Mat3 H_mm = vm_->H().block<3, 3>(6, 6);
+    const EstimatorConfig& ec = cfg_.estimator;
+    const Mat3 J = mm_.kin(q_).J.topRows<3>();
+    const Vec3 inertial = VehicleModel::inertial_torque_sigma(H_mm, J, obs_.qdd(), ec.reaction_uncertainty,
+                                                              ec.payload_uncertainty);
+    const Vec3 d_tau = H_mm * obs_.a_d();
+    est.update_arm_force(d_tau, vm_->mass_shapes(q_).bottomRows<3>(), now, &inertial);
   }
   if (late_.incl) {
     est.update_inclinometer(late_.pitch, late_.roll, now);
@@ -224,7 +229,7 @@ bool ControllerCore::arm_force_due_(double now) {
 void ControllerCore::joint_state_(const double* v, double now) {
   const Vec3 q(v[d::JOINT_ENCODERS::Q1], v[d::JOINT_ENCODERS::Q2], v[d::JOINT_ENCODERS::Q3]);
   if (!have_enc_) {
-    vm_ = std::make_unique<VehicleModel>(mm_, cfg_.estimator.suspension, q, G_body_);
+    vm_ = std::make_unique<VehicleModel>(mm_, cfg_.estimator.suspension, q, G_body_, cfg_.mass_models);
     est_ = std::make_unique<VehicleEstimator>(cfg_.estimator, *vm_, dt_, cfg_.gravity,
                                               clock_.timeouts[d::INCLINOMETER::INDEX],
                                               clock_.timeouts[d::ULTRASONIC::INDEX]);
@@ -496,9 +501,8 @@ void ControllerCore::control_(double now, Vec3& torque, Vec3& x_des, Vec3& x_e, 
 }
 
 const Vec3* ControllerCore::learnt_(Vec3& out) {  // ControllerCore._learnt (controller.mass_model.learnt_torque)
-  if (!cfg_.jt.mass_compensation || !est_ || degraded_) return nullptr;
-  const Mat3 J = mm_.kin(q_).J.topRows<3>();
-  out = J.transpose() * est_->est().ee_force;
+  if (!cfg_.jt.mass_compensation || !est_ || !vm_ || degraded_) return nullptr;
+  out = vm_->mass_shapes(q_).bottomRows<3>() * est_->est().mass;
   return &out;
 }
 

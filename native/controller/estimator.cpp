@@ -78,10 +78,11 @@ VehicleEstimator::VehicleEstimator(const EstimatorConfig& cfg, const VehicleMode
   p0.segment<6>(6).setConstant(0.01);
   p0.segment<3>(12).setConstant(500.0);
   p0.segment<2>(15).setConstant(0.01);
-  p0.segment<3>(17).setConstant(500.0);
-  p0[20] = std::max(cfg.mass_uncertainty, 1e-6);
+  p0[17] = p0[18] = p0[20] = std::max(cfg.mass_uncertainty, 1e-6);
+  p0[PAYLOAD] = std::max(cfg.payload_uncertainty, 1e-6);
   P = p0.array().square().matrix().asDiagonal();
   P0_ = P;
+  for (int i = 0; i < NMASS; ++i) P0_mass_[i] = P0_(MASS0 + i, MASS0 + i);
   corr_cycles_ = cfg.reaction_correlation / dt;
   for (int i = 0; i < 6; ++i) {
     const double sa2 = cfg.sigma_accel[i] * cfg.sigma_accel[i];
@@ -92,8 +93,8 @@ VehicleEstimator::VehicleEstimator(const EstimatorConfig& cfg, const VehicleMode
   const double sd2 = cfg.sigma_disturbance * cfg.sigma_disturbance;
   for (int i = 0; i < 3; ++i) {
     Q(12 + i, 12 + i) = sd2 * dt;
-    Q(FE0 + i, FE0 + i) = cfg.sigma_ee_force * cfg.sigma_ee_force * dt;
   }
+  Q(PAYLOAD, PAYLOAD) = (cfg.sigma_ee_force / g) * (cfg.sigma_ee_force / g) * dt;  // a payload may change
   R_force = Mat3::Identity() * (cfg.sigma_joint_torque * cfg.sigma_joint_torque);
   R_incl = Eigen::Matrix2d::Identity() * (cfg.sigma_inclinometer * cfg.sigma_inclinometer);
   R_usnd(0, 0) = cfg.sigma_ultrasonic * cfg.sigma_ultrasonic;
@@ -131,21 +132,18 @@ VehicleEstimator::VehicleEstimator(const EstimatorConfig& cfg, const VehicleMode
 }
 
 // F = I + A dt + A^2 dt^2 / 2 and B likewise, for the arm's current pose: A's position rows are [0 I 0], its
-// velocity rows R = M^-1 [-K -C E 0 W g_arm], every other row zero but the sensor filter's (exact, below). Kept
+// velocity rows R = M^-1 [-K -C E 0 W], every other row zero but the sensor filter's (exact, below). Kept
 // when the inputs repeat bit for bit (a still arm).
-void VehicleEstimator::discretise_(const Mat6& M, const Mat6& K, const Mat63& W, const Vec6& g_arm) {
-  if (disc_have_ && same_bits(key_M_, M) && same_bits(key_K_, K) && same_bits(key_W_, W) && same_bits(key_g_, g_arm))
-    return;
+void VehicleEstimator::discretise_(const Mat6& M, const Mat6& K, const Mat64& W) {
+  if (disc_have_ && same_bits(key_M_, M) && same_bits(key_K_, K) && same_bits(key_W_, W)) return;
   key_M_ = M;
   key_K_ = K;
   key_W_ = W;
-  key_g_ = g_arm;
   disc_have_ = true;
   Minv_ = M.inverse();
   const double dt = dt_, h = dt_ * dt_ / 2;
   rhs_.leftCols<6>() = -K;
-  rhs_.block<6, 3>(0, FE0) = W;
-  rhs_.col(EPS) = g_arm;  // the arm's weight on the vehicle, scaled by (1 + eps)
+  rhs_.block<6, NMASS>(0, MASS0) = W;  // the weights of the mass parameters on the vehicle
   R_.noalias() = Minv_ * rhs_;
   const Mat6 A_v = R_.middleCols<6>(6);
   F.topRows<6>() = R_ * h + pos_eye_;  // position rows: [I, I dt, 0] + R h
@@ -160,9 +158,8 @@ void VehicleEstimator::discretise_(const Mat6& M, const Mat6& K, const Mat63& W,
   B.middleRows<2>(Y0) = acc_sel_a_ * Minv_;
 }
 
-void VehicleEstimator::predict(const Mat6& M_eff, const Mat6& K, const Vec6& u, const Mat63& W, const Vec6& g_arm,
-                               const Vec6* u_sigma) {
-  discretise_(M_eff, K, W, g_arm);
+void VehicleEstimator::predict(const Mat6& M_eff, const Mat6& K, const Vec6& u, const Mat64& W, const Vec6* u_sigma) {
+  discretise_(M_eff, K, W);
   u_ = u;
   if (u_sigma == nullptr) {
     kf_predict(x, P, F, Q, u, B);
@@ -211,7 +208,7 @@ template <int NZ>
 bool VehicleEstimator::update_(SensorTrack& track, const Eigen::Matrix<double, NZ, 1>& y,
                                const Eigen::Matrix<double, NZ, NX>& H, const Eigen::Matrix<double, NZ, NZ>& R,
                                const Eigen::Matrix<double, NZ, 1>& z, double now, const int* observed,
-                               int n_observed) {
+                               int n_observed, const double* widen) {
   const Eigen::Matrix<double, NZ, NZ> S = H * P * H.transpose() + R;
   const double nis = y.dot(S.partialPivLu().solve(y));
   track.seen = true;
@@ -224,7 +221,7 @@ bool VehicleEstimator::update_(SensorTrack& track, const Eigen::Matrix<double, N
     // lost, not a bad sensor: widen what this sensor observes, then take the frame
     track.resets += 1;
     const double yy = y.dot(y);
-    for (int i = 0; i < n_observed; ++i) P(observed[i], observed[i]) += yy;
+    for (int i = 0; i < n_observed; ++i) P(observed[i], observed[i]) += widen == nullptr ? yy : widen[i];
   }
   track.gated_in_row = 0;
   kf_update<NZ>(x, P, z, R, H);
@@ -242,12 +239,15 @@ bool VehicleEstimator::update_inclinometer(double pitch, double roll, double now
   return update_<2>(incl, y, H_incl, R_incl, z, now, nullptr, 0);
 }
 
-bool VehicleEstimator::update_arm_force(const Vec3& d_tau, const Mat3& J_T, double now) {
-  static constexpr int observed[] = {17, 18, 19};
+bool VehicleEstimator::update_arm_force(const Vec3& d_tau, const Mat34& S_m, double now, const Vec3* sigma_extra) {
+  static constexpr int observed[] = {17, 18, 19, 20};
   Eigen::Matrix<double, 3, NX> H = Eigen::Matrix<double, 3, NX>::Zero();
-  H.middleCols<3>(FE0) = J_T;
+  H.middleCols<NMASS>(MASS0) = S_m;
+  Mat3 R = R_force;
+  if (sigma_extra != nullptr) R.diagonal() += sigma_extra->cwiseProduct(*sigma_extra);
   const Vec3 y = d_tau - H * x;
-  return update_<3>(arm, y, H, R_force, d_tau, now, observed, 3);
+  // lost: the mass parameters back to their prior uncertainty (relearnt), not widened by a torque
+  return update_<3>(arm, y, H, R, d_tau, now, observed, NMASS, P0_mass_.data());
 }
 
 bool VehicleEstimator::update_ultrasonic(double rng, double now) {
@@ -266,7 +266,7 @@ const Estimate& VehicleEstimator::est() {
     est_.delta = x.segment<6>(0);
     est_.delta_dot = x.segment<6>(6);
     est_.disturbance = x.segment<3>(12);
-    est_.ee_force = x.segment<3>(FE0);
+    est_.mass = x.segment<NMASS>(MASS0);
     est_.sigma = P.diagonal().cwiseMax(0.0).cwiseSqrt();
     published_ = true;
   }

@@ -2,11 +2,11 @@
 // the same function boundaries and names, so changes to the reference can be mirrored one for one).
 //
 // State (21): delta (6, vehicle pose about the reference), delta_dot (6), d (3: unmodelled static loads on z,
-// roll, pitch), y (2: the inclinometer's internally filtered pitch and roll), F (3: an unmodelled force at the
-// end-effector, vehicle axes), eps (1: the relative error of the arm's masses). Process model: the linearised
+// roll, pitch), y (2: the inclinometer's internally filtered pitch and roll), theta (4: the mass parameters of
+// VehicleModel::mass_shapes: upper arm, forearm scale errors, payload kg, turret scale error). Process model: the linearised
 // suspension of VehicleModel driven by the arm's reaction u. Measurements: inclinometer (tilt of the specific
 // force through its own first-order filter), ultrasonic (z + tilt x lever, one latency late), the joint
-// observer's torque discrepancy (J^T F). Each gated by its Mahalanobis distance; a sensor that is late gives
+// observer's torque discrepancy (S_m theta). Each gated by its Mahalanobis distance; a sensor that is late gives
 // predict-only, then degraded, then fault.
 //
 // The filter's equations are filterpy's (`predict` and `KalmanFilter.update`, Joseph form): kf_predict and
@@ -23,8 +23,8 @@ namespace ctrl {
 
 constexpr int NX = 21;
 constexpr int Y0 = 15;   // inclinometer filter states (2)
-constexpr int FE0 = 17;  // end-effector force states (3)
-constexpr int EPS = 20;  // relative error of the arm's masses
+constexpr int MASS0 = 17;    // the mass parameters theta (NMASS = 4)
+constexpr int PAYLOAD = 19;  // ... the payload at the end-effector (kg) among them
 using VecN = Eigen::Matrix<double, NX, 1>;
 using MatN = Eigen::Matrix<double, NX, NX>;
 using MatN6 = Eigen::Matrix<double, NX, 6>;
@@ -54,7 +54,8 @@ struct SensorTrack {
 
 struct Estimate {
   Vec6 delta = Vec6::Zero(), delta_dot = Vec6::Zero();
-  Vec3 disturbance = Vec3::Zero(), ee_force = Vec3::Zero();
+  Vec3 disturbance = Vec3::Zero();
+  Vec4 mass = Vec4::Zero();
   VecN sigma = VecN::Zero();
 };
 
@@ -63,16 +64,16 @@ class VehicleEstimator {
   VehicleEstimator(const EstimatorConfig& cfg, const VehicleModel& model, double dt, double g, double incl_timeout,
                    double usnd_timeout);
 
-  // One cycle of the process model with this cycle's inertia, stiffness, arm reaction, the map W of an
-  // end-effector force onto the vehicle and the arm's weight on the vehicle (which eps scales).
+  // One cycle of the process model with this cycle's inertia, stiffness, arm reaction and the map W of the mass
+  // parameters onto the vehicle (VehicleModel::reaction).
   // (u_sigma: how uncertain u is, 1 sigma per coordinate: the process noise it adds; nullptr: none)
-  void predict(const Mat6& M_eff, const Mat6& K, const Vec6& u, const Mat63& W, const Vec6& g_arm,
-               const Vec6* u_sigma = nullptr);
+  void predict(const Mat6& M_eff, const Mat6& K, const Vec6& u, const Mat64& W, const Vec6* u_sigma = nullptr);
   void reset();  // back to the prior (a diverged filter, controller.consistency)
   Vec6 vehicle_acceleration() const;  // delta_ddot the process model gives for the estimate and input
 
   bool update_inclinometer(double pitch, double roll, double now);  // false when the gate rejected it
-  bool update_arm_force(const Vec3& d_tau, const Mat3& J_T, double now);
+  // d_tau = S_m theta within sigma_joint_torque and, per joint, sigma_extra (VehicleModel::inertial_torque_sigma)
+  bool update_arm_force(const Vec3& d_tau, const Mat34& S_m, double now, const Vec3* sigma_extra = nullptr);
   bool update_ultrasonic(double rng, double now);
 
   const Estimate& est();  // the estimate and its sigmas (copied out when first asked for after a change)
@@ -94,8 +95,7 @@ class VehicleEstimator {
   // the inputs of the last discretisation (for the equality tests)
   const Mat6& last_M() const { return key_M_; }
   const Mat6& last_K() const { return key_K_; }
-  const Mat63& last_W() const { return key_W_; }
-  const Vec6& last_g_arm() const { return key_g_; }
+  const Mat64& last_W() const { return key_W_; }
   const Vec6& last_u() const { return u_; }
   // the ultrasonic's predictions of the last lag + 1 cycles, oldest first (the per-cycle equality tests)
   std::vector<double> usnd_history() const;
@@ -106,12 +106,13 @@ class VehicleEstimator {
   template <int NZ>
   bool update_(SensorTrack& track, const Eigen::Matrix<double, NZ, 1>& y, const Eigen::Matrix<double, NZ, NX>& H,
                const Eigen::Matrix<double, NZ, NZ>& R, const Eigen::Matrix<double, NZ, 1>& z, double now,
-               const int* observed, int n_observed);
-  void discretise_(const Mat6& M, const Mat6& K, const Mat63& W, const Vec6& g_arm);
+               const int* observed, int n_observed, const double* widen = nullptr);
+  void discretise_(const Mat6& M, const Mat6& K, const Mat64& W);
 
   EstimatorConfig cfg_;
   double dt_;
   MatN P0_ = MatN::Zero();
+  Vec4 P0_mass_ = Vec4::Zero();
   double corr_cycles_ = 0.0;
   Eigen::Matrix<double, 6, NX> R_ = Eigen::Matrix<double, 6, NX>::Zero();  // acceleration rows of A
   Mat6 Minv_ = Mat6::Zero();                                               // acceleration rows of Bc
@@ -122,8 +123,7 @@ class VehicleEstimator {
   Vec6 u_ = Vec6::Zero();
   // _disc_key: the inputs of the last discretisation, compared bit for bit
   Mat6 key_M_, key_K_;
-  Mat63 key_W_;
-  Vec6 key_g_;
+  Mat64 key_W_;
   bool disc_have_ = false;
   std::vector<double> usnd_hist_;  // a ring of capacity lag + 1 (deque(maxlen=lag + 1))
   size_t hist_n_ = 0, hist_head_ = 0;

@@ -100,8 +100,12 @@ void vehicle_linearisation(CachedModel& mm, const SuspensionConfig& susp, const 
   }
 }
 
-VehicleModel::VehicleModel(CachedModel& mm, const SuspensionConfig& susp, const Vec3& q_ref, const Vec6& G_body_)
+VehicleModel::VehicleModel(CachedModel& mm, const SuspensionConfig& susp, const Vec3& q_ref, const Vec6& G_body_,
+                           const std::vector<std::string>& mass_models)
     : G_body(G_body_), mm_(mm) {
+  if (mass_models.size() != static_cast<size_t>(NMASS))
+    throw std::invalid_argument("mass_models: one model per mass parameter");
+  for (const std::string& s : mass_models) shape_models_.push_back(std::make_unique<hil::PinModel>(s));
   Mat6 K_ref;
   vehicle_linearisation(mm, susp, q_ref, K_ref, C, G_ref);
   const Vec3 g = mm.pin().gravity();
@@ -139,8 +143,18 @@ void VehicleModel::arm_dynamics(const Vec3& q_m, const Vec3& qd_m, bool inverse)
   if (inverse) H_mm_inv = H_.block<3, 3>(6, 6).inverse();
 }
 
+const Mat94& VehicleModel::mass_shapes(const Vec3& q_m) {
+  if (!S_have_ || !same_bits(S_key_, q_m)) {
+    q_.segment<3>(7) = q_m;
+    for (int k = 0; k < NMASS; ++k) S_.col(k) = -shape_models_[k]->gravity_torques(q_).head<9>();
+    S_key_ = q_m;
+    S_have_ = true;
+  }
+  return S_;
+}
+
 void VehicleModel::reaction(const Mat9& H, const Vec9& nle, const Vec3& q_m, const Vec3* tau_net, Mat6& M_eff,
-                            Vec6& u, Mat63& W) {
+                            Vec6& u, Mat64& W) {
   const auto H_vv = H.block<6, 6>(0, 0);
   const auto H_vm = H.block<6, 3>(0, 6);
   const CachedModel::Kin& k = mm_.kin(q_m);
@@ -150,20 +164,21 @@ void VehicleModel::reaction(const Mat9& H, const Vec9& nle, const Vec3& q_m, con
     W_key_ = k.r;
     W_have_ = true;
   }
+  const Mat94& S = mass_shapes(q_m);
   if (tau_net == nullptr) {
     M_eff = H_vv;
     u = G_ref - nle.head<6>();
-    W = W_rigid_;
+    W = S.topRows<6>();
     return;
   }
-  Eigen::Matrix<double, 3, 10> rhs;  // [H_mv, tau_net - (C+G)_m, J^T], solved with the H_mm^-1 of arm_dynamics
+  Eigen::Matrix<double, 3, 7 + NMASS> rhs;  // [H_mv, tau_net - (C+G)_m, S_m], with the H_mm^-1 of arm_dynamics
   rhs.leftCols<6>() = H_vm.transpose();
   rhs.col(6) = *tau_net - nle.segment<3>(6);
-  rhs.rightCols<3>() = k.J.topRows<3>().transpose();
-  const Eigen::Matrix<double, 3, 10> X = H_mm_inv * rhs;
+  rhs.rightCols<NMASS>() = S.bottomRows<3>();
+  const Eigen::Matrix<double, 3, 7 + NMASS> X = H_mm_inv * rhs;
   M_eff = H_vv - H_vm * X.leftCols<6>();
   u = G_ref - nle.head<6>() - H_vm * X.col(6);
-  W = W_rigid_ - H_vm * X.rightCols<3>();
+  W = S.topRows<6>() - H_vm * X.rightCols<NMASS>();
 }
 
 Vec6 VehicleModel::reaction_sigma(const Mat9& H, const Vec9& nle, const Vec3& q_m, const Vec3& qdd, double rel,

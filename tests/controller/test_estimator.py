@@ -21,8 +21,8 @@ import scipy.stats
 from numpy.typing import NDArray
 from rig import Q_START
 
-from controller.estimator import EPS, FE, NX, VehicleEstimator, Y
-from controller.vehicle_model import VehicleModel
+from controller.estimator import MASS, NX, PAYLOAD, VehicleEstimator, Y
+from controller.vehicle_model import VehicleModel, mass_shape_models
 from hil.config.controller import ControllerConfig
 from hil.model.model import MobileManipulator
 from hil.model.suspension import Suspension, vehicle_linearisation
@@ -42,20 +42,18 @@ def _truth_model(cfg: ControllerConfig, q_m: Array) -> tuple[Array, Array, Array
     mm = MobileManipulator(cfg.model)
     M, K, C, _ = vehicle_linearisation(mm, Suspension(cfg.estimator.suspension), q_m)
     Minv = np.linalg.inv(M)
+    # the mass parameters' weights on the vehicle: each mass alone in a copy of the model (Pinocchio's gravity)
     q = mm.q_full(np.zeros(3), np.zeros(3), q_m)
-    pin.framesForwardKinematics(mm.model, mm.data, q)
-    r = np.array(mm.data.oMf[mm.model.getFrameId("ee")].translation)
-    W = np.vstack((np.eye(3), np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]])))
+    W = np.column_stack([-np.array(pin.computeGeneralizedGravity(m, m.createData(), q))[0:6]
+                         for m in mass_shape_models(mm.model)])  # fmt: skip
     E = np.zeros((6, 3))
     E[2, 0] = E[3, 1] = E[4, 2] = 1.0
-    g_arm = VehicleModel(mm, cfg.estimator.suspension, q_m).arm_weight(q_m)
     A = np.zeros((NX, NX))
     A[0:6, 6:12] = np.eye(6)
     A[6:12, 0:6] = -Minv @ K
     A[6:12, 6:12] = -Minv @ C
     A[6:12, 12:15] = Minv @ E
-    A[6:12, FE] = Minv @ W
-    A[6:12, EPS] = Minv @ g_arm
+    A[6:12, MASS] = Minv @ W
     return A, Minv, K, C
 
 
@@ -78,7 +76,7 @@ def _run(seed: int, cfg: ControllerConfig) -> tuple[list[Array], list[Array], li
     Qc = np.zeros((NX, NX))
     Qc[6:12, 6:12] = np.diag(np.array(est_cfg.sigma_accel) ** 2)
     Qc[12:15, 12:15] = np.eye(3) * est_cfg.sigma_disturbance**2
-    Qc[FE, FE] = np.eye(3) * est_cfg.sigma_ee_force**2
+    Qc[PAYLOAD, PAYLOAD] = (est_cfg.sigma_ee_force / cfg.model.gravity) ** 2
     Phi, Qd = _discrete(A, Qc)
     Lq = np.linalg.cholesky(Qd + 1e-30 * np.eye(NX))
     rng = np.random.default_rng(seed)
@@ -88,7 +86,7 @@ def _run(seed: int, cfg: ControllerConfig) -> tuple[list[Array], list[Array], li
     kf = VehicleEstimator(est_cfg, vm, DT, cfg.model.gravity, 0.03, 0.06)
     H, nle = vm.arm_dynamics(q_m, np.zeros(3))
     M_eff, u, W = vm.reaction(H, nle, q_m, None)  # arm held: u = 0 at the reference pose
-    K_now, g_arm = vm.stiffness(q_m), vm.arm_weight(q_m)
+    K_now = vm.stiffness(q_m)
 
     x = rng.standard_normal(NX) * np.sqrt(np.diag(kf.kf.P))  # a draw from the filter's own prior
     x[Y] = 0.0
@@ -100,7 +98,7 @@ def _run(seed: int, cfg: ControllerConfig) -> tuple[list[Array], list[Array], li
     errs, sigmas, P_obs, truth = [], [], [], []
     for k in range(round(DURATION / DT)):
         t = k * DT
-        kf.predict(M_eff, K_now, u, W, g_arm)
+        kf.predict(M_eff, K_now, u, W)
         acc = A[6:12] @ x  # the deterministic acceleration the inclinometer's specific force contains
         y += alpha * (np.array([x[4] - acc[0] / g, x[3] + acc[1] / g]) - y)
         x = Phi @ x + Lq @ rng.standard_normal(NX)

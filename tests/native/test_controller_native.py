@@ -66,7 +66,7 @@ def transitions(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
 @st.composite
 def measurements(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(z, R, H) of the inclinometer (selects the filter states), the ultrasonic (z + tilt levers), the
-    observer's torque discrepancy (J^T on the force states) or a dense H."""
+    observer's torque discrepancy (S_m on the mass states) or a dense H."""
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     kind = draw(st.sampled_from(["incl", "usnd", "arm", "dense"]))
     n = {"incl": 2, "usnd": 1, "arm": 3}.get(kind, draw(st.integers(1, 3)))
@@ -76,7 +76,7 @@ def measurements(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     elif kind == "usnd":
         H[0, 2], H[0, 3], H[0, 4] = 1.0, rng.uniform(-1, 1), rng.uniform(-1, 1)
     elif kind == "arm":
-        H[:, 17:20] = rng.normal(size=(3, 3))
+        H[:, 17:21] = rng.normal(size=(3, 4))
     else:
         H[:] = rng.normal(size=(n, NX))
     r = rng.normal(size=(n, n))
@@ -155,7 +155,8 @@ def test_gated_updates_equal_the_reference(gate: tuple[float, int], state: tuple
     b.core.set_continuous(continuous_state(a.core))
     b.core.reset_tracks()
     rng = np.random.default_rng(seed)
-    J_T = rng.normal(size=(3, 3))
+    S_m = rng.normal(size=(3, 4))
+    extra = np.abs(rng.normal(size=3)) * 10.0
     for i, k in enumerate(sigmas):
         now = 1.0 + 0.01 * i
         if sensor == "incl":
@@ -169,8 +170,9 @@ def test_gated_updates_equal_the_reference(gate: tuple[float, int], state: tuple
             )
             ok = (est.update_ultrasonic(rng_m, now), b.core.est_update_ultrasonic(rng_m, now))
         else:
-            d_tau = J_T @ est.kf.x[17:20] + k * 100.0 * rng.normal(size=3)
-            ok = (est.update_arm_force(d_tau, J_T, now), b.core.est_update_arm_force(d_tau, J_T, now))
+            d_tau = S_m @ est.kf.x[17:21] + k * 100.0 * rng.normal(size=3)
+            sx = extra if i % 2 else None  # at rest (sigma_joint_torque alone) and accelerating
+            ok = (est.update_arm_force(d_tau, S_m, now, sx), b.core.est_update_arm_force(d_tau, S_m, now, sx))
         assert ok[0] == ok[1]
         tr = getattr(est, {"incl": "incl", "usnd": "usnd", "arm": "arm"}[sensor])
         acc, gated, in_row, resets, nis, _ = b.core.est_track(sensor)
