@@ -29,14 +29,12 @@ from typing import Literal, Protocol
 
 import numpy as np
 import pinocchio as pin
-import scipy.stats
 from numpy.typing import NDArray
 
-from controller.consistency import window_bound
-from controller.core import ControllerCore, CycleRecord
 from controller.feasibility import Feasibility, InfeasibleError
 from controller.goals import Goal, Verdict, apply_enable, apply_goal
 from controller.model_cache import CachedModel
+from controller.record import CycleRecord
 from controller.safety import Fault, State
 from controller.sensing import Law, Sensing
 from controller.vehicle_model import mass_shape_models
@@ -142,6 +140,9 @@ class PythonEngine(_Common):
     def __init__(self, cfg: ControllerConfig, codec: Codec) -> None:
         self.cfg, self.codec = cfg, codec
         self.consumed = codec.consumed
+        # the reference core (filterpy, scipy.stats: 2 s to import here) only when this engine is chosen
+        from controller.core import ControllerCore
+
         self.core = ControllerCore(cfg)
         self._frames: list[Frame] = []
         self._rejections: list[Rejection] = []
@@ -287,7 +288,8 @@ class PythonEngine(_Common):
 # -- the compiled engine -------------------------------------------------------------------------------------
 def native_config(cfg: ControllerConfig) -> dict[str, object]:
     """The configuration as native/controller/config.hpp reads it, with the constants derived here that need a
-    library the compiled core does not link (scipy's chi-square gates, the contract's per-message timeouts)."""
+    library the compiled core does not link (the contract's per-message timeouts; the chi-square gates come from
+    Boost.Math there)."""
     contract = default_contract()
     dt = cfg.cycle.dt
     e, a, lim = cfg.estimator, cfg.actuators, cfg.limits
@@ -299,8 +301,6 @@ def native_config(cfg: ControllerConfig) -> dict[str, object]:
         "stiffness": list(e.suspension.stiffness),
         "damping": list(e.suspension.damping),
     }
-    est["gate"] = [float(scipy.stats.chi2.ppf(e.gate_probability, n)) for n in (1, 2, 3)]
-    est["consistency_bound"] = window_bound(e)
     est["degrade_to_sensing"] = int(Sensing[e.degrade_to])
     return {
         "dt": dt,
@@ -330,17 +330,17 @@ def vehicle_body_gravity(mm: CachedModel) -> Array:
 
 class MoveCheck:
     """controller.feasibility for the compiled core's move requests (goals.check_move's second half): called
-    from C++ once per move request with the line's start and target relative to the shoulder. Its own model
-    is built at the first request, as the reference core's. (Holds nothing of the engine: no cycle.)"""
+    from C++ once per move request with the line's start and target relative to the shoulder, inside the
+    cycle: its own model is built here, at start-up, not at the first request (a stall of the real-time loop
+    at the first move). The check itself is Python, ~7 ms: a move request costs the real-time loop that many
+    cycles. (Holds nothing of the engine: no cycle.)"""
 
     def __init__(self, cfg: ControllerConfig) -> None:
         self.cfg = cfg
-        self.feasibility: Feasibility | None = None
+        self.feasibility = Feasibility(cfg)
 
     def __call__(self, start_rel: Array, target_rel: Array, duration: float, profile: int, q: Array,
                  law: int) -> str:  # fmt: skip
-        if self.feasibility is None:
-            self.feasibility = Feasibility(self.cfg)
         try:
             self.feasibility.move(start_rel, target_rel, duration, PROFILE_NAMES[profile], q, Law(law).name,
                                   "the line")  # fmt: skip

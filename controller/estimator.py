@@ -44,7 +44,6 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
-from enum import IntEnum
 
 import numpy as np
 import scipy.stats
@@ -52,6 +51,7 @@ from filterpy.kalman import KalmanFilter
 from filterpy.kalman import predict as kf_predict
 from numpy.typing import NDArray
 
+from controller.sensing import Health
 from controller.vehicle_model import NMASS, VehicleModel, inv_spd, solve_small
 from hil.config.controller import EstimatorConfig
 
@@ -60,13 +60,6 @@ NX = 21
 Y = slice(15, 17)  # inclinometer filter states
 MASS = slice(17, 21)  # the mass parameters theta (controller.vehicle_model.mass_shapes): upper arm, forearm
 PAYLOAD = 19  # ... the payload at the end-effector (kg) among them
-
-
-class Health(IntEnum):
-    OK = 0
-    PREDICT_ONLY = 1
-    DEGRADED = 2
-    FAULT = 3
 
 
 @dataclass

@@ -10,6 +10,7 @@
 #include <nanobind/stl/tuple.h>
 #include <nanobind/stl/vector.h>
 
+#include <boost/math/distributions/chi_squared.hpp>
 #include <cstring>
 
 #include "controller/engine.hpp"
@@ -64,9 +65,11 @@ ControllerConfig parse_config(const nb::dict& c) {
   est.sigma_joint_torque = num(e, "sigma_joint_torque");
   est.arm_force_period = num(e, "arm_force_period");
   est.enable_after = num(e, "enable_after");
-  const auto gate = nb::cast<std::vector<double>>(e["gate"]);
-  if (gate.size() != 3) throw nb::value_error("gate: the chi-square thresholds of 1, 2 and 3 dof");
-  for (int i = 0; i < 3; ++i) est.gate[static_cast<size_t>(i + 1)] = gate[static_cast<size_t>(i)];
+  // the innovation gates: chi-square quantiles of 1, 2 and 3 dof (the reference: scipy.stats.chi2.ppf),
+  // Boost.Math's here so that the compiled engine's start-up does not import scipy.stats (2 s on this machine)
+  const double p_gate = num(e, "gate_probability");
+  for (int n = 1; n <= 3; ++n)
+    est.gate[static_cast<size_t>(n)] = boost::math::quantile(boost::math::chi_squared(n), p_gate);
   est.gate_reset_after = nb::cast<int>(e["gate_reset_after"]);
   est.degraded_after = num(e, "degraded_after");
   est.fault_after = num(e, "fault_after");
@@ -74,7 +77,9 @@ ControllerConfig parse_config(const nb::dict& c) {
   est.payload_uncertainty = num(e, "payload_uncertainty");
   est.reaction_correlation = num(e, "reaction_correlation");
   est.consistency_window = nb::cast<int>(e["consistency_window"]);
-  est.consistency_bound = num(e, "consistency_bound");
+  // the consistency monitor's bound, chi2.ppf(p, 2N) (controller.consistency.window_bound, scipy's there)
+  est.consistency_bound = boost::math::quantile(boost::math::chi_squared(2 * nb::cast<int>(e["consistency_window"])),
+                                                num(e, "consistency_probability"));
   est.consistency_persist = num(e, "consistency_persist");
   est.max_tilt_sigma = num(e, "max_tilt_sigma");
   est.degrade_to = nb::cast<int>(e["degrade_to_sensing"]);

@@ -15,9 +15,8 @@ import numpy as np
 import pytest
 
 from controller.core import ControllerCore
-from controller.estimator import Health
 from controller.safety import Fault
-from controller.sensing import Sensing
+from controller.sensing import Health, Sensing
 from hil.config.controller import ControllerConfig, CycleConfig, LimitsConfig, SafetyConfig
 
 DBC = (Path(__file__).resolve().parents[2] / "dbc" / "mobile_manipulator.dbc").read_text()
@@ -153,6 +152,7 @@ PLANT_OK = {"WATCHDOG_TRIPPED": 0.0, "ESTOP_LATCHED": 0.0, "AUTH_FAULT": 0.0, "L
         ({"LOCKSTEP_TIMEOUT": 1.0}, Fault.LOCKSTEP),
         ({"WATCHDOG_TRIPPED": 1.0, "ESTOP_LATCHED": 1.0, "AUTH_FAULT": 1.0}, Fault.PLANT_FAULT),
         ({"AUTH_FAULT": 1.0, "LOCKSTEP_TIMEOUT": 1.0}, Fault.LOCKSTEP),
+        ({"ESTOP_LATCHED": 1.0, "LOCKSTEP_TIMEOUT": 1.0}, Fault.PLANT_FAULT | Fault.LOCKSTEP),  # both at once
     ],
 )
 def test_the_valve_units_reported_faults(flags: dict[str, float], fault: Fault) -> None:

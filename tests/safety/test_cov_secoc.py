@@ -10,6 +10,7 @@ Targeted tests of hil/secoc.py for `make coverage` and `make mutate` (tools/safe
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import pytest
@@ -89,9 +90,81 @@ def test_trip_store_writes_the_json_file_atomically(tmp_path: Path) -> None:
     store = TripStore(path)
     store.set("VALVE_CMD", 7)
     store.set("OPERATOR_CMD", 2)
+    assert store.flush()
     assert json.loads(path.read_text()) == {"VALVE_CMD": 7, "OPERATOR_CMD": 2}
     assert sorted(p.name for p in path.parent.iterdir()) == ["trips.json"]
     assert TripStore(path).get("VALVE_CMD") == 7
+
+
+def test_trip_store_sets_never_wait_and_the_last_one_reaches_the_file(tmp_path: Path) -> None:
+    """Many sets (a writer thread coalesces them) end as the latest counters in the file; a store opened on
+    the same path in this process (a restart in a test or a bench) first waits for the pending write."""
+    path = tmp_path / "trips.json"
+    store = TripStore(path)
+    for trip in range(1, 201):
+        store.set("VALVE_CMD", trip)
+    assert TripStore(path).get("VALVE_CMD") == 200  # the restart sees the last set, not a stale one
+    assert json.loads(path.read_text()) == {"VALVE_CMD": 200} and store.error is None
+
+
+def test_trip_store_writes_every_set_that_follows_a_write(tmp_path: Path) -> None:
+    """A set after the file was written is written too (each roll reaches the file, not only the first)."""
+    path = tmp_path / "trips.json"
+    store = TripStore(path)
+    for trip in (1, 2, 3):
+        store.set("VALVE_CMD", trip)
+        assert store.flush() and json.loads(path.read_text()) == {"VALVE_CMD": trip}
+
+
+def failed_write(store: TripStore, within_s: float = 30.0) -> OSError | None:
+    """The store's write failure once its writer thread has tried (flush never succeeds meanwhile: the file
+    cannot be written). A fixed wait would race the thread on a loaded machine: a slow first attempt left
+    `error` still None after 0.5 s."""
+    deadline = time.monotonic() + within_s
+    while store.error is None and time.monotonic() < deadline:
+        assert not store.flush(timeout=0.01)
+    return store.error
+
+
+def test_trip_store_reports_a_failing_write_and_recovers(tmp_path: Path) -> None:
+    path = tmp_path / "trips.json"
+    (tmp_path / "trips.tmp").mkdir()  # the atomic write's temporary file cannot be made
+    store = TripStore(path)
+    store.set("VALVE_CMD", 4)
+    assert isinstance(failed_write(store), OSError)
+    assert not path.exists() and store.get("VALVE_CMD") == 4  # in memory the counter holds
+    (tmp_path / "trips.tmp").rmdir()
+    store.set("VALVE_CMD", 5)
+    assert store.flush() and store.error is None
+    assert json.loads(path.read_text()) == {"VALVE_CMD": 5}
+
+
+def test_trip_store_retries_a_failed_write_by_itself(tmp_path: Path) -> None:
+    """A write the disk refused is tried again after RETRY_S (a second) even when no new set comes (a
+    receiver's trip changes rarely): the file catches up once the disk is back; no failure before any write."""
+    from hil.secoc import RETRY_S
+
+    assert RETRY_S == 1.0
+    path = tmp_path / "trips.json"
+    store = TripStore(path)
+    assert store.error is None  # nothing written yet, nothing failed
+    (tmp_path / "trips.tmp").mkdir()
+    store.set("VALVE_CMD", 4)
+    assert isinstance(failed_write(store), OSError)
+    (tmp_path / "trips.tmp").rmdir()
+    assert store.flush(timeout=10.0) and store.error is None  # no further set: the retry wrote it
+    assert json.loads(path.read_text()) == {"VALVE_CMD": 4}
+
+
+def test_trip_store_is_written_at_exit(tmp_path: Path) -> None:
+    """A process that ends normally (a daemon after SIGTERM) leaves its last counters in the file."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "trips.json"
+    code = f"from hil.secoc import TripStore; s = TripStore({str(path)!r}); [s.set('VALVE_CMD', t) for t in range(1, 51)]"
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+    assert json.loads(path.read_text()) == {"VALVE_CMD": 50}
 
 
 def test_the_sender_rolls_to_a_new_persisted_trip_every_roll_frames(tmp_path: Path) -> None:
@@ -343,3 +416,80 @@ def test_generate_keys_makes_the_directories_and_replaces_an_older_longer_file(t
     second = load_keys(p)
     assert set(second) == {"VALVE_CMD"} and second["VALVE_CMD"] != first["VALVE_CMD"]
     assert len(second["VALVE_CMD"]) == 32 and (p.stat().st_mode & 0o777) == 0o600
+
+
+# -- the rules the mutation run found unpinned (docs/mutation.md) ------------------------------------------
+def test_a_bad_roll_period_is_refused_with_its_one_line() -> None:
+    with pytest.raises(ValueError) as info:
+        FreshnessTx("VALVE_CMD", TripStore(None), roll=40)
+    assert str(info.value) == "VALVE_CMD: roll period 40 is not a multiple of 16 frames"
+
+
+def test_a_fresh_receiver_reports_no_attack() -> None:
+    """Before any frame: out of step, no attack reported (status shows a boolean false, not null)."""
+    rx = FreshnessRx("VALVE_CMD", TripStore(None))
+    assert rx.attack is False and rx.attacks == 0 and rx.failures == 0 and not rx.synced
+    assert rx.late(0) == [] and rx.late(7) == []  # nothing accepted, so nothing jumped over
+
+
+def test_every_raised_attack_report_is_counted() -> None:
+    """`attacks` counts the times the report was raised: twice after two separate bursts."""
+    rx = synced_rx()
+    count = 0
+    for burst in (1, 2):
+        for _ in range(ATTACK_LIMIT):
+            rx.failed()
+        assert rx.attack and rx.attacks == burst
+        for _ in range(ATTACK_WINDOW):  # 64 clean checks: the report clears
+            count += 1
+            assert rx.verified(TRIP | count) == 0
+        assert not rx.attack
+    assert rx.attacks == 2 and rx.failures == 2 * ATTACK_LIMIT
+
+
+def test_the_pending_trips_next_count_is_the_first_later_one_with_the_counter() -> None:
+    """Pending at count 5 of trip 3: a frame with COUNTER c is tried first at the next count after 5 with
+    low bits c (6 for c=6, 20 for c=4, 21 for c=5: never count 5 or an earlier one again)."""
+    rx = synced_rx()
+    assert rx.verified(3 * TRIP | 5) is None and rx.pending == 3 * TRIP | 5
+    first = {c: next(iter(rx.candidates(c))) for c in (4, 5, 6)}
+    assert first == {4: 3 * TRIP | 20, 5: 3 * TRIP | 21, 6: 3 * TRIP | 6}
+    # beyond the trip's first 16 counts: pending at count 16 (found at 15, then 16), COUNTER 1 -> count 17
+    rx = synced_rx()
+    assert rx.verified(3 * TRIP | 15) is None and rx.verified(next(iter(rx.candidates(0)))) is None
+    assert rx.pending == 3 * TRIP | 16 and next(iter(rx.candidates(1))) == 3 * TRIP | 17
+
+
+def test_a_single_skipped_frame_can_be_brought_back() -> None:
+    """A jump over one count (0 -> 2) is remembered: the genuine frame at count 1 brings the receiver back."""
+    rx = synced_rx()
+    assert rx.verified(TRIP | 2) == 1 and rx.behind == (1, 1, 1)
+    assert rx.late(1) == [TRIP | 1]
+    assert rx.back(TRIP | 1) == 0 and (rx.count, rx.behind) == (1, None)
+
+
+def test_the_jumping_frame_itself_is_never_late() -> None:
+    """Counts 2..19 jumped over by the frame at count 20: a frame carrying COUNTER 4 may be the genuine one
+    at count 4, but never count 20 again (that is the accepted frame, replayed)."""
+    rx = synced_rx()
+    rx.verified(TRIP | 1)
+    assert rx.verified(TRIP | 20) == 18 and rx.behind == (1, 2, 19)
+    assert rx.late(4) == [TRIP | 4]
+    assert rx.late(3) == [TRIP | 3, TRIP | 19]
+
+
+def test_back_in_the_genuine_stream_is_a_good_check_not_a_failure() -> None:
+    """Two failures, then the genuine frame behind a chance match: still only two failures in the window."""
+    rx = synced_rx()
+    assert rx.verified(TRIP | 20) == 19
+    rx.failed()
+    rx.failed()
+    assert rx.back(TRIP | 1) == 0
+    assert not rx.attack and rx.failures == 2 and len(rx.fail_at) == ATTACK_LIMIT - 1
+
+
+def test_a_replay_of_the_trips_first_frame_is_recognised() -> None:
+    """Count 0 is a value already passed once the receiver is past it: a frame with COUNTER 0 replays it."""
+    rx = synced_rx(5)
+    assert rx.reused(0) == TRIP | 0
+    assert synced_rx(0).reused(0) == TRIP | 0  # the frame just accepted, sent again
