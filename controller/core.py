@@ -34,7 +34,7 @@ from controller.laws import (
     pd_torque,
     torque_to_valve,
 )
-from controller.mass_model import learnt_torque
+from controller.mass_model import learnt_torque, mass_bounds
 from controller.model_cache import CachedModel
 from controller.record import CycleRecord
 from controller.safety import NO_FAULT, Bit, CommandLimiter, Fault, InputClock, Requests, SafetyMachine, State
@@ -133,6 +133,11 @@ class ControllerCore:
         self.monitor = ConsistencyMonitor(cfg.estimator)
         self.notices = 0  # announced, not faults (ESTIMATOR_DIVERGED): in FAULTS until the next enable
         self.degraded = False  # this enable's sensing degraded from LIMITED: the estimate is not used
+        # the mass parameters the law uses (_learnt): bounded, held while the limiter clamps
+        self._theta_lo, self._theta_hi = mass_bounds(
+            cfg.estimator.mass_uncertainty, cfg.estimator.payload_uncertainty
+        )
+        self._theta_law = np.zeros(4)
 
     @property
     def qdd(self) -> Array:
@@ -195,7 +200,10 @@ class ControllerCore:
                 H, nle, self.q, self.obs.qdd, e.reaction_uncertainty, e.payload_uncertainty
             )
             est.predict(M_eff, vm.stiffness(self.q), u, W, u_sigma)
-            arm_force = not held and q_meas is not None and self._arm_force_due(now)
+            # not while the limiter clamps: the valves' shortfall is no mass error (controller.mass_model)
+            arm_force = (
+                not held and q_meas is not None and not self.limiter.clamped and self._arm_force_due(now)
+            )
             self._late = _Late(now, H if arm_force else None, new_incl, new_usnd)
         else:
             self._late = _Late(now, None, None, None)
@@ -458,7 +466,8 @@ class ControllerCore:
         self.q_des = self.q.copy()
         if self.law == _JT:
             self.line = hold(x_e, now)
-            hold_torque = jt_torque(self.mm, self.cfg.jt, view.rpy, self.q, self._zero3, self._learnt())
+            learnt = self._learnt(fresh=True)
+            hold_torque = jt_torque(self.mm, self.cfg.jt, view.rpy, self.q, self._zero3, learnt)
             if not self.cfg.jt.gravity_compensation:
                 hold_torque = self.mm.G_m(view.rpy, self.q)
         else:
@@ -498,12 +507,15 @@ class ControllerCore:
         self.line = Line(start, target_V, now, move.duration, move.profile)
         self.move_id = move.id
 
-    def _learnt(self) -> Array | None:
-        """The joint torque the estimator's load states say the model's G misses (controller.mass_model), when
-        the law compensates and the estimate is trusted."""
+    def _learnt(self, fresh: bool = False) -> Array | None:
+        """The joint torque the estimator's mass parameters say the model's G misses (controller.mass_model),
+        when the law compensates and the estimate is trusted. The parameters within their bounds, and held at
+        their last value while the limiter clamped the previous command (`fresh`: at the enable, taken anew)."""
         if not self.cfg.jt.mass_compensation or self.est is None or self.vm is None or self.degraded:
             return None
-        return learnt_torque(self.vm.mass_shapes(self.q), self.est.est.mass)
+        if fresh or not self.limiter.clamped:
+            self._theta_law = np.clip(self.est.est.mass, self._theta_lo, self._theta_hi)
+        return learnt_torque(self.vm.mass_shapes(self.q), self._theta_law)
 
     def _control(self, now: float) -> tuple[Array, Array, Array, float]:
         """Torques of the active law; returns (m, x_des, x_e, tracking error)."""

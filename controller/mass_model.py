@@ -11,6 +11,11 @@ the arm is driven, d_tau = H_mm a_d = S_m(q_m) theta, S the gravity regressor of
 the same theta. So the law can hold the arm with what it has learnt:
 
     G_comp(v, q_m) = G(v, q_m) - S_m(q_m) theta                                      (eq. 8, learnt)
+
+What the law takes of theta is bounded (`mass_bounds`: within 3 sigma of the prior, a link never below zero
+mass) and held while the command limiter clamps (controller.core._learnt): a torque discrepancy the valves
+cannot close (the limiter's shortfall, an arm on its end stop) is no mass error, and a learnt lighter arm
+must never pull the command back under a limit and so hide the saturation CMD_SATURATED is there to report.
 """
 
 from __future__ import annotations
@@ -19,6 +24,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
+
+
+def mass_bounds(mass_uncertainty: float, payload_uncertainty: float) -> tuple[Array, Array]:
+    """(lower, upper) bounds of the mass parameters the law uses: 3 sigma of their priors (upper arm, forearm,
+    payload, turret: controller.estimator MASS), a link's relative error never below -1 (no negative mass)."""
+    hi = 3.0 * np.array([mass_uncertainty, mass_uncertainty, payload_uncertainty, mass_uncertainty])
+    lo = -hi
+    for i in (0, 1, 3):
+        lo[i] = max(lo[i], -1.0)
+    return lo, hi
 
 
 def learnt_torque(S: Array, theta: Array) -> Array:

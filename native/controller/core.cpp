@@ -66,6 +66,12 @@ ControllerCore::ControllerCore(const ControllerConfig& cfg, const std::string& m
   q_low_ = mm_.lower().array() + cfg.limits.joint_margin;
   q_high_ = mm_.upper().array() - cfg.limits.joint_margin;
   beyond_limits_ = outside_limits_(q_);
+  {  // controller.mass_model.mass_bounds: 3 sigma of the priors, a link never below zero mass
+    const double mu = cfg.estimator.mass_uncertainty, pu = cfg.estimator.payload_uncertainty;
+    theta_hi_ << 3.0 * mu, 3.0 * mu, 3.0 * pu, 3.0 * mu;
+    theta_lo_ = -theta_hi_;
+    for (int i : {0, 1, 3}) theta_lo_[i] = std::max(theta_lo_[i], -1.0);
+  }
   for (int s = 0; s < 5; ++s) {  // the configuration is fixed: the required inputs once per sensing mode
     Required& r = required_cache_[static_cast<size_t>(s)];
     r.add(d::JOINT_ENCODERS::INDEX);
@@ -188,7 +194,8 @@ uint32_t ControllerCore::ingest_(double now) {  // ControllerCore._ingest
     const Vec6 u_sigma = vm.reaction_sigma(H, nle, q_, obs_.qdd(), ec.reaction_uncertainty, ec.payload_uncertainty);
     const Mat6 K = vm.stiffness(q_);
     est.predict(M_eff, K, u, W, &u_sigma);
-    late_.arm_force = !held && have_q_meas && arm_force_due_(now);
+    // not while the limiter clamps: the valves' shortfall is no mass error (controller.mass_model)
+    late_.arm_force = !held && have_q_meas && !limiter_.clamped && arm_force_due_(now);
     late_.incl = new_incl;
     late_.pitch = pitch;
     late_.roll = roll;
@@ -433,7 +440,7 @@ void ControllerCore::on_enable_(double now) {  // ControllerCore._on_enable: sta
   if (law_ == Law::JT) {
     line_ = hold(x_e, now);
     Vec3 learnt;
-    const Vec3* lp = learnt_(learnt);
+    const Vec3* lp = learnt_(learnt, true);
     hold_torque = cfg_.jt.gravity_compensation ? jt_torque(mm_, cfg_.jt, view.rpy, q_, Vec3::Zero(), lp)
                                                : mm_.G_arm(view.rpy, q_);
   } else {
@@ -500,9 +507,10 @@ void ControllerCore::control_(double now, Vec3& torque, Vec3& x_des, Vec3& x_e, 
   err = distance(p, x_e);
 }
 
-const Vec3* ControllerCore::learnt_(Vec3& out) {  // ControllerCore._learnt (controller.mass_model.learnt_torque)
+const Vec3* ControllerCore::learnt_(Vec3& out, bool fresh) {  // ControllerCore._learnt (mass_model.learnt_torque)
   if (!cfg_.jt.mass_compensation || !est_ || !vm_ || degraded_) return nullptr;
-  out = vm_->mass_shapes(q_).bottomRows<3>() * est_->est().mass;
+  if (fresh || !limiter_.clamped) theta_law_ = est_->est().mass.cwiseMax(theta_lo_).cwiseMin(theta_hi_);
+  out = vm_->mass_shapes(q_).bottomRows<3>() * theta_law_;
   return &out;
 }
 

@@ -122,7 +122,7 @@ class ControllerCore {
   void start_move_(double now);
   void control_(double now, Vec3& torque, Vec3& x_des, Vec3& x_e, double& err);
   void diverged_(double now);                // ControllerCore._diverged
-  const Vec3* learnt_(Vec3& out);            // ControllerCore._learnt: nullptr when not compensating
+  const Vec3* learnt_(Vec3& out, bool fresh = false);  // ControllerCore._learnt: nullptr when not compensating
   bool arm_force_due_(double now);
 
   ControllerConfig cfg_;
@@ -165,6 +165,9 @@ class ControllerCore {
   ConsistencyMonitor monitor_;
   uint32_t notices_ = 0;  // announced, not faults (ESTIMATOR_DIVERGED): in FAULTS until the next enable
   bool degraded_ = false;  // this enable's sensing degraded from LIMITED: the estimate is not used
+  // the mass parameters the law uses (ControllerCore._learnt): bounded (mass_model.mass_bounds), held while
+  // the limiter clamps
+  Vec4 theta_lo_ = Vec4::Zero(), theta_hi_ = Vec4::Zero(), theta_law_ = Vec4::Zero();
   bool remote_disable_ = false;
   std::vector<hil::Decoded> queue_;
   double sync_step_ = 0.0;
