@@ -35,9 +35,9 @@ NX = 21
 TOL = 1e-12
 
 
-def _close(a: np.ndarray, b: np.ndarray, *scale_from: np.ndarray) -> bool:
+def _close(a: np.ndarray, b: np.ndarray, *scale_from: np.ndarray, tol: float = TOL) -> bool:
     scale = max(float(np.max(np.abs(s))) for s in (a, b, *scale_from))
-    return float(np.max(np.abs(a - b))) <= TOL * max(scale, 1e-300)
+    return float(np.max(np.abs(a - b))) <= tol * max(scale, 1e-300)
 
 
 @st.composite
@@ -156,6 +156,7 @@ def test_gated_updates_equal_the_reference(gate: tuple[float, int], state: tuple
     b.core.set_continuous(continuous_state(a.core))
     b.core.reset_tracks()
     rng = np.random.default_rng(seed)
+    tol = TOL
     S_m = rng.normal(size=(3, 4))
     extra = np.abs(rng.normal(size=3)) * 10.0
     for i, k in enumerate(sigmas):
@@ -173,13 +174,19 @@ def test_gated_updates_equal_the_reference(gate: tuple[float, int], state: tuple
         else:
             d_tau = S_m @ est.kf.x[17:21] + k * 100.0 * rng.normal(size=3)
             sx = extra if i % 2 else None  # at rest (sigma_joint_torque alone) and accelerating
+            # numpy's and Eigen's products and inverse of S = H P H^T + R round apart by ~eps cond(S): a random
+            # 3 x 4 S_m over the four mass states with the test's spread of scales (1e-4 ... 5e2) lands at 1-4e-12
+            # of the state (measured), beyond TOL; 10 TOL, and more for an ill-conditioned S
+            S_arm = S_m @ est.kf.P[17:21, 17:21] @ S_m.T + est.R_force
+            tol = max(10.0 * TOL, 1e-14 * float(np.linalg.cond(S_arm)))
             ok = (est.update_arm_force(d_tau, S_m, now, sx), b.core.est_update_arm_force(d_tau, S_m, now, sx))
         assert ok[0] == ok[1]
         tr = getattr(est, {"incl": "incl", "usnd": "usnd", "arm": "arm"}[sensor])
         acc, gated, in_row, resets, nis, _ = b.core.est_track(sensor)
         assert (tr.accepted, tr.gated, tr.gated_in_row, tr.resets) == (acc, gated, in_row, resets)
         assert abs(tr.last_nis - nis) <= 1e-9 * max(1.0, tr.last_nis)
-        assert _close(b.core.est_x, est.kf.x, x) and _close(b.core.est_P, est.kf.P, P)
+        tol_i = tol if sensor == "arm" else TOL
+        assert _close(b.core.est_x, est.kf.x, x, tol=tol_i) and _close(b.core.est_P, est.kf.P, P, tol=tol_i)
 
 
 # -- the whole cycle, every shipped scenario -------------------------------------------------------------------
