@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 
 from controller import _native
 from controller.engine import CompiledEngine, PythonEngine, make_engine
-from controller.safety import State
+from controller.safety import Fault, State
 from hil.bench.cli import scenario_dir
 from hil.codec import Codec
 from hil.config.controller import ControllerConfig
@@ -267,6 +267,37 @@ def test_bus_moves_and_goals_are_refused_alike() -> None:
     assert any("move 9 refused: not configured" in r for r in seen), seen
     assert any("move 1 (far) refused" in r and "reach" in r for r in seen), seen
     assert any("move 2 (rush) refused" in r for r in seen), seen
+
+
+def test_clamped_command_holds_the_learnt_masses_alike() -> None:
+    """The rig's still arm with the valves limited to 5 %: the torque discrepancy of an arm that does not fall
+    is not learnt as lighter masses while the limiter clamps (controller.mass_model), so the command stays
+    clamped and both engines latch CMD_SATURATED on the same cycle, with the same commands and records."""
+    from plant_emulator.engine import PLANT_NODES
+    from tests.controller.rig import Rig
+
+    cfg = ControllerConfig.model_validate({"limits": {"cmd_max": (5.0, 5.0, 5.0)}})
+    rig = Rig(cfg)  # its frames only: the rig's own core is not stepped
+    enc = Codec(PLANT_NODES, require_auth=False)
+    a = make_engine(cfg.model_copy(update={"engine": "python"}))
+    b = make_engine(cfg.model_copy(update={"engine": "compiled"}))
+    enabled_at = None
+    for _ in range(2000):  # bounded: CMD_SATURATED after 0.25 s of clamping, never a hang
+        blob = pack([enc.encode(f.name, f.values) for f in rig.frames()])
+        a.step(blob, rig.now)
+        b.step(blob, rig.now)
+        assert (a.state, a.latched) == (b.state, b.latched), rig.k
+        ra, rb = a.record, b.record
+        assert np.max(np.abs(ra.cmd - rb.cmd)) <= 1e-9 and np.all(np.abs(ra.cmd) <= 5.0 + 1e-12), rig.k
+        rig.k += 1
+        if rig.k == 50:
+            rig.operator(ENABLE=1)
+        if a.state == State.ENABLED and enabled_at is None:
+            enabled_at = rig.now
+        if a.state == State.FAULT:
+            break
+    assert enabled_at is not None and a.state == State.FAULT and Fault.CMD_SATURATED in a.latched
+    assert rig.now - enabled_at >= cfg.limits.saturation_fault_after
 
 
 def test_bus_fault_and_authentication_rules_alike() -> None:
