@@ -41,7 +41,9 @@ class EstimatorConfig(ConfigModel):
     ground_clearance: Annotated[float, Field(gt=0.05, lt=5.0)] = 0.5  # m, ultrasonic range at the reference
     ultrasonic_latency: NonNeg = 0.020  # s, compensated by evaluating the innovation against past estimates
     sigma_inclinometer: Pos = 3.0e-4  # rad, measurement noise (sensor noise + unmodelled filter lag)
-    sigma_ultrasonic: Pos = 1.5e-3  # m
+    # m: not the sensor's 1 mm but the heave estimate's bandwidth: the ultrasonic is the only heave sensor, and
+    # what the filter passes of its noise the arm follows (issue 15: 3 mm; docs/controller.md, the sweep)
+    sigma_ultrasonic: Pos = 3.0e-3
     sigma_accel: tuple[Pos, Pos, Pos, Pos, Pos, Pos] = (0.01, 0.01, 0.01, 0.01, 0.01, 0.01)  # m/s2, rad/s2
     sigma_disturbance: Pos = 2.0  # N (or N m) per sqrt(s): random walk of the unmodelled static loads
     mass_uncertainty: Annotated[float, Field(ge=0.0, le=2.0)] = (
