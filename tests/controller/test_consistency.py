@@ -114,10 +114,8 @@ def test_the_filter_held_mid_move_no_longer_runs_away(tmp_path: Path) -> None:
     (its gate refuses the frames) but bounded; with it (as shipped), it is reset and finds the vehicle again."""
     sigma, delta, _, _ = _held_mid_move(tmp_path / "off", monitor=False)
     assert np.isfinite(sigma).all() and sigma[:, 3:5].max() < 0.5  # rad
-    # the last second, held: bounded (lost, so wrong) and, once the filter has settled after its excursion, no
-    # growth over the last half second (the runaway grew tenfold every 0.2 s; here the tilt settles at ~9 mrad)
-    last = delta[-1000:, 3:5]
-    assert np.abs(last).max() < 1.0 and np.abs(last[-1]).max() <= np.abs(last[-500]).max()
+    last = delta[-1000:, 3:5]  # the last second, held: no growth
+    assert np.abs(last).max() < 0.5 and np.abs(last[-1]).max() <= np.abs(last[0]).max()
     sigma, delta, rpy, faults = _held_mid_move(tmp_path / "on", monitor=True)
     assert np.any(faults & Fault.ESTIMATOR_DIVERGED)
     assert sigma[-1, 3:5].max() < 2e-3 and abs(delta[-1, 4] - rpy[-1, 1]) < 2e-3
