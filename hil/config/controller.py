@@ -58,8 +58,9 @@ class EstimatorConfig(ConfigModel):
     payload_uncertainty: NonNeg = 25.0
     reaction_correlation: NonNeg = 0.003  # s (0.01 cost 1.4 mm on test_preflight.py's 0.6 s move)
     # N m: the observer's torque discrepancy at rest (measured 3-18 N m on the reference system); while the arm
-    # accelerates its inertial torque's uncertainty is added (VehicleModel.inertial_torque_sigma)
-    sigma_joint_torque: Pos = 20.0
+    # accelerates its inertial torque's uncertainty is added (VehicleModel.inertial_torque_sigma). 10 with the
+    # 3 mm ultrasonic: the model-error sweep's 99.75 % (20: 95.75 %), at a cost to case 7c's steady-state margin
+    sigma_joint_torque: Pos = 10.0
     arm_force_period: Pos = 0.01  # s between fusions of the torque discrepancy
     enable_after: Pos = 0.3  # s of both sensors fused without a gap before the filter may carry an enable
     gate_probability: Annotated[float, Field(gt=0.5, lt=1.0)] = 0.9999  # Mahalanobis gate (chi-square)
