@@ -110,7 +110,7 @@ def test_the_bounds_line_falls_between_the_moves_that_fault_and_those_that_track
     """0.55 s needs 82 % of the shoulder's valve by the bound: refused (20 % headroom), and when let through
     (headroom 0) it saturates and misses the paper's 20 mm (it faulted in TRACKING_ERROR before the estimator
     stopped trusting the arm's model beyond its uncertainty, issue 15: now 22 mm); 0.6 s needs 75 %: accepted,
-    and driven to its end without a fault, less far off its line than the let-through one (20.5 mm with issue
+    and driven to its end without a fault, less far off its line than the let-through one (20.1 mm with issue
     15's mass states, 19 mm before: the 20 % headroom is for the valves, not for the spec's last millimetre on
     a move that pitches the vehicle by 56 mrad); 0.65 s tracks within the paper's 20 mm."""
     with pytest.raises(ConfigError, match=r"j2 \(shoulder\) needs 24\d\d N m"):
