@@ -66,6 +66,12 @@ ControllerCore::ControllerCore(const ControllerConfig& cfg, const std::string& m
   q_low_ = mm_.lower().array() + cfg.limits.joint_margin;
   q_high_ = mm_.upper().array() - cfg.limits.joint_margin;
   beyond_limits_ = outside_limits_(q_);
+  {  // controller.mass_model.mass_bounds: 3 sigma of the priors, a link never below zero mass
+    const double mu = cfg.estimator.mass_uncertainty, pu = cfg.estimator.payload_uncertainty;
+    theta_hi_ << 3.0 * mu, 3.0 * mu, 3.0 * pu, 3.0 * mu;
+    theta_lo_ = -theta_hi_;
+    for (int i : {0, 1, 3}) theta_lo_[i] = std::max(theta_lo_[i], -1.0);
+  }
   for (int s = 0; s < 5; ++s) {  // the configuration is fixed: the required inputs once per sensing mode
     Required& r = required_cache_[static_cast<size_t>(s)];
     r.add(d::JOINT_ENCODERS::INDEX);
@@ -181,14 +187,15 @@ uint32_t ControllerCore::ingest_(double now) {  // ControllerCore._ingest
     qd_ = obs_.qd();
     Mat6 M_eff;
     Vec6 u;
-    Mat63 W;
+    Mat64 W;
     const Vec3 tau_net = obs_.net_torque();
     vm.reaction(H, nle, q_, held ? nullptr : &tau_net, M_eff, u, W);
     const EstimatorConfig& ec = cfg_.estimator;
     const Vec6 u_sigma = vm.reaction_sigma(H, nle, q_, obs_.qdd(), ec.reaction_uncertainty, ec.payload_uncertainty);
     const Mat6 K = vm.stiffness(q_);
-    est.predict(M_eff, K, u, W, vm.arm_weight(q_), &u_sigma);
-    late_.arm_force = !held && have_q_meas && arm_force_due_(now);
+    est.predict(M_eff, K, u, W, &u_sigma);
+    // not while the limiter clamps: the valves' shortfall is no mass error (controller.mass_model)
+    late_.arm_force = !held && have_q_meas && !limiter_.clamped && arm_force_due_(now);
     late_.incl = new_incl;
     late_.pitch = pitch;
     late_.roll = roll;
@@ -203,8 +210,13 @@ void ControllerCore::update_measurements_() {  // ControllerCore._update_measure
   VehicleEstimator& est = *est_;
   const double now = late_.now;
   if (late_.arm_force) {
-    const Vec3 d_tau = vm_->H().block<3, 3>(6, 6) * obs_.a_d();
-    est.update_arm_force(d_tau, mm_.kin(q_).J.topRows<3>().transpose(), now);
+    const Mat3 H_mm = vm_->H().block<3, 3>(6, 6);
+    const EstimatorConfig& ec = cfg_.estimator;
+    const Mat3 J = mm_.kin(q_).J.topRows<3>();
+    const Vec3 inertial = VehicleModel::inertial_torque_sigma(H_mm, J, obs_.qdd(), ec.reaction_uncertainty,
+                                                              ec.payload_uncertainty);
+    const Vec3 d_tau = H_mm * obs_.a_d();
+    est.update_arm_force(d_tau, vm_->mass_shapes(q_).bottomRows<3>(), now, &inertial);
   }
   if (late_.incl) {
     est.update_inclinometer(late_.pitch, late_.roll, now);
@@ -224,7 +236,7 @@ bool ControllerCore::arm_force_due_(double now) {
 void ControllerCore::joint_state_(const double* v, double now) {
   const Vec3 q(v[d::JOINT_ENCODERS::Q1], v[d::JOINT_ENCODERS::Q2], v[d::JOINT_ENCODERS::Q3]);
   if (!have_enc_) {
-    vm_ = std::make_unique<VehicleModel>(mm_, cfg_.estimator.suspension, q, G_body_);
+    vm_ = std::make_unique<VehicleModel>(mm_, cfg_.estimator.suspension, q, G_body_, cfg_.mass_models);
     est_ = std::make_unique<VehicleEstimator>(cfg_.estimator, *vm_, dt_, cfg_.gravity,
                                               clock_.timeouts[d::INCLINOMETER::INDEX],
                                               clock_.timeouts[d::ULTRASONIC::INDEX]);
@@ -428,7 +440,7 @@ void ControllerCore::on_enable_(double now) {  // ControllerCore._on_enable: sta
   if (law_ == Law::JT) {
     line_ = hold(x_e, now);
     Vec3 learnt;
-    const Vec3* lp = learnt_(learnt);
+    const Vec3* lp = learnt_(learnt, true);
     hold_torque = cfg_.jt.gravity_compensation ? jt_torque(mm_, cfg_.jt, view.rpy, q_, Vec3::Zero(), lp)
                                                : mm_.G_arm(view.rpy, q_);
   } else {
@@ -495,10 +507,10 @@ void ControllerCore::control_(double now, Vec3& torque, Vec3& x_des, Vec3& x_e, 
   err = distance(p, x_e);
 }
 
-const Vec3* ControllerCore::learnt_(Vec3& out) {  // ControllerCore._learnt (controller.mass_model.learnt_torque)
-  if (!cfg_.jt.mass_compensation || !est_ || degraded_) return nullptr;
-  const Mat3 J = mm_.kin(q_).J.topRows<3>();
-  out = J.transpose() * est_->est().ee_force;
+const Vec3* ControllerCore::learnt_(Vec3& out, bool fresh) {  // ControllerCore._learnt (mass_model.learnt_torque)
+  if (!cfg_.jt.mass_compensation || !est_ || !vm_ || degraded_) return nullptr;
+  if (fresh || !limiter_.clamped) theta_law_ = est_->est().mass.cwiseMax(theta_lo_).cwiseMin(theta_hi_);
+  out = vm_->mass_shapes(q_).bottomRows<3>() * theta_law_;
   return &out;
 }
 
