@@ -90,6 +90,7 @@ class Engine {
     return flags;
   }
   hil::RingProducer ring;
+  static_assert(hil::RingProducer::RAW == RAW_RECORD_SIZE, "the ring's slot holds one binary record");
 
  private:
   hil::Codec codec_;

@@ -25,7 +25,7 @@ from hypothesis import strategies as st
 
 from controller import _native
 from controller.engine import RING_MAIL, RING_WRITTEN, CompiledEngine, PythonEngine, make_engine
-from controller.safety import State
+from controller.safety import Fault, State
 from hil.bench.cli import scenario_dir
 from hil.codec import Codec
 from hil.config.controller import ControllerConfig
@@ -37,9 +37,9 @@ NX = 21
 TOL = 1e-12
 
 
-def _close(a: np.ndarray, b: np.ndarray, *scale_from: np.ndarray) -> bool:
+def _close(a: np.ndarray, b: np.ndarray, *scale_from: np.ndarray, tol: float = TOL) -> bool:
     scale = max(float(np.max(np.abs(s))) for s in (a, b, *scale_from))
-    return float(np.max(np.abs(a - b))) <= TOL * max(scale, 1e-300)
+    return float(np.max(np.abs(a - b))) <= tol * max(scale, 1e-300)
 
 
 @st.composite
@@ -68,7 +68,7 @@ def transitions(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
 @st.composite
 def measurements(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(z, R, H) of the inclinometer (selects the filter states), the ultrasonic (z + tilt levers), the
-    observer's torque discrepancy (J^T on the force states) or a dense H."""
+    observer's torque discrepancy (S_m on the mass states) or a dense H."""
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     kind = draw(st.sampled_from(["incl", "usnd", "arm", "dense"]))
     n = {"incl": 2, "usnd": 1, "arm": 3}.get(kind, draw(st.integers(1, 3)))
@@ -78,7 +78,7 @@ def measurements(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     elif kind == "usnd":
         H[0, 2], H[0, 3], H[0, 4] = 1.0, rng.uniform(-1, 1), rng.uniform(-1, 1)
     elif kind == "arm":
-        H[:, 17:20] = rng.normal(size=(3, 3))
+        H[:, 17:21] = rng.normal(size=(3, 4))
     else:
         H[:] = rng.normal(size=(n, NX))
     r = rng.normal(size=(n, n))
@@ -158,7 +158,9 @@ def test_gated_updates_equal_the_reference(gate: tuple[float, int], state: tuple
     b.core.set_continuous(continuous_state(a.core))
     b.core.reset_tracks()
     rng = np.random.default_rng(seed)
-    J_T = rng.normal(size=(3, 3))
+    tol = TOL
+    S_m = rng.normal(size=(3, 4))
+    extra = np.abs(rng.normal(size=3)) * 10.0
     for i, k in enumerate(sigmas):
         now = 1.0 + 0.01 * i
         if sensor == "incl":
@@ -172,14 +174,21 @@ def test_gated_updates_equal_the_reference(gate: tuple[float, int], state: tuple
             )
             ok = (est.update_ultrasonic(rng_m, now), b.core.est_update_ultrasonic(rng_m, now))
         else:
-            d_tau = J_T @ est.kf.x[17:20] + k * 100.0 * rng.normal(size=3)
-            ok = (est.update_arm_force(d_tau, J_T, now), b.core.est_update_arm_force(d_tau, J_T, now))
+            d_tau = S_m @ est.kf.x[17:21] + k * 100.0 * rng.normal(size=3)
+            sx = extra if i % 2 else None  # at rest (sigma_joint_torque alone) and accelerating
+            # numpy's and Eigen's products and inverse of S = H P H^T + R round apart by ~eps cond(S): a random
+            # 3 x 4 S_m over the four mass states with the test's spread of scales (1e-4 ... 5e2) lands at 1-4e-12
+            # of the state (measured), beyond TOL; 10 TOL, and more for an ill-conditioned S
+            S_arm = S_m @ est.kf.P[17:21, 17:21] @ S_m.T + est.R_force
+            tol = max(10.0 * TOL, 1e-14 * float(np.linalg.cond(S_arm)))
+            ok = (est.update_arm_force(d_tau, S_m, now, sx), b.core.est_update_arm_force(d_tau, S_m, now, sx))
         assert ok[0] == ok[1]
         tr = getattr(est, {"incl": "incl", "usnd": "usnd", "arm": "arm"}[sensor])
         acc, gated, in_row, resets, nis, _ = b.core.est_track(sensor)
         assert (tr.accepted, tr.gated, tr.gated_in_row, tr.resets) == (acc, gated, in_row, resets)
         assert abs(tr.last_nis - nis) <= 1e-9 * max(1.0, tr.last_nis)
-        assert _close(b.core.est_x, est.kf.x, x) and _close(b.core.est_P, est.kf.P, P)
+        tol_i = tol if sensor == "arm" else TOL
+        assert _close(b.core.est_x, est.kf.x, x, tol=tol_i) and _close(b.core.est_P, est.kf.P, P, tol=tol_i)
 
 
 # -- the whole cycle, every shipped scenario -------------------------------------------------------------------
@@ -285,6 +294,37 @@ def test_bus_moves_and_goals_are_refused_alike() -> None:
     for eng, (ring, _) in zip((a, b), rings, strict=True):
         eng.attach_ring(None)
         ring.close()
+
+
+def test_clamped_command_holds_the_learnt_masses_alike() -> None:
+    """The rig's still arm with the valves limited to 5 %: the torque discrepancy of an arm that does not fall
+    is not learnt as lighter masses while the limiter clamps (controller.mass_model), so the command stays
+    clamped and both engines latch CMD_SATURATED on the same cycle, with the same commands and records."""
+    from plant_emulator.engine import PLANT_NODES
+    from tests.controller.rig import Rig
+
+    cfg = ControllerConfig.model_validate({"limits": {"cmd_max": (5.0, 5.0, 5.0)}})
+    rig = Rig(cfg)  # its frames only: the rig's own core is not stepped
+    enc = Codec(PLANT_NODES, require_auth=False)
+    a = make_engine(cfg.model_copy(update={"engine": "python"}))
+    b = make_engine(cfg.model_copy(update={"engine": "compiled"}))
+    enabled_at = None
+    for _ in range(2000):  # bounded: CMD_SATURATED after 0.25 s of clamping, never a hang
+        blob = pack([enc.encode(f.name, f.values) for f in rig.frames()])
+        a.step(blob, rig.now)
+        b.step(blob, rig.now)
+        assert (a.state, a.latched) == (b.state, b.latched), rig.k
+        ra, rb = a.record, b.record
+        assert np.max(np.abs(ra.cmd - rb.cmd)) <= 1e-9 and np.all(np.abs(ra.cmd) <= 5.0 + 1e-12), rig.k
+        rig.k += 1
+        if rig.k == 50:
+            rig.operator(ENABLE=1)
+        if a.state == State.ENABLED and enabled_at is None:
+            enabled_at = rig.now
+        if a.state == State.FAULT:
+            break
+    assert enabled_at is not None and a.state == State.FAULT and Fault.CMD_SATURATED in a.latched
+    assert rig.now - enabled_at >= cfg.limits.saturation_fault_after
 
 
 def test_bus_fault_and_authentication_rules_alike() -> None:
