@@ -23,7 +23,7 @@ from typing import Any, ClassVar, Protocol
 
 import can
 
-from controller.engine import RX_ENCODER, RX_SYNC, ControllerEngine, engine_from_security
+from controller.engine import RING_MAIL, RX_ENCODER, RX_SYNC, ControllerEngine, engine_from_security
 from controller.goals import GoalInbox
 from controller.record import CycleLog
 from controller.safety import Fault, State
@@ -71,13 +71,15 @@ def make_engine(cfg: ControllerConfig) -> ControllerEngine:
 
 
 class TelemetrySink(Protocol):
-    """What the loop needs of telemetry (hil.telemetry.publisher.Telemetry): a hand-off that never blocks."""
+    """What the loop needs of telemetry (hil.telemetry.link.TelemetryLink: the ring to the telemetry sidecar
+    process, which the engine writes each cycle's record into, `offer_ring`; it never blocks)."""
 
-    offered: int
     runtime: dict[str, Any]
 
-    def begin_cycle(self) -> None: ...
-    def offer_raw(self, raw: bytes, refused: str) -> None: ...
+    @property
+    def pending(self) -> bool: ...
+    def attach(self, engine: ControllerEngine) -> None: ...
+    def service(self) -> None: ...
     def close(self) -> None: ...
 
 
@@ -98,6 +100,8 @@ class Daemon:
         self.engine = engine
         self.bus = bus
         self.telemetry = telemetry
+        if telemetry is not None:
+            telemetry.attach(engine)
         self.goals = goals  # operator requests from Zenoh, applied here between cycles, never from its thread
         self.running = True
         self.log = CycleLog() if cfg.daemon.record is not None else None
@@ -118,8 +122,6 @@ class Daemon:
     def cycle(self, now: float) -> None:
         t0 = time.perf_counter()
         eng = self.engine
-        if self.telemetry is not None:
-            self.telemetry.begin_cycle()  # the publisher waits until offer: no GIL contention meanwhile
         if self.goals is not None:
             self.goals.apply(eng, now)
         guard = self.guard
@@ -133,8 +135,9 @@ class Daemon:
             self._send(status)
         dt = time.perf_counter() - t0
         state, refused = eng.state, eng.refused
-        if self.telemetry is not None:
-            self.telemetry.offer_raw(eng.record_raw(self.telemetry.offered & 0xFFFFFFFF), refused)
+        tel = self.telemetry
+        if tel is not None and (eng.offer_ring() & RING_MAIL or tel.pending):  # the record into the ring
+            tel.service()  # operator requests came, or verdicts go back
         if self.cfg.cycle.clock == "realtime" and dt > self.cfg.cycle.dt:
             eng.overruns += 1
         if self.log is not None:
@@ -236,10 +239,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     telemetry: Any = None
     goals: GoalInbox | None = None
-    # Telemetry first: threads inherit SCHED_FIFO and the CPU affinity of the thread that creates them, and
-    # only the loop should have them (not the publisher thread, not Zenoh's runtime).
+    # Telemetry first: children inherit SCHED_FIFO and the CPU affinity of the thread that starts them, and
+    # only the loop should have them (not the telemetry sidecar process, hil.telemetry.sidecar).
     if cfg.telemetry.enabled:
-        from hil.telemetry.publisher import start_publisher
+        from hil.telemetry.link import start_publisher
 
         goals = GoalInbox()
         telemetry = start_publisher(cfg, cfg.telemetry, goals=goals)
