@@ -35,6 +35,7 @@ from tests.native.pair import continuous_state, run_pair
 
 NX = 21
 TOL = 1e-12
+ARM_X_TOL = 1e-9  # the arm update's state (test_gated_updates_equal_the_reference)
 
 
 def _close(a: np.ndarray, b: np.ndarray, *scale_from: np.ndarray, tol: float = TOL) -> bool:
@@ -188,7 +189,11 @@ def test_gated_updates_equal_the_reference(gate: tuple[float, int], state: tuple
         assert (tr.accepted, tr.gated, tr.gated_in_row, tr.resets) == (acc, gated, in_row, resets)
         assert abs(tr.last_nis - nis) <= 1e-9 * max(1.0, tr.last_nis)
         tol_i = tol if sensor == "arm" else TOL
-        assert _close(b.core.est_x, est.kf.x, x, tol=tol_i) and _close(b.core.est_P, est.kf.P, P, tol=tol_i)
+        # the arm's state correction K (d_tau - S_m x_m) carries the innovation's cancellation as well: over 8000
+        # updates of random states (seeds 0-2299, four frames each) the posteriors' x stood apart by up to
+        # 1.3e-10 of the state's scale (2e-11 typically), their P by 3e-16
+        tol_x = ARM_X_TOL if sensor == "arm" else TOL
+        assert _close(b.core.est_x, est.kf.x, x, tol=tol_x) and _close(b.core.est_P, est.kf.P, P, tol=tol_i)
 
 
 # -- the whole cycle, every shipped scenario -------------------------------------------------------------------
