@@ -274,9 +274,10 @@ def _evaluate(scn: ScenarioConfig, out: Path, plant_cfg: PlantConfig, listener: 
     if events is not None and events.fired:
         res.info |= events.info()
     if scn.clock == "lockstep" and listener.step < res.info["plant_steps"]:  # BENCH_SYNC is never faulted
-        infra.append(f"the bench's CAN log lost frames: {listener.step} of the plant's {res.info['plant_steps']} "
-                     "BENCH_SYNC frames (its tap's receive queue overflowed)")  # fmt: skip
-        res.failures += infra[-1:]
+        lost = (f"the bench's CAN log lost frames: {listener.step} of the plant's {res.info['plant_steps']} "
+                "BENCH_SYNC frames (its tap's receive queue overflowed)")  # fmt: skip
+        infra.append(lost)  # an infrastructure failure: the run is ERROR, below
+        res.failures.append(lost)
     ref = reference(scn, plant_cfg, np.array(meta["shoulder_V"]))
     judged = judge_run(scn, res, cols, ref, rec, final, rejected)
     if judged:
