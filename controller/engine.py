@@ -467,6 +467,10 @@ class CompiledEngine(_Common):
     def start_log(self) -> None:
         self.core.start_log()
 
+    def lockstep_port(self) -> object:
+        """The in-process driver's handle on this engine (hil._native.lockstep; hil.bench.inprocess)."""
+        return self.core.lockstep_port()
+
     def take_log(self) -> tuple[bytes, list[tuple[float, str]]]:
         records, refusals = self.core.take_log()
         return bytes(records), [(float(t), str(x)) for t, x in refusals]

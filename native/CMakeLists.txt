@@ -73,7 +73,7 @@ function(mobman_module target package)
   install(TARGETS ${target} LIBRARY DESTINATION ${package})
 endfunction()
 
-mobman_module(hil_native_module hil hil/bindings.cpp)
+mobman_module(hil_native_module hil hil/bindings.cpp hil/bench/inprocess.cpp)
 # the controller's cycle (mirrors controller/*.py); Pinocchio only through hil::PinModel (model.cpp)
 mobman_module(controller_native_module controller controller/bindings.cpp controller/core.cpp
   controller/estimator.cpp controller/vehicle_model.cpp controller/model_cache.cpp controller/safety.cpp)

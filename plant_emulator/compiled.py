@@ -185,6 +185,8 @@ class CompiledEngine:
         self.cycle: Callable[[bytes, bool], bytes] = self._e.cycle
         self.advance: Callable[[], None] = self._e.advance
         self.lockstep_timeout: Callable[[], None] = self._e.lockstep_timeout
+        # the in-process driver's handle on this engine (hil._native.lockstep; hil.bench.inprocess)
+        self.lockstep_port: Callable[[], object] = self._e.lockstep_port
 
     @property
     def step_index(self) -> int:

@@ -9,7 +9,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,6 +31,18 @@ from plant_emulator.engine import make_engine as make_plant_engine
 Array = NDArray[np.float64]
 
 
+Driver = Literal["auto", "python", "compiled"]
+
+
+def _ports(plant: PlantEngine, ctrl: ControllerEngine) -> tuple[object, object] | None:
+    """Both engines' ports for the compiled driver, or None when either engine is the Python one."""
+    plant_port = getattr(plant, "lockstep_port", None)
+    ctrl_port = getattr(ctrl, "lockstep_port", None)
+    if plant_port is None or ctrl_port is None:
+        return None
+    return plant_port(), ctrl_port()
+
+
 @dataclass
 class InprocessResult:
     truth: dict[str, Array]
@@ -38,6 +50,7 @@ class InprocessResult:
     plant: PlantEngine | None = None
     controller: ControllerEngine | None = None
     stepping_s: float = 0.0  # wall time of the steps alone (the engines' construction excluded)
+    driver: str = "python"  # the loop that ran the steps: "python" (the reference) or "compiled"
 
 
 def _snapshot(r: CycleRecord) -> dict[str, Any]:
@@ -75,6 +88,23 @@ class Wire:
             self.plant.receive(self.pcod.decode(self.ccod.encode("CTRL_STATUS", cyc.status)))
 
 
+def _python_loop(plant: PlantEngine, ctrl: ControllerEngine, steps: int, dt: float,
+                 tamper: Callable[[int, bytes], bytes] | None, records: list[dict[str, Any]] | None) -> None:  # fmt: skip
+    """The lockstep loop, the reference (native/hil/bench/inprocess.cpp is the same loop compiled)."""
+    tx = plant.sample(True)
+    for k in range(steps):
+        if tamper is not None:
+            tx = tamper(k, tx)
+        rx = ctrl.step(tx, k * dt)
+        if records is not None:
+            records.append(_snapshot(ctrl.record))
+        if k + 1 < steps:
+            tx = plant.cycle(rx, True)  # receive, step to t_k+1, the frames due there
+        else:
+            plant.receive(rx)
+            plant.advance()
+
+
 def run_inprocess(
     plant_cfg: PlantConfig,
     ctrl_cfg: ControllerConfig,
@@ -82,31 +112,35 @@ def run_inprocess(
     record: bool = False,
     tamper: Callable[[int, bytes], bytes] | None = None,
     log: CycleLog | None = None,
+    driver: Driver = "auto",
 ) -> InprocessResult:
     """Run `duration` seconds of plant time on the engines the configurations name (compiled by default,
     hil.frames blobs between them as on the wire: the plant's frames of step k, the controller's cycle, its
     VALVE_CMD (and CTRL_STATUS) back, the plant's step to k+1). `tamper(step, blob)` may alter what the
     controller gets; `log` gets every cycle's binary record (the daemon's own record, controller.npz: kept by the engine, handed over at the end);
-    `record` keeps every cycle's CycleRecord as a dict (slow on the compiled engine: tests only)."""
+    `record` keeps every cycle's CycleRecord as a dict (slow on the compiled engine: tests only).
+
+    `driver`: "python" runs the loop below, the reference; "compiled" the same loop in C++ over both compiled
+    engines (hil._native.lockstep: one call for the run, no bytes objects between the steps); "auto" the
+    compiled one when both engines are compiled and nothing per step is asked of Python (no tamper, no record).
+    tests/bench/test_inprocess_driver.py holds the two equal."""
     plant = make_plant_engine(plant_cfg, secure=False)
     ctrl = make_controller_engine(ctrl_cfg)
     out = InprocessResult(truth={}, plant=plant, controller=ctrl)
     steps = round(duration / plant_cfg.dt)
     if log is not None:
         ctrl.start_log()
+    ports = _ports(plant, ctrl) if driver != "python" and tamper is None and not record else None
+    if driver == "compiled" and ports is None:
+        raise ValueError("the compiled driver runs two compiled engines, without tamper or record")
     t0 = time.perf_counter()
-    tx = plant.sample(True)
-    for k in range(steps):
-        if tamper is not None:
-            tx = tamper(k, tx)
-        rx = ctrl.step(tx, k * plant_cfg.dt)
-        if record:
-            out.records.append(_snapshot(ctrl.record))
-        if k + 1 < steps:
-            tx = plant.cycle(rx, True)  # receive, step to t_k+1, the frames due there
-        else:
-            plant.receive(rx)
-            plant.advance()
+    if ports is not None:
+        from hil._native import lockstep
+
+        lockstep(*ports, steps, plant_cfg.dt)
+        out.driver = "compiled"
+    else:
+        _python_loop(plant, ctrl, steps, plant_cfg.dt, tamper, out.records if record else None)
     out.stepping_s = time.perf_counter() - t0
     if log is not None:
         log.extend_raw(*ctrl.take_log())
@@ -138,7 +172,7 @@ class InprocessRun:
 
 
 def run_scenario_inprocess(scn: ScenarioConfig, out: Path, record: bool = False, write: bool = False,
-                           plots: bool = False) -> InprocessRun:  # fmt: skip
+                           plots: bool = False, driver: Driver = "auto") -> InprocessRun:  # fmt: skip
     """`out` holds the run's key files; with `write` also what `hil bench run` writes there (configs,
     truth.npz, controller.npz, metrics.json, run.png with `plots`). For tests and tuning: fast,
     deterministic, the same cores and codecs as the two-process bench, so the metrics agree with it to the
@@ -152,7 +186,7 @@ def run_scenario_inprocess(scn: ScenarioConfig, out: Path, record: bool = False,
     t0 = time.monotonic()
     plant_cfg, ctrl_cfg = effective_configs(scn, out, scn.bus)
     log = CycleLog()
-    res = run_inprocess(plant_cfg, ctrl_cfg, scn.duration, record=record, log=log)
+    res = run_inprocess(plant_cfg, ctrl_cfg, scn.duration, record=record, log=log, driver=driver)
     assert res.plant is not None and res.controller is not None
     meta = res.plant.meta()
     ref = reference(scn, plant_cfg, np.array(meta["shoulder_V"]))

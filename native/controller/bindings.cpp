@@ -15,6 +15,7 @@
 #include <cstring>
 
 #include "controller/engine.hpp"
+#include "hil/lockstep.hpp"
 #include "hil/secoc.hpp"
 
 namespace nb = nanobind;
@@ -154,6 +155,26 @@ nb::bytes finish(Engine& e) {
   return e.finish(f) ? frame_bytes(f) : nb::bytes("", 0);
 }
 
+// The in-process lockstep driver's port (hil/lockstep.hpp): `step` on records in place of bytes objects.
+nb::capsule lockstep_port(Engine& engine) {
+  auto* p = new hil::LockstepPort;
+  p->self = &engine;
+  p->step = [](void* s, const hil::RawFrame* in, int n, double now, hil::RawFrame* out) noexcept {
+    try {
+      Engine& e = *static_cast<Engine*>(s);
+      e.receive(in, static_cast<size_t>(n));
+      e.command(now, out[0]);
+      return e.finish(out[1]) ? 2 : 1;
+    } catch (nb::python_error& err) {  // the move check is Python (controller.feasibility)
+      err.restore();
+    } catch (const std::exception& err) {
+      PyErr_SetString(PyExc_RuntimeError, err.what());
+    }
+    return -1;
+  };
+  return nb::capsule(p, hil::PORT_CAPSULE, [](void* q) noexcept { delete static_cast<hil::LockstepPort*>(q); });
+}
+
 nb::bytes step(Engine& e, const nb::bytes& blob, double now) {
   receive(e, blob);
   hil::RawFrame f[2];
@@ -235,6 +256,8 @@ NB_MODULE(_native, m) {
       .def("command", &command, "now"_a, "The cycle up to its command: the VALVE_CMD frame.")
       .def("finish", &finish, "The rest of the cycle: the CTRL_STATUS frame when due, else b''.")
       .def("step", &step, "frames"_a, "now"_a, "receive + command + finish: the frames to send.")
+      .def("lockstep_port", &lockstep_port,
+           "This engine's port for hil._native.lockstep (the in-process driver; valid while the engine lives).")
       .def("start_log", &Engine::start_log, "Record every cycle from now on (controller.record.CycleLog's form).")
       .def(
           "take_log",

@@ -11,6 +11,7 @@
 #include <cstring>
 
 #include "dbc_table.hpp"
+#include "hil/bench/inprocess.hpp"
 #include "hil/codec.hpp"
 #include "hil/e2e.hpp"
 #include "hil/secoc.hpp"
@@ -20,6 +21,17 @@ namespace nb = nanobind;
 using namespace nb::literals;
 
 namespace {
+// a port capsule (hil/lockstep.hpp) -> its port, checked for the functions its side needs
+const hil::LockstepPort& port_of(nb::handle capsule, bool plant) {
+  if (!PyCapsule_IsValid(capsule.ptr(), hil::PORT_CAPSULE))
+    throw nb::type_error("lockstep: not an engine's lockstep_port() capsule");
+  const auto* p = static_cast<const hil::LockstepPort*>(PyCapsule_GetPointer(capsule.ptr(), hil::PORT_CAPSULE));
+  if (plant ? (p->sample == nullptr || p->cycle == nullptr || p->finish == nullptr) : p->step == nullptr)
+    throw nb::type_error(plant ? "lockstep: `plant` is not a plant engine's port"
+                               : "lockstep: `controller` is not a controller engine's port");
+  return *p;
+}
+
 int message_index(const std::string& name) {
   const int k = dbc::index_of_name(name.c_str());
   if (k < 0) throw nb::key_error(name.c_str());
@@ -65,6 +77,19 @@ NB_MODULE(_native, m) {
                             info.e2e_data_ids);
       },
       "payload"_a, "message"_a, "The E2E profile-2 CRC byte of `payload` for `message` (byte 0 ignored).");
+
+  m.def(
+      "lockstep",
+      [](nb::handle plant, nb::handle controller, long steps, double dt) {
+        const long done = hil::lockstep(port_of(plant, true), port_of(controller, false), steps, dt,
+                                        [] { return PyErr_CheckSignals(); });
+        if (done < 0) throw nb::python_error();
+        return done;
+      },
+      "plant"_a, "controller"_a, "steps"_a, "dt"_a,
+      "hil.bench.inprocess's lockstep loop in one call, over the engines' lockstep_port() capsules: `steps` "
+      "steps of `dt` (the controller's cycle at k dt on the plant's frames of step k, the plant's step on its "
+      "answer). The engines keep what the loop produces (truth rows, the controller's log).");
 
   nb::exception<hil::EncodeError> encode_error(m, "EncodeError", PyExc_ValueError);
   nb::exception<hil::NotASender>(m, "NotASender", encode_error);

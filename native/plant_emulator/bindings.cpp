@@ -18,6 +18,7 @@
 #include <string>
 #include <vector>
 
+#include "hil/lockstep.hpp"
 #include "hil/secoc.hpp"
 #include "plant_emulator/engine.hpp"
 
@@ -110,7 +111,54 @@ class Engine {
 
   plant::PlantEngine e;
 
+  // The in-process lockstep driver's port (hil/lockstep.hpp): the same calls as sample(True), cycle(frames,
+  // True) and receive + advance, on records in place of bytes objects.
+  nb::capsule lockstep_port() {
+    auto* p = new hil::LockstepPort;
+    p->self = this;
+    p->sample = [](void* s, hil::RawFrame* out) {
+      return guarded([&] { return static_cast<Engine*>(s)->sample_into(out); });
+    };
+    p->cycle = [](void* s, const hil::RawFrame* in, int n, hil::RawFrame* out) {
+      return guarded([&] {
+        Engine& self = *static_cast<Engine*>(s);
+        self.e.receive(in, n);
+        self.e.core.advance();
+        return self.sample_into(out);
+      });
+    };
+    p->finish = [](void* s, const hil::RawFrame* in, int n) {
+      return guarded([&] {
+        Engine& self = *static_cast<Engine*>(s);
+        self.e.receive(in, n);
+        self.e.core.advance();
+        return 0;
+      });
+    };
+    return nb::capsule(p, hil::PORT_CAPSULE, [](void* q) noexcept { delete static_cast<hil::LockstepPort*>(q); });
+  }
+
  private:
+  static_assert(plant::MAX_OUT <= hil::PORT_MAX_FRAMES, "a step's frames fit the lockstep driver's buffer");
+  int sample_into(hil::RawFrame* out) {  // sample(lockstep=True) into `out`
+    top_up();
+    const int n = e.sample(true, out);
+    check();
+    return n;
+  }
+  // a port's call: C++ and Python errors become a Python exception set and -1 (hil/lockstep.hpp)
+  template <class F>
+  static int guarded(F&& f) noexcept {
+    try {
+      return f();
+    } catch (nb::python_error& err) {
+      err.restore();
+    } catch (const std::exception& err) {
+      PyErr_SetString(PyExc_RuntimeError, err.what());
+    }
+    return -1;
+  }
+
   // Before a step's sampling: refill every stream that runs low (Python, about once per 300 steps).
   void top_up() {
     for (int s = 0; s < plant::N_STREAMS; ++s) {
@@ -222,6 +270,8 @@ NB_MODULE(_native, m) {
            "Received hil.frames records through the plant's codec to the valve unit; returns the bits "
            "(1 << message index) of the messages accepted.")
       .def("cycle", &Engine::cycle, "frames"_a, "lockstep"_a, "receive(frames), advance(), sample(lockstep).")
+      .def("lockstep_port", &Engine::lockstep_port,
+           "This engine's port for hil._native.lockstep (the in-process driver; valid while the engine lives).")
       .def("lockstep_timeout", [](Engine& c) { c.e.core.lockstep_timeout(); })
       .def("advance", [](Engine& c) { c.e.core.advance(); })
       .def("take_truth", &Engine::take_truth)
