@@ -77,7 +77,7 @@ class ControllerEngine(Protocol):
     @property
     def record(self) -> CycleRecord: ...
     def record_raw(self, seq: int = 0) -> bytes: ...
-    def start_log(self) -> None: ...
+    def start_log(self, cycles: int = 0) -> None: ...
     def take_log(self) -> tuple[bytes, list[tuple[float, str]]]: ...
     def status(self) -> dict[str, float]: ...
     @property
@@ -227,8 +227,9 @@ class PythonEngine(_Common):
                 self._refusals.append((r.t, r.refused))
         return b"" if status is None else pack([self.codec.encode("CTRL_STATUS", status)])
 
-    def start_log(self) -> None:
-        """Record every cycle from now on (taken with `take_log`, for controller.record.CycleLog.extend_raw)."""
+    def start_log(self, cycles: int = 0) -> None:
+        """Record every cycle from now on (taken with `take_log`, for controller.record.CycleLog.extend_raw);
+        `cycles`: how many are expected (the compiled engine makes room for them up front)."""
         self._log, self._refusals, self._refused = [], [], ""
 
     def take_log(self) -> tuple[bytes, list[tuple[float, str]]]:
@@ -464,8 +465,8 @@ class CompiledEngine(_Common):
     def offer_ring(self) -> int:
         return int(self.core.offer_ring())
 
-    def start_log(self) -> None:
-        self.core.start_log()
+    def start_log(self, cycles: int = 0) -> None:
+        self.core.start_log(cycles)
 
     def lockstep_port(self) -> object:
         """The in-process driver's handle on this engine (hil._native.lockstep; hil.bench.inprocess)."""

@@ -129,7 +129,7 @@ def run_inprocess(
     out = InprocessResult(truth={}, plant=plant, controller=ctrl)
     steps = round(duration / plant_cfg.dt)
     if log is not None:
-        ctrl.start_log()
+        ctrl.start_log(steps)
     ports = _ports(plant, ctrl) if driver != "python" and tamper is None and not record else None
     if driver == "compiled" and ports is None:
         raise ValueError("the compiled driver runs two compiled engines, without tamper or record")

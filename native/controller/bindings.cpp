@@ -258,7 +258,8 @@ NB_MODULE(_native, m) {
       .def("step", &step, "frames"_a, "now"_a, "receive + command + finish: the frames to send.")
       .def("lockstep_port", &lockstep_port,
            "This engine's port for hil._native.lockstep (the in-process driver; valid while the engine lives).")
-      .def("start_log", &Engine::start_log, "Record every cycle from now on (controller.record.CycleLog's form).")
+      .def("start_log", &Engine::start_log, "cycles"_a = 0,
+           "Record every cycle from now on (controller.record.CycleLog's form), room for `cycles` made up front.")
       .def(
           "take_log",
           [](Engine& e) {

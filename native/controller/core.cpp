@@ -62,6 +62,7 @@ ControllerCore::ControllerCore(const ControllerConfig& cfg, const std::string& m
       obs_(cfg.actuators, cfg.dt, cfg.actuators.observer_bandwidth_hz),
       monitor_(cfg.estimator) {
   clock_.timeouts = cfg.timeouts;
+  shape_models_ = parse_shape_models(cfg.mass_models);
   shoulder_V_ = mm_.shoulder_V();
   q_low_ = mm_.lower().array() + cfg.limits.joint_margin;
   q_high_ = mm_.upper().array() - cfg.limits.joint_margin;
@@ -236,7 +237,7 @@ bool ControllerCore::arm_force_due_(double now) {
 void ControllerCore::joint_state_(const double* v, double now) {
   const Vec3 q(v[d::JOINT_ENCODERS::Q1], v[d::JOINT_ENCODERS::Q2], v[d::JOINT_ENCODERS::Q3]);
   if (!have_enc_) {
-    vm_ = std::make_unique<VehicleModel>(mm_, cfg_.estimator.suspension, q, G_body_, cfg_.mass_models);
+    vm_ = std::make_unique<VehicleModel>(mm_, cfg_.estimator.suspension, q, G_body_, shape_models_);
     est_ = std::make_unique<VehicleEstimator>(cfg_.estimator, *vm_, dt_, cfg_.gravity,
                                               clock_.timeouts[d::INCLINOMETER::INDEX],
                                               clock_.timeouts[d::ULTRASONIC::INDEX]);

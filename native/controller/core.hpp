@@ -136,6 +136,7 @@ class ControllerCore {
   Latest latest_{};
   std::array<bool, dbc::N_MESSAGES> have_{};
   std::unique_ptr<VehicleModel> vm_;
+  ShapeModels shape_models_;  // parsed at construction: not inside the cycle of the first encoder frame
   std::unique_ptr<VehicleEstimator> est_;
   JointObserver obs_;
   Vec3 q_ = Vec3::Zero(), qd_ = Vec3::Zero();

@@ -46,9 +46,10 @@ class Engine {
   }
   // the runner's record of every cycle (controller.record.CycleLog: binary records and the refusal text at
   // each change), kept here while on so that a lockstep bench does not cross into Python for it every cycle
-  void start_log() {
+  void start_log(size_t cycles = 0) {  // room for `cycles` records up front: a run of known length never regrows
     logging_ = true;
     log_.clear();
+    log_.reserve(cycles * RAW_RECORD_SIZE);
     refusals_.clear();
     last_refused_.clear();
   }

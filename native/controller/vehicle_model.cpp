@@ -100,12 +100,17 @@ void vehicle_linearisation(CachedModel& mm, const SuspensionConfig& susp, const 
   }
 }
 
+ShapeModels parse_shape_models(const std::vector<std::string>& mass_models) {
+  ShapeModels out;
+  for (const std::string& s : mass_models) out.push_back(std::make_shared<hil::PinModel>(s));
+  return out;
+}
+
 VehicleModel::VehicleModel(CachedModel& mm, const SuspensionConfig& susp, const Vec3& q_ref, const Vec6& G_body_,
-                           const std::vector<std::string>& mass_models)
-    : G_body(G_body_), mm_(mm) {
-  if (mass_models.size() != static_cast<size_t>(NMASS))
+                           ShapeModels mass_models)
+    : G_body(G_body_), mm_(mm), shape_models_(std::move(mass_models)) {
+  if (shape_models_.size() != static_cast<size_t>(NMASS))
     throw std::invalid_argument("mass_models: one model per mass parameter");
-  for (const std::string& s : mass_models) shape_models_.push_back(std::make_unique<hil::PinModel>(s));
   Mat6 K_ref;
   vehicle_linearisation(mm, susp, q_ref, K_ref, C, G_ref);
   const Vec3 g = mm.pin().gravity();

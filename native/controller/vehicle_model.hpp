@@ -30,13 +30,18 @@ using Mat94 = Eigen::Matrix<double, 9, NMASS>;
 void vehicle_linearisation(CachedModel& mm, const SuspensionConfig& susp, const Vec3& q_m, Mat6& K, Mat6& C,
                            Vec6& G_ref, double eps = 1e-6);
 
+// the mass parameters' shape models, parsed once (the engine's construction) for every VehicleModel built later
+using ShapeModels = std::vector<std::shared_ptr<hil::PinModel>>;
+ShapeModels parse_shape_models(const std::vector<std::string>& mass_models);
+
 class VehicleModel {
  public:
   // G_body: the vehicle body's own weight on its coordinates (pose-free; computed by the Python side from a
   // copy of the model without the arm's inertias, as VehicleModel.G_body)
-  // mass_models: pin.Model.saveToString() of controller.vehicle_model.mass_shape_models (one mass each)
+  // mass_models: controller.vehicle_model.mass_shape_models (one mass each), parse_shape_models of their
+  // pin.Model.saveToString()
   VehicleModel(CachedModel& mm, const SuspensionConfig& susp, const Vec3& q_ref, const Vec6& G_body,
-               const std::vector<std::string>& mass_models);
+               ShapeModels mass_models);
 
   Mat6 gravity_stiffness(const Vec3& q_m);  // -d(gravity wrench)/d(delta) with the arm at q_m (closed form)
   const Mat6& stiffness(const Vec3& q_m);  // K of the vehicle coordinates with the arm at q_m
@@ -76,7 +81,7 @@ class VehicleModel {
   bool K_have_ = false, g_have_ = false, W_have_ = false;
   Vec6 g_arm_ = Vec6::Zero();
   Mat63 W_rigid_ = Mat63::Zero();
-  std::vector<std::unique_ptr<hil::PinModel>> shape_models_;
+  ShapeModels shape_models_;
   Mat94 S_ = Mat94::Zero();
   Vec3 S_key_;
   bool S_have_ = false;

@@ -43,6 +43,12 @@ Codec::Codec(CodecConfig cfg, TripStore store) : cfg_(std::move(cfg)), store_(st
   rx_pending_.fill({-1, 0});
   for (int k = 0; k < dbc::N_MESSAGES; ++k) {
     const auto& m = dbc::MESSAGES[k];
+    for (int j = 0; j < m.n_signals; ++j) {
+      const auto& s = m.signals[j];
+      const double a = std::nearbyint((s.minimum - s.offset) / s.scale);
+      const double b = std::nearbyint((s.maximum - s.offset) / s.scale);
+      ranges_[k][j] = {!is_protocol(s.name), std::min(a, b), std::max(a, b)};
+    }
     auto it = cfg_.keys.find(m.name);
     if (it == cfg_.keys.end() || !m.secured) continue;
     auth_[k] = std::make_unique<Authenticator>(it->second);
@@ -119,13 +125,12 @@ Reason Codec::reject(Reason r, int msg, uint32_t id, Decoded& out) {
 bool Codec::out_of_range(int msg, const Values& v, std::string* detail) const {
   const auto& m = dbc::MESSAGES[msg];
   for (int j = 0; j < m.n_signals; ++j) {
+    const RawRange& r = ranges_[msg][j];
+    if (!r.check) continue;
     const auto& s = m.signals[j];
-    if (is_protocol(s.name)) continue;
     // hil.codec._Range: integer signals compared in raw counts (round half to even, as Python's round)
     const double raw = std::nearbyint((v[j] - s.offset) / s.scale);
-    const double a = std::nearbyint((s.minimum - s.offset) / s.scale);
-    const double b = std::nearbyint((s.maximum - s.offset) / s.scale);
-    if (raw < std::min(a, b) || raw > std::max(a, b)) {
+    if (raw < r.lo || raw > r.hi) {
       if (detail != nullptr)
         *detail = std::string(s.name) + "=" + fmt_g(v[j]) + " outside [" + fmt_g(s.minimum) + ", " +
                   fmt_g(s.maximum) + "]";

@@ -127,6 +127,12 @@ class Codec {
   std::map<std::pair<uint32_t, Reason>, uint64_t> stats_unknown_;  // ids not in the DBC, bad frame types
   std::array<uint64_t, dbc::N_MESSAGES> accepted_{};
   std::array<uint64_t, dbc::N_MESSAGES> lost_{};
+  // each signal's range in raw counts (hil.codec._Range), worked out once: out_of_range runs on every frame
+  struct RawRange {
+    bool check = false;  // false: a protocol signal (CRC, COUNTER, MAC), never range-checked
+    double lo = 0.0, hi = 0.0;
+  };
+  std::array<std::array<RawRange, dbc::MAX_SIGNALS>, dbc::N_MESSAGES> ranges_{};
 };
 
 }  // namespace hil
