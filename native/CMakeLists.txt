@@ -60,6 +60,10 @@ target_compile_definitions(hil_native PUBLIC
   PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION  # link the wheel's instantiations instead of re-instantiating
   BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS BOOST_MPL_LIMIT_LIST_SIZE=30 BOOST_MPL_LIMIT_VECTOR_SIZE=30)
 target_link_libraries(hil_native PUBLIC ${PINOCCHIO_LIB} ${BOOST_SERIALIZATION_LIB} OpenSSL::Crypto)
+# ... except model.cpp, where the cycles' algorithms run (ABA 4x a plant step, CRBA, RNEA, kinematics): compiled
+# here they inline across Pinocchio's joint visitors, ~8 % faster than the wheel's instantiations and bit for bit
+# the same results (docs/native.md); the price is this file's compile time (~1.5 min more, once: ccache)
+set_source_files_properties(hil/model/model.cpp PROPERTIES COMPILE_OPTIONS "-UPINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION")
 target_compile_options(hil_native PRIVATE $<$<COMPILE_LANGUAGE:CXX>:-Wall -Wextra -Wno-deprecated-declarations>)
 set_target_properties(hil_native PROPERTIES CXX_VISIBILITY_PRESET hidden C_VISIBILITY_PRESET hidden)
 

@@ -158,18 +158,18 @@ void VehicleEstimator::discretise_(const Mat6& M, const Mat6& K, const Mat64& W)
   const double dt = dt_, h = dt_ * dt_ / 2;
   rhs_.leftCols<6>() = -K;
   rhs_.block<6, NMASS>(0, MASS0) = W;  // the weights of the mass parameters on the vehicle
-  R_.noalias() = Minv_ * rhs_;
+  R_.noalias() = Minv_.lazyProduct(rhs_);  // (6 x 6 by 6 x 21: coefficient-wise, no blocked-product packing)
   const Mat6 A_v = R_.middleCols<6>(6);
   F.topRows<6>() = R_ * h + pos_eye_;  // position rows: [I, I dt, 0] + R h
   Eigen::Matrix<double, 6, NX> AR;
-  AR.noalias() = A_v * R_;
+  AR.noalias() = A_v.lazyProduct(R_);
   F.middleRows<6>(6) = R_ * dt + AR * h;  // velocity rows: I + R dt + (A_v R + [0, A_p, 0]) h
   F.block<6, 6>(6, 6) += R_.leftCols<6>() * h + Mat6::Identity();
   B.topRows<6>() = Minv_ * h;
-  B.middleRows<6>(6) = Minv_ * dt + (A_v * Minv_) * h;
+  B.middleRows<6>(6) = Minv_ * dt + A_v.lazyProduct(Minv_) * h;
   // y <- y + alpha (T x + D u - y): the sensor's filter of the reading (tilt + acceleration leak)
-  F.middleRows<2>(Y0) = acc_sel_a_ * R_ + T_tilt_y_;
-  B.middleRows<2>(Y0) = acc_sel_a_ * Minv_;
+  F.middleRows<2>(Y0) = acc_sel_a_.lazyProduct(R_) + T_tilt_y_;
+  B.middleRows<2>(Y0) = acc_sel_a_.lazyProduct(Minv_);
 }
 
 void VehicleEstimator::predict(const Mat6& M_eff, const Mat6& K, const Vec6& u, const Mat64& W, const Vec6* u_sigma) {
