@@ -12,8 +12,10 @@ Reports, as JSON (--out; the keys the issue names are marked *) and a markdown t
 * `codec_us_per_frame.compiled`*: the compiled codec's encode + decode of one frame (hil._native.bench_codec);
 * `dynamics_step`: the reference's `PlantDynamics.step` alone;
 * `rtf.inprocess`*: plant time / wall time of the in-process lockstep harness's steps (hil.bench.inprocess, the
-  engines of the default configuration: see `rtf.inprocess_engines`; `rtf.inprocess_with_startup` counts the
-  engines' construction too), the paper's move with ideal sensing;
+  engines of the default configuration and the loop that ran them: see `rtf.inprocess_engines`, whose `driver`
+  is "compiled" for hil._native.lockstep; `rtf.inprocess_with_startup` counts the engines' construction too),
+  the paper's move with ideal sensing; `rtf.inprocess_python_loop`: the same engines under the harness's Python
+  loop (the reference driver);
 * `rtf.plant_process.{compiled,python}`: `hil-plant run` as a process in lockstep on a private udp_multicast
   group against a minimal responder (one SecOC VALVE_CMD per BENCH_SYNC);
 * `rtf.two_process`*: plant and controller processes in lockstep over udp_multicast (`hil bench run` of the
@@ -160,7 +162,7 @@ def bench_dynamics(n: int) -> dict[str, float]:
     return _stats(_timed(lambda k: dyn.step(st, demands[k % 500]), n))
 
 
-def bench_inprocess(tmp: Path, name: str = "3-jt-ideal.toml") -> dict[str, Any]:
+def bench_inprocess(tmp: Path, name: str = "3-jt-ideal.toml", driver: str = "auto") -> dict[str, Any]:
     """The in-process lockstep harness as the bench runs it (hil.bench.inprocess.run_inprocess: both engines
     from their default configuration, every cycle's record logged), plant time / wall time."""
     from controller.record import CycleLog
@@ -171,12 +173,12 @@ def bench_inprocess(tmp: Path, name: str = "3-jt-ideal.toml") -> dict[str, Any]:
     scn = load_scenario(name)
     plant_cfg, ctrl_cfg = effective_configs(scn, tmp / "inprocess", "virtual:unused")
     t0 = time.perf_counter()
-    res = run_inprocess(plant_cfg, ctrl_cfg, scn.duration, log=CycleLog())
+    res = run_inprocess(plant_cfg, ctrl_cfg, scn.duration, log=CycleLog(), driver=driver)  # type: ignore[arg-type]
     wall = time.perf_counter() - t0
     assert res.plant is not None and res.controller is not None
     return {"rtf": scn.duration / res.stepping_s, "rtf_with_startup": scn.duration / wall,
             "steps": res.plant.truth.n, "scenario": scn.name,
-            "engines": {"plant": res.plant.kind, "controller": res.controller.name}}  # fmt: skip
+            "engines": {"plant": res.plant.kind, "controller": res.controller.name, "driver": res.driver}}  # fmt: skip
 
 
 def bench_plant_process(steps: int, port: int, kind: str, profile: Path | None = None) -> dict[str, Any]:
@@ -371,6 +373,8 @@ def table(doc: dict[str, Any]) -> str:
                      f"{fc['send_us']:.1f} / {fc['recv_us']:.1f} | | - |")  # fmt: skip
     lines += ["", "| lockstep | x real time | engines |", "|---|---:|---|"]
     lines.append(f"| in process | {rtf['inprocess']:.1f} | {rtf['inprocess_engines']} |")
+    if "inprocess_python_loop" in rtf:
+        lines.append(f"| ... the same engines under the harness's Python loop | {rtf['inprocess_python_loop']:.1f} | |")
     for kind, r in rtf["plant_process"].items():
         lines.append(
             f"| `hil-plant run` + minimal responder, udp_multicast | {r['rtf']:.2f} | plant: {kind} |"
@@ -415,6 +419,7 @@ def main() -> int:
         tmp = Path(tmpdir)
         steps = bench_cycles(args.steps, args.repeats, args.python_steps, tmp)
         inproc = bench_inprocess(tmp)
+        inproc_py = bench_inprocess(tmp, driver="python")
         procs = {kind: bench_plant_process(args.process_steps, args.port, kind, args.profile if kind == "compiled" else None)
                  for kind in ("compiled", "python") if args.process_steps > 1}  # fmt: skip
         two = None if args.no_two_process else two_process(args.port + 2, tmp)
@@ -430,6 +435,7 @@ def main() -> int:
             "inprocess": inproc["rtf"],
             "inprocess_with_startup": inproc["rtf_with_startup"],
             "inprocess_engines": inproc["engines"],
+            "inprocess_python_loop": inproc_py["rtf"],
             "plant_process": procs,
             "two_process": None if two is None else two["realtime_factor_stepping"],
             "two_process_detail": two,
