@@ -28,6 +28,8 @@ $(STAMP): pyproject.toml $(NATIVE_SRC)
 		$(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq python3-venv; }
 	@test -f /usr/include/openssl/evp.h || ! command -v apt-get >/dev/null || { echo "installing libssl-dev (the SecOC MAC)"; \
 		$(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq libssl-dev; }
+	@test -f /usr/include/msgpack.h || ! command -v apt-get >/dev/null || { echo "installing libmsgpack-dev (the compiled udp_multicast edge)"; \
+		$(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq libmsgpack-dev; }
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q $$($(BIN)/python -c 'import tomllib; print(" ".join(repr(r) for r in tomllib.load(open("pyproject.toml", "rb"))["build-system"]["requires"]))' | tr -d "'") cmake ninja
 	@$(BIN)/python native/tools/preflight.py

@@ -28,11 +28,10 @@ from controller.goals import GoalInbox
 from controller.record import CycleLog
 from controller.safety import Fault, State
 from hil import realtime
-from hil.bus import BusSpecError, open_bus
+from hil.bus import BusSpecError, edge_name, open_bus
 from hil.busguard import BusGuard
 from hil.config.base import exit_on_config_error, load_toml
 from hil.config.controller import ControllerConfig
-from hil.frames import pack, unpack
 
 log = logging.getLogger("hil-controller")
 _ENABLED = State.ENABLED
@@ -116,8 +115,9 @@ class Daemon:
         self.running = False
 
     def _send(self, frames: bytes) -> None:
-        for m in unpack(frames):
-            self.guard.send(m)  # a refused frame is counted and logged there, and faults the next cycle
+        self.guard.send_records(
+            frames
+        )  # a refused frame is counted and logged there, and faults the next cycle
 
     def cycle(self, now: float) -> None:
         t0 = time.perf_counter()
@@ -167,9 +167,9 @@ class Daemon:
         last = time.monotonic()
         receive = self.engine.receive
         while self.running:
-            msg = self.guard.recv(timeout=max(0.0, last + fallback - time.monotonic()))
+            rec = self.guard.recv_record(max(0.0, last + fallback - time.monotonic()))
             now = time.monotonic()
-            flags = receive(pack((msg,))) if msg is not None else 0
+            flags = receive(rec) if rec is not None else 0
             if flags & RX_ENCODER or now - last >= fallback:
                 self.cycle(now)
                 last = now
@@ -187,16 +187,16 @@ class Daemon:
             # synced: a short wait, so that a SIGTERM (select resumes after the handler, PEP 475) ends the run
             # within 50 ms of the plant's last step rather than 0.5 s (a bench suite stops seven of them)
             wait = max(0.0, next_hello - time.monotonic()) if not synced else 0.05
-            msg = self.guard.recv(timeout=wait)
-            if msg is None:
+            rec = self.guard.recv_record(wait)
+            if rec is None:
                 continue
-            if self.engine.receive(pack((msg,))) & RX_SYNC:
+            if self.engine.receive(rec) & RX_SYNC:
                 synced = True
                 self.cycle(self.engine.sync_step * self.cfg.cycle.dt)
 
     def shutdown(self) -> None:
         """Leave the valves neutral and the bus closed."""
-        if not self.guard.send(unpack(self.engine.neutral())[0]):
+        if not self.guard.send_records(self.engine.neutral()):
             log.error("could not send the neutral valve command at exit (%s)", self.guard.reason())
         if self.guard.counts:
             log.warning("bus faults: %s", dict(self.guard.counts))
@@ -248,7 +248,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         telemetry = start_publisher(cfg, cfg.telemetry, goals=goals)
     rt = realtime.apply(cfg.daemon.realtime, log)
     try:
-        bus = open_bus(cfg.daemon.bus, receive=engine.consumed)
+        bus = open_bus(cfg.daemon.bus, receive=engine.consumed, edge=cfg.daemon.bus_edge)
     except BusSpecError as exc:
         print(f"hil-controller: {exc}", file=sys.stderr)
         if telemetry is not None:
@@ -261,8 +261,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if telemetry is not None:
         telemetry.runtime = {"engine": engine.name, **rt, "gc": d.gc.report}
     log.info(
-        "controller READY on %s (%s clock, %s engine; %s, priority %d, CPUs %s, mlockall %s), law/sensing "
-        "from the operator's enable", cfg.daemon.bus, cfg.cycle.clock, engine.name, rt["sched"]["policy"],
+        "controller READY on %s via %s (%s clock, %s engine; %s, priority %d, CPUs %s, mlockall %s), law/sensing "
+        "from the operator's enable", cfg.daemon.bus, edge_name(bus), cfg.cycle.clock, engine.name, rt["sched"]["policy"],
         rt["sched"]["priority"], rt["cpu_affinity"]["cpus"], "on" if rt["mlockall"]["applied"] else "off",
     )  # fmt: skip
     try:

@@ -26,6 +26,7 @@ from typing import Any
 import can
 import can.interfaces
 
+from hil.config.common import BusEdge
 from hil.contract import Contract, default_contract
 
 DEFAULT_UDP_PORT = 43113
@@ -128,14 +129,21 @@ def filters_for(names: Iterable[str], contract: Contract | None = None) -> list[
 
 
 def open_bus(
-    spec: str | BusSpec, receive: Iterable[str] | None = None, contract: Contract | None = None
+    spec: str | BusSpec,
+    receive: Iterable[str] | None = None,
+    contract: Contract | None = None,
+    edge: BusEdge = "python",
 ) -> can.BusABC:
     """A python-can bus for `spec` that delivers only the messages `receive` (all when None).
 
+    `edge="compiled"` opens a udp_multicast spec through the compiled edge (hil.udp_edge: the same datagrams,
+    without python-can's per-frame interpreter cost); every other kind is python-can's own either way.
     The returned bus is a context manager; `shutdown()` (or leaving the `with`) closes it cleanly.
     """
     s = parse_spec(spec) if isinstance(spec, str) else spec
     filters = filters_for(receive, contract) if receive is not None else None
+    if s.kind == "udp_multicast" and edge == "compiled":
+        return _open_udp_edge(s, filters)
     if s.kind == "socketcan":
         try:
             return can.Bus(interface="socketcan", channel=s.channel, can_filters=filters, fd=False)
@@ -168,6 +176,26 @@ def open_bus(
             **s.kwargs(),
         )
     return _open_adapter(s, filters)
+
+
+def edge_name(bus: can.BusABC) -> str:
+    """Which edge a bus of open_bus is, for the logs: "compiled edge" or "python-can"."""
+    return "compiled edge" if hasattr(bus, "send_records") else "python-can"
+
+
+def _open_udp_edge(s: BusSpec, filters: list[can.typechecking.CanFilter] | None) -> can.BusABC:
+    from hil.udp_edge import UdpEdgeBus
+
+    if s.options:
+        raise BusSpecError(
+            f"bus spec {s}: options are python-can's udp_multicast's; the compiled edge takes none "
+            "(set bus_edge = 'python' to pass them)"
+        )
+    try:
+        return UdpEdgeBus(s.channel, s.port or DEFAULT_UDP_PORT, hop_limit=0, can_filters=filters,
+                          rcvbuf=RX_BUFFER_BYTES)  # fmt: skip
+    except OSError as exc:
+        raise BusSpecError(f"bus spec {s}: cannot open the multicast group: {_one_line(exc)}") from None
 
 
 def _open_adapter(s: BusSpec, filters: list[can.typechecking.CanFilter] | None) -> can.BusABC:

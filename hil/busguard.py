@@ -16,11 +16,14 @@ from __future__ import annotations
 
 import errno
 import logging
+import os
 import time
 from collections import Counter
 from collections.abc import Callable
 
 import can
+
+from hil.frames import ERROR, pack, unpack
 
 log = logging.getLogger("hil.busguard")
 
@@ -124,14 +127,49 @@ class BusGuard:
             )
             return None
         if m is not None and m.is_error_frame:
-            reason = error_frame_reason(m)
-            if reason in ("bus_off", "error_passive"):
-                self._state_bad = True
-            elif reason == "restarted":
-                self._state_bad = False
-            self._error(reason, f"error frame id 0x{int(m.arbitration_id):X} data {bytes(m.data).hex()}")
+            self._error_frame(m)
             return None
         return m
+
+    def _error_frame(self, m: can.Message) -> None:
+        reason = error_frame_reason(m)
+        if reason in ("bus_off", "error_passive"):
+            self._state_bad = True
+        elif reason == "restarted":
+            self._state_bad = False
+        self._error(reason, f"error frame id 0x{int(m.arbitration_id):X} data {bytes(m.data).hex()}")
+
+    def recv_record(self, timeout: float | None) -> bytes | None:
+        """`recv` as one hil.frames record (what the engines take): through the bus's own `recv_record` where
+        it has one (hil.udp_edge), else a python-can Message packed."""
+        fast = getattr(self.bus, "recv_record", None)
+        if fast is None:
+            m = self.recv(timeout)
+            return pack((m,)) if m is not None else None
+        try:
+            rec: bytes | None = fast(timeout)
+        except (can.CanError, OSError) as exc:
+            self._error(
+                send_failure_reason(exc).replace("send_failed", "recv_failed"), " ".join(str(exc).split())
+            )
+            return None
+        if rec is not None and rec[5] & ERROR:  # the record's flags byte (hil.frames.RECORD)
+            self._error_frame(unpack(rec)[0])
+            return None
+        return rec
+
+    def send_records(self, records: bytes) -> int:
+        """`send` of every hil.frames record (a step's frames at once where the bus can, hil.udp_edge); the
+        number sent. A refused frame is counted and logged as in `send`, and the rest still go."""
+        fast = getattr(self.bus, "send_records", None)
+        if fast is None:
+            return sum(self.send(m) for m in unpack(records))
+        sent, refused, err = fast(records)
+        self.sent += sent
+        detail = os.strerror(err) if err > 0 else "cannot send FD message over bus with CAN FD disabled"
+        for _ in range(refused):  # counted per frame, as `send` counts them
+            self._error(_ERRNO_REASON.get(err, "send_failed"), detail)
+        return int(sent)
 
     def send(self, m: can.Message) -> bool:
         """Send `m`; False (counted, logged) when the bus refuses it."""

@@ -26,7 +26,8 @@ def pack(msgs: Iterable[can.Message]) -> bytes:
         flags = (EXTENDED if m.is_extended_id else 0) | (REMOTE if m.is_remote_frame else 0)
         flags |= (ERROR if m.is_error_frame else 0) | (FD if m.is_fd else 0)
         data = bytes(m.data)
-        out += RECORD.pack(m.arbitration_id, min(len(data), 8), flags, 0, data[:8], float(m.timestamp))
+        dlc = m.dlc if m.is_remote_frame else min(len(data), 8)  # a remote frame asks for dlc bytes, has none
+        out += RECORD.pack(m.arbitration_id, dlc, flags, 0, data[:8], float(m.timestamp))
     return bytes(out)
 
 

@@ -38,6 +38,13 @@ find_package(OpenSSL)
 if(NOT OPENSSL_FOUND OR NOT EXISTS "${OPENSSL_INCLUDE_DIR}/openssl/evp.h")
   message(FATAL_ERROR "mobman-native: missing header openssl/evp.h (apt-get install libssl-dev)")
 endif()
+# msgpack-c: python-can's udp_multicast datagrams (hil/udp_edge.cpp). Found by path: Debian's msgpack-cxx also
+# installs a CMake package named "msgpack", which is not this library.
+find_path(MSGPACK_INCLUDE_DIR msgpack.h)
+find_library(MSGPACK_LIB msgpackc)
+if(NOT MSGPACK_INCLUDE_DIR OR NOT MSGPACK_LIB)
+  message(FATAL_ERROR "mobman-native: missing msgpack-c (msgpack.h, libmsgpackc): apt-get install libmsgpack-dev")
+endif()
 
 # -- the DBC, compiled: cantools' C source generator plus the table of its messages ----------------------
 set(DBC "${CMAKE_CURRENT_SOURCE_DIR}/../dbc/mobile_manipulator.dbc")
@@ -73,7 +80,9 @@ function(mobman_module target package)
   install(TARGETS ${target} LIBRARY DESTINATION ${package})
 endfunction()
 
-mobman_module(hil_native_module hil hil/bindings.cpp)
+mobman_module(hil_native_module hil hil/bindings.cpp hil/udp_edge.cpp hil/udp_edge_bindings.cpp)
+target_include_directories(hil_native_module PRIVATE "${MSGPACK_INCLUDE_DIR}")
+target_link_libraries(hil_native_module PRIVATE "${MSGPACK_LIB}")
 # the controller's cycle (mirrors controller/*.py); Pinocchio only through hil::PinModel (model.cpp)
 mobman_module(controller_native_module controller controller/bindings.cpp controller/core.cpp
   controller/estimator.cpp controller/vehicle_model.cpp controller/model_cache.cpp controller/safety.cpp)

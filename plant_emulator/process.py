@@ -23,8 +23,8 @@ from typing import Any
 import can
 import numpy as np
 
-from hil import frames, realtime
-from hil.bus import BusSpecError, open_bus
+from hil import realtime
+from hil.bus import BusSpecError, edge_name, open_bus
 from hil.busguard import BusGuard
 from hil.config.base import exit_on_config_error, load_toml
 from hil.config.plant import PlantConfig
@@ -60,12 +60,12 @@ class Runner:
         self.running = False
 
     def _send(self) -> None:
-        for msg in frames.unpack(self.engine.sample(self.cfg.clock.mode == "lockstep")):
-            self.sent += self.bus.send(msg)
+        self.sent += self.bus.send_records(self.engine.sample(self.cfg.clock.mode == "lockstep"))
 
-    def _handle(self, msg: can.Message) -> int:
-        """The bits (plant_emulator.engine) of the messages this frame delivered, valid: 0 or one bit."""
-        return self.engine.receive(frames.pack((msg,)))
+    def _handle(self, rec: bytes) -> int:
+        """The bits (plant_emulator.engine) of the messages this frame (a hil.frames record) delivered, valid:
+        0 or one bit."""
+        return self.engine.receive(rec)
 
     def _done(self) -> bool:
         d = self.cfg.clock.duration
@@ -74,8 +74,8 @@ class Runner:
     def wait_for_controller(self) -> bool:
         deadline = time.monotonic() + self.cfg.clock.start_timeout
         while self.running and (remaining := deadline - time.monotonic()) > 0:
-            msg = self.bus.recv(timeout=min(remaining, 0.1))
-            if msg is not None and self._handle(msg) & CTRL_STATUS_BIT:
+            rec = self.bus.recv_record(min(remaining, 0.1))
+            if rec is not None and self._handle(rec) & CTRL_STATUS_BIT:
                 return True
         return False
 
@@ -93,12 +93,12 @@ class Runner:
             deadline = time.monotonic() + timeout
             while True:
                 remaining = deadline - time.monotonic()
-                msg = self.bus.recv(timeout=max(remaining, 0.0)) if remaining > 0 else None
-                if msg is None:
+                rec = self.bus.recv_record(max(remaining, 0.0)) if remaining > 0 else None
+                if rec is None:
                     self.engine.lockstep_timeout()
                     timeout = self.cfg.clock.lockstep_absent_timeout
                     break
-                if self._handle(msg) & VALVE_CMD_BIT:
+                if self._handle(rec) & VALVE_CMD_BIT:
                     timeout = self.cfg.clock.lockstep_timeout
                     break
             self.engine.advance()
@@ -123,12 +123,12 @@ class Runner:
             self._send()
             deadline = t_next + dt
             while (remaining := deadline - time.monotonic()) > 0:
-                msg = self.bus.recv(timeout=remaining)
-                if msg is not None:
-                    self._handle(msg)
+                rec = self.bus.recv_record(remaining)
+                if rec is not None:
+                    self._handle(rec)
             # a late step still takes what has arrived, so commands are never left queued behind
-            while (msg := self.bus.recv(timeout=0.0)) is not None:
-                self._handle(msg)
+            while (rec := self.bus.recv_record(0.0)) is not None:
+                self._handle(rec)
             self.engine.advance()
             if self.truth_pub is not None:
                 self.truth_pub.offer(self.engine.truth, self.engine.t)
@@ -161,7 +161,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     cfg = PlantConfig.model_validate({**cfg.model_dump(), **updates})
     engine = make_engine(cfg)
     try:
-        bus = open_bus(cfg.bus, receive=CONSUMES)
+        bus = open_bus(cfg.bus, receive=CONSUMES, edge=cfg.bus_edge)
     except BusSpecError as exc:
         print(f"hil-plant: {exc}", file=sys.stderr)
         return 2
@@ -172,8 +172,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         runner.truth_pub = TruthPublisher(cfg.telemetry)
     signal.signal(signal.SIGTERM, runner.stop)
     signal.signal(signal.SIGINT, runner.stop)
-    log.info("plant on %s, %s clock, %s engine, start pose q_m0=%s", cfg.bus, cfg.clock.mode, engine.kind,
-             np.round(engine.q_m0, 4))  # fmt: skip
+    log.info("plant on %s via %s, %s clock, %s engine, start pose q_m0=%s", cfg.bus, edge_name(bus),
+             cfg.clock.mode, engine.kind, np.round(engine.q_m0, 4))  # fmt: skip
     try:
         rc = runner.run_lockstep() if cfg.clock.mode == "lockstep" else runner.run_realtime()
     finally:

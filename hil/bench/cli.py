@@ -59,6 +59,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     scn = load_scenario(args.scenario)
     if not args.no_check:
         check_scenario(scn, str(args.scenario))
+    if args.bus_edge:
+        scn = with_bus_edge(scn, args.bus_edge)
     _launch(args)
     out = _results_dir(args.out, scn.name)
     if args.inprocess:
@@ -69,6 +71,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     for line in report_lines(r, f"results in {out}, bus {r.info.get('bus', args.bus)}"):
         print(line)
     return r.rc if r.rc != EXIT_PASS or r.passed else 1
+
+
+def with_bus_edge(scn: ScenarioConfig, edge: str) -> ScenarioConfig:
+    """The scenario with both nodes' `bus_edge` set (the tap follows the plant's)."""
+    d = scn.model_dump()
+    d["plant"]["bus_edge"] = edge
+    d["controller"]["daemon"]["bus_edge"] = edge
+    return type(scn).model_validate(d)
 
 
 def _run_inprocess(scn: ScenarioConfig, out: Path, plots: bool) -> int:
@@ -233,6 +243,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         action="store_true",
         help="skip the static checks of the start pose and the moves: run it anyway, to see the controller "
         "refuse or fault at run time",
+    )
+    r.add_argument(
+        "--bus-edge",
+        choices=("compiled", "python"),
+        help="how both nodes and the tap open a udp_multicast bus: the compiled edge (hil.udp_edge, the "
+        "default) or python-can's own bus (the reference); the same datagrams either way",
     )
     _launch_option(r)
     r.set_defaults(fn=cmd_run)

@@ -180,7 +180,9 @@ def run_scenario(
     (out / "scenario.json").write_text(scn.model_dump_json(indent=2))
     t_wall = time.monotonic()
     listener = Progress(scn.clock)
-    logbus = open_bus(bus_spec)
+    logbus = open_bus(
+        bus_spec, edge=plant_cfg.bus_edge
+    )  # the tap reads what the plant sends, as the plant does
     writer = can.Logger(str(out / "can.blf"))
     logs = {n: out / f"{n}.log" for n in ("controller", "plant")}
     for path in logs.values():

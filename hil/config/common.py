@@ -11,6 +11,8 @@ from hil.config.base import ConfigModel
 from hil.config.types import RateHz
 
 DEFAULT_BUS = "udp_multicast:239.74.163.2"
+# how a udp_multicast bus is opened (hil.bus.open_bus): the compiled edge (hil.udp_edge) or python-can's own
+BusEdge = Literal["compiled", "python"]
 
 
 class RealtimeConfig(ConfigModel):

@@ -12,7 +12,7 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from hil.config.base import ConfigModel
-from hil.config.common import DEFAULT_BUS, RealtimeConfig, SecurityConfig, TelemetryConfig
+from hil.config.common import DEFAULT_BUS, BusEdge, RealtimeConfig, SecurityConfig, TelemetryConfig
 from hil.config.plant import SuspensionConfig
 from hil.config.types import NonNeg, Pos, Vec3, Vec3NonNeg, Vec3Pos
 from hil.model.model import ModelConfig
@@ -138,6 +138,9 @@ class SafetyConfig(ConfigModel):
 
 class DaemonConfig(ConfigModel):
     bus: str = DEFAULT_BUS
+    # a udp_multicast bus through the compiled edge (hil.udp_edge: python-can's datagrams, a step's frames in
+    # one system call) or python-can's own bus (the reference); every other bus kind is python-can's
+    bus_edge: BusEdge = "compiled"
     realtime: RealtimeConfig = RealtimeConfig()
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
     record: Path | None = None  # .npz of every cycle (inputs, estimate, commands), written at exit

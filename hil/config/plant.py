@@ -8,7 +8,7 @@ from typing import Annotated, Literal, get_args
 from pydantic import Field, model_validator
 
 from hil.config.base import ConfigModel
-from hil.config.common import DEFAULT_BUS, RealtimeConfig, SecurityConfig, TelemetryConfig
+from hil.config.common import DEFAULT_BUS, BusEdge, RealtimeConfig, SecurityConfig, TelemetryConfig
 from hil.config.types import NonNeg, Pos, RateHz, Seconds, Vec2, Vec3, Vec3NonNeg, Vec3Pos
 from hil.model.model import ModelConfig
 
@@ -161,6 +161,7 @@ class PlantConfig(ConfigModel):
     # the same frames either way (tests/native/test_plant_engines.py)
     engine: Literal["compiled", "python"] = "compiled"
     bus: str = DEFAULT_BUS
+    bus_edge: BusEdge = "compiled"  # udp_multicast through hil.udp_edge, or python-can's bus (the reference)
     model: ModelConfig = ModelConfig()
     suspension: SuspensionConfig = SuspensionConfig()
     hydraulics: HydraulicsConfig = HydraulicsConfig()

@@ -19,6 +19,8 @@
 namespace nb = nanobind;
 using namespace nb::literals;
 
+void bind_udp_edge(nb::module_& m);  // udp_edge_bindings.cpp
+
 namespace {
 int message_index(const std::string& name) {
   const int k = dbc::index_of_name(name.c_str());
@@ -175,6 +177,8 @@ NB_MODULE(_native, m) {
         return ns;
       },
       "tx"_a, "rx"_a, "name"_a, "values"_a, "n"_a);
+
+  bind_udp_edge(m);
 
   nb::class_<hil::PinModel>(m, "PinModel")
       .def(nb::init<const std::string&>(), "serialized"_a)

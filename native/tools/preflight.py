@@ -28,6 +28,8 @@ def missing() -> str | None:
             return f"missing header {header} in {prefix}: pip install {pkg}"
     if not any((Path(d) / "openssl" / "hmac.h").exists() for d in ("/usr/include", "/usr/local/include")):
         return "missing header openssl/evp.h (OpenSSL's libcrypto, for the SecOC MAC): apt-get install libssl-dev"
+    if not any((Path(d) / "msgpack.h").exists() for d in ("/usr/include", "/usr/local/include")):
+        return "missing header msgpack.h (msgpack-c, for python-can's udp_multicast datagrams): apt-get install libmsgpack-dev"
     return None
 
 

@@ -1,11 +1,13 @@
 """The bench proper: plant and controller as two processes on a real bus (udp_multicast on the host).
 
 One short closed-loop scenario (JT, ideal sensing, a 0.2 m move) runs twice through `hil bench run`, once
-with the processes forked from the preloaded fork server (the default) and once as `python -m` commands
-(`--launch exec`, what a deployment runs): the results folder holds what the issue promises, the two runs'
-metrics are identical (lockstep is deterministic, and the launcher changes nothing), they equal the in-process harness's (so the fast tests in test_paper_outcome.py stand for
-the bench), and replaying the recorded CAN log through a fresh controller core reproduces every valve
-command the live controller sent.
+with the processes forked from the preloaded fork server on the compiled udp_multicast edge (the defaults)
+and once as `python -m` commands on python-can's own bus (`--launch exec --bus-edge python`: what a
+deployment runs, and the reference edge): the results folder holds what the issue promises, the two runs'
+metrics are identical (lockstep is deterministic, and neither the launcher nor the edge changes anything),
+they equal the in-process harness's (so the fast tests in test_paper_outcome.py stand for the bench), and
+replaying the recorded CAN log through a fresh controller core reproduces every valve command the live
+controller sent.
 """
 
 from __future__ import annotations
@@ -27,10 +29,10 @@ pytestmark = pytest.mark.slow
 SCENARIO = "ci-vcan-short.toml"
 
 
-def _bench_run(out: Path, bus: str, launch: str) -> tuple[int, dict[str, Any]]:
+def _bench_run(out: Path, bus: str, launch: str, edge: str) -> tuple[int, dict[str, Any]]:
     p = subprocess.run(
         [sys.executable, "-m", "hil.cli", "bench", "run", SCENARIO, "--bus", bus, "--out", str(out), "--quiet",
-         "--launch", launch],
+         "--launch", launch, "--bus-edge", edge],
         capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     metrics = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else {}
@@ -46,9 +48,9 @@ def two_runs(tmp_path_factory: pytest.TempPathFactory) -> list[tuple[Path, int, 
         43100 + zlib.crc32(str(tmp_path_factory.getbasetemp()).encode()) % 100
     )  # apart from conftest's range
     out = []
-    for i, launch in enumerate(("fork", "exec")):
+    for i, (launch, edge) in enumerate((("fork", "compiled"), ("exec", "python"))):
         d = tmp_path_factory.mktemp(f"run{i}")
-        rc, m = _bench_run(d, f"udp_multicast:239.74.164.{1 + i}:{port + i}", launch)
+        rc, m = _bench_run(d, f"udp_multicast:239.74.164.{1 + i}:{port + i}", launch, edge)
         out.append((d, rc, m))
     return out
 
@@ -79,6 +81,12 @@ def test_the_results_folder_holds_log_truth_configs_and_plot(
     ):
         assert (d / f).stat().st_size > 0, f
     assert (d / "run.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_each_run_used_the_edge_it_was_given(two_runs: list[tuple[Path, int, dict[str, Any]]]) -> None:
+    for (d, _, _), edge in zip(two_runs, ("compiled edge", "python-can"), strict=True):
+        for node in ("controller", "plant"):
+            assert f" via {edge}" in (d / f"{node}.log").read_text(), (node, edge)
 
 
 def test_two_lockstep_runs_give_identical_metrics(two_runs: list[tuple[Path, int, dict[str, Any]]]) -> None:

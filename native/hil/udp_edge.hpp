@@ -1,0 +1,91 @@
+// python-can's udp_multicast bus, compiled (mirrors hil/udp_edge.py): the same socket, the same datagrams
+// (one msgpack map per frame, python-can's `pack_message`, via msgpack-c), so python-can nodes on the group
+// (the bench's tap, a console, candump-like tools) see no difference. What it saves is the interpreter: a
+// step's frames leave in one sendmmsg and arrive in one recvmmsg, decoded and filtered here, and cross to
+// Python as 24-byte records (frames.hpp) instead of one python-can Message each.
+#pragma once
+#include <netinet/in.h>
+#include <sys/socket.h>
+
+#include <cstdint>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "hil/frames.hpp"
+
+namespace hil {
+
+// A datagram python-can could not unpack into a Message (its recv raises CanOperationError there).
+struct DatagramError : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+// What python-can's UdpMulticastBus.recv would do with one datagram.
+enum class Datagram { ACCEPT, FILTERED, FD_DROPPED, MALFORMED };
+
+// Decode one datagram (python-can's msgpack map) into `f`, as `Message(check=True, **map)` would take it:
+// python-can's defaults for missing keys, its checks (ids, DLC vs data, remote/error/FD combinations), an
+// unknown key or a value of the wrong type refused (python-can raises CanOperationError on those).
+Datagram decode_datagram(const uint8_t* buf, size_t len, RawFrame* f);
+// Encode `f` as python-can's pack_message does (the same bytes as msgpack.packb(..., use_bin_type=True)).
+std::string encode_datagram(const RawFrame& f);
+
+class UdpEdge {
+ public:
+  // group: an IPv4 or IPv6 multicast address; ids: the standard ids to deliver (python-can's exact-match
+  // filters, hil.bus.filters_for), all when `filter` is false.
+  UdpEdge(const std::string& group, int port, int hop_limit, int rcvbuf, const std::vector<uint32_t>& ids,
+          bool filter);
+  ~UdpEdge();
+  UdpEdge(const UdpEdge&) = delete;
+  UdpEdge& operator=(const UdpEdge&) = delete;
+
+  int fileno() const { return fd_; }
+  bool closed() const { return fd_ < 0; }
+  void close();
+
+  // Send n frames, one datagram each, in as few sendmmsg calls as the kernel takes. A datagram the socket
+  // refuses is skipped (the rest still go, as a loop of python-can sends would); returns the number sent,
+  // with the first failure's errno in *first_errno (0 when all went) and the count of failures in *failed.
+  int send(const RawFrame* frames, int n, int* first_errno, int* failed);
+
+  // Take what has arrived without waiting; the datagrams go through decode_datagram into the queue.
+  // Returns 0, or an errno (the socket failed).
+  int drain();
+  // Wait until the socket is readable or `timeout_s` passed (< 0: forever): 0 readable or timed out,
+  // EINTR when a signal came (the caller runs Python's handlers and calls again), or another errno.
+  int wait(double timeout_s) const;
+
+  // The queue drain fills, in arrival order: accepted frames, and MALFORMED_MARK entries where a datagram
+  // could not be decoded (python-can raises there, at that point of the stream).
+  static constexpr uint8_t MALFORMED_MARK = 0xFF;
+  bool pending() const { return head_ < queue_.size(); }
+  RawFrame pop() {
+    const RawFrame f = queue_[head_++];
+    if (head_ == queue_.size()) queue_.clear(), head_ = 0;
+    return f;
+  }
+
+  // counters
+  uint64_t datagrams = 0, accepted = 0, filtered = 0, fd_dropped = 0, malformed = 0;
+
+ private:
+  static constexpr int BATCH = 64;       // datagrams one recvmmsg takes
+  static constexpr int MAX_BUFFER = 4096;  // python-can's max_buffer
+  bool admits(const RawFrame& f) const;
+
+  int fd_ = -1;
+  bool v6_ = false;
+  sockaddr_storage dest_{};
+  socklen_t dest_len_ = 0;
+  bool filter_ = false;
+  std::vector<uint32_t> ids_;  // sorted
+  std::vector<RawFrame> queue_;
+  size_t head_ = 0;
+  std::vector<uint8_t> rx_;    // BATCH * MAX_BUFFER
+  std::vector<uint8_t> ctl_;   // BATCH control buffers (SO_TIMESTAMPNS)
+  std::string tx_;             // encoded datagrams of one send
+};
+
+}  // namespace hil
