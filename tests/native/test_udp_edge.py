@@ -185,7 +185,10 @@ def test_frames_cross_from_the_edge_to_python_can_and_back(pair: tuple[can.BusAB
     sent = _frames()
     t0 = time.time()
     assert edge.send_records(frames.pack(sent)) == (len(sent), 0, 0)
-    got_ref, got_edge = _take(ref, len(sent)), _take(edge, len(sent))  # the edge hears itself, as python-can does
+    got_ref, got_edge = (
+        _take(ref, len(sent)),
+        _take(edge, len(sent)),
+    )  # the edge hears itself, as python-can does
     for m in sent:
         ref.send(m)
     back, echo = _take(edge, len(sent)), _take(ref, len(sent))
@@ -203,8 +206,12 @@ def test_the_filters_deliver_what_python_can_filters_deliver(udp_spec: str) -> N
         from hil.contract import default_contract
 
         ids = [default_contract().info[n].frame_id for n in names]
-        msgs = [can.Message(arbitration_id=i, data=bytes(2), is_extended_id=False) for i in range(0x7F0, 0x800)]
-        msgs += [can.Message(arbitration_id=i, data=b"\x07", is_extended_id=ext) for i in ids for ext in (0, 1)]
+        msgs = [
+            can.Message(arbitration_id=i, data=bytes(2), is_extended_id=False) for i in range(0x7F0, 0x800)
+        ]
+        msgs += [
+            can.Message(arbitration_id=i, data=b"\x07", is_extended_id=ext) for i in ids for ext in (0, 1)
+        ]
         for m in msgs:
             tx.send(m)
         want = [m for m in msgs if m.arbitration_id in ids and not m.is_extended_id]
@@ -269,12 +276,14 @@ def test_a_send_on_a_closed_edge_is_counted_with_its_reason(udp_spec: str) -> No
     assert g.send_records(frames.pack(_frames()[:2])) == 0 and g.counts["send_failed"] == 2
 
 
-def test_a_wait_ends_at_its_timeout_and_a_signal_handler_runs_inside_it(pair: tuple[can.BusABC, can.BusABC]) -> None:
+def test_a_wait_ends_at_its_timeout_and_a_signal_handler_runs_inside_it(
+    pair: tuple[can.BusABC, can.BusABC],
+) -> None:
     _, edge = pair
     assert isinstance(edge, UdpEdgeBus)
     assert edge.recv_record(0.0) is None and edge.recv_record(0.02) is None
 
-    class Woken(Exception):
+    class Woken(Exception):  # noqa: N818 -- a signal, not an error
         pass
 
     def handler(*_: object) -> None:
