@@ -30,7 +30,8 @@ import numpy as np
 from _report import machine, write  # benchmarks/, on sys.path as the script's folder
 
 from hil.bench.cli import load_scenario
-from hil.bench.run import run_scenario
+from hil.bench.run import run_scenario, with_bus_edge
+from hil.config.common import BusEdge
 from hil.config.scenario import ScenarioConfig
 from hil.contract import default_contract
 
@@ -152,9 +153,11 @@ def realtime_run(
     }
 
 
-def lockstep_factor(bus: str, work: Path, scenario: str = "3-jt-ideal.toml") -> dict[str, Any]:
-    out = work / f"lockstep-{scenario.removesuffix('.toml')}"
-    scn = load_scenario(scenario)
+def lockstep_factor(
+    bus: str, work: Path, scenario: str = "3-jt-ideal.toml", edge: BusEdge = "compiled"
+) -> dict[str, Any]:
+    out = work / f"lockstep-{scenario.removesuffix('.toml')}-{edge}"
+    scn = with_bus_edge(load_scenario(scenario), edge)
     run_scenario(scn, out, bus=bus, progress=False, plots=False)
     ts, ids = read_log(out / "can.blf")
     sync = ts[ids == ID["BENCH_SYNC"]]
@@ -163,6 +166,7 @@ def lockstep_factor(bus: str, work: Path, scenario: str = "3-jt-ideal.toml") -> 
     info = json.loads((out / "metrics.json").read_text())["info"]
     return {
         "scenario": scn.name,
+        "bus_edge": edge,
         "sim_s": sim,
         "stepping_wall_s": stepping,
         "realtime_factor_stepping": sim / stepping,

@@ -16,11 +16,13 @@ Reports, as JSON (--out; the keys the issue names are marked *) and a markdown t
   engines' construction too), the paper's move with ideal sensing;
 * `rtf.plant_process.{compiled,python}`: `hil-plant run` as a process in lockstep on a private udp_multicast
   group against a minimal responder (one SecOC VALVE_CMD per BENCH_SYNC);
-* `rtf.two_process`*: plant and controller processes in lockstep over udp_multicast (`hil bench run` of the
+* `rtf.two_process`*: plant and controller processes in lockstep over udp_multicast on the compiled edge
+  (hil.udp_edge, the default; `rtf.two_process_python_edge`: the same on python-can's bus) (`hil bench run` of the
   paper's jt-ideal case: benchmarks/hil_loop.py's measurement), with the engines it ran;
   `rtf.two_process_kalman`: the same for the Kalman case (6-jt-limited-kalman: the real sensor frames
   only, the deployable sensing, fewer frames a step than jt-ideal's bench-only truth);
-* `floor.bus_roundtrip_us`*: a frame to another process and back on python-can's udp_multicast, p50/p99;
+* `floor.bus_roundtrip_us`*: a frame to another process and back on udp_multicast, p50/p99, on the edge the
+  two-process runs used (`floor.bus_edge`; both edges in `floor.bus_roundtrip_by_edge`);
   `floor.frame_cpu_us`: its CPU per frame, a send to three sockets on the group and a queued receive;
   `rtf.two_process_bound`: the two-process lockstep's factor from those costs alone (two_process_bound).
 Figures depend on the machine and its load: compare runs made on the same machine, back to back.
@@ -32,6 +34,7 @@ import argparse
 import contextlib
 import os
 import select
+import socket
 import subprocess
 import sys
 import tempfile
@@ -40,6 +43,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import can
 import numpy as np
 import tomli_w
 
@@ -54,6 +58,7 @@ from _report import machine, write  # noqa: E402
 from hil import frames  # noqa: E402
 from hil.bus import open_bus  # noqa: E402
 from hil.codec import Codec, Frame  # noqa: E402
+from hil.config.common import BusEdge  # noqa: E402
 from hil.config.plant import PlantConfig  # noqa: E402
 from hil.contract import default_contract  # noqa: E402
 from hil.secoc import generate_keys, load_keys  # noqa: E402
@@ -238,28 +243,32 @@ def bench_plant_process(steps: int, port: int, kind: str, profile: Path | None =
 
 
 ECHO = """
-import can, sys
-grp_in, grp_out, port = sys.argv[1], sys.argv[2], int(sys.argv[3])
-with can.Bus(interface="udp_multicast", channel=grp_in, port=port) as rx, \\
-        can.Bus(interface="udp_multicast", channel=grp_out, port=port + 1) as tx:
+import sys
+from hil.bus import open_bus
+grp_in, grp_out, port, edge = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
+with open_bus(f"udp_multicast:{grp_in}:{port}", edge=edge) as rx, \\
+        open_bus(f"udp_multicast:{grp_out}:{port + 1}", edge=edge) as tx:
     print("ready", flush=True)
     while (m := rx.recv(10.0)) is not None and m.arbitration_id != 0x7FF:
         tx.send(m)
 """
 
 
-def bench_bus_roundtrip(n: int, port: int) -> dict[str, Any]:
-    """The bus's floor: python-can udp_multicast, a frame to an echoing process and back (a group and a port
-    each way: Linux hands a socket every joined group's datagrams on its port, so neither side may share one)."""
-    import can
+def bench_bus_roundtrip(n: int, port: int, edge: BusEdge) -> dict[str, Any]:
+    """The bus's floor: a frame to an echoing process and back on udp_multicast, both ends on `edge` (a group
+    and a port each way: Linux hands a socket every joined group's datagrams on its port, so neither side
+    may share one)."""
+
+    from hil.bus import open_bus
 
     a, b = "239.74.163.252", "239.74.163.253"
-    child = subprocess.Popen([sys.executable, "-c", ECHO, a, b, str(port)], stdout=subprocess.PIPE, text=True)
+    child = subprocess.Popen([sys.executable, "-c", ECHO, a, b, str(port), edge], stdout=subprocess.PIPE,
+                             text=True, cwd=REPO)  # fmt: skip
     assert child.stdout is not None
     try:
         child.stdout.readline()
-        with can.Bus(interface="udp_multicast", channel=a, port=port) as tx, \
-                can.Bus(interface="udp_multicast", channel=b, port=port + 1) as rx:  # fmt: skip
+        with open_bus(f"udp_multicast:{a}:{port}", edge=edge) as tx, \
+                open_bus(f"udp_multicast:{b}:{port + 1}", edge=edge) as rx:  # fmt: skip
             msg = can.Message(arbitration_id=0x30, data=bytes(8), is_extended_id=False)
             for _ in range(50):  # until the echo's groups are joined: probes, no sleep
                 tx.send(msg)
@@ -280,49 +289,66 @@ def bench_bus_roundtrip(n: int, port: int) -> dict[str, Any]:
             child.wait(timeout=15.0)
         except subprocess.TimeoutExpired:
             child.kill()
-    return _stats(ns) | {"bus": "python-can udp_multicast, loopback, process to process and back"}
+    return _stats(ns) | {"bus": f"udp_multicast ({edge} edge), loopback, process to process and back"}
 
 
-def bench_frame_costs(n: int, port: int) -> dict[str, float]:
-    """python-can udp_multicast's CPU per frame, as a bench's nodes pay it: a send with three sockets on the
-    group (plant, controller, logger: the kernel hands each a copy in the send) and a receive of a frame
-    already queued (no wake-up in it). Medians of 5 rounds of `n`, thread CPU time."""
-    import socket
+def bench_frame_costs(n: int, port: int, edge: BusEdge) -> dict[str, float]:
+    """udp_multicast's CPU per frame on `edge`, as a bench's nodes pay it: a send with three sockets on the
+    group (plant, controller, logger: the kernel hands each a copy in the send), one frame a call, and a
+    receive of a frame already queued (no wake-up in it). The compiled edge also sends a step's frames in one
+    call: `send_batch_us` is its cost per frame in batches of 5. Medians of 5 rounds of `n`, thread CPU."""
+    from hil import frames
+    from hil.bus import RX_BUFFER_BYTES, open_bus
 
-    import can
-
-    g = "239.74.163.251"
-    buses = [can.Bus(interface="udp_multicast", channel=g, port=port) for _ in range(3)]
+    spec = f"udp_multicast:239.74.163.251:{port}"
+    buses = [open_bus(spec, edge=edge) for _ in range(3)]
     try:
-        for b in buses:
-            with (
-                contextlib.suppress(OSError),
-                socket.fromfd(b.fileno(), socket.AF_INET, socket.SOCK_DGRAM) as sk,
-            ):
-                sk.setsockopt(
-                    socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20
-                )  # (a duplicate of the bus's socket)
+        if edge == "python":
+            for b in buses:
+                with (
+                    contextlib.suppress(OSError),
+                    socket.fromfd(b.fileno(), socket.AF_INET, socket.SOCK_DGRAM) as sk,
+                ):
+                    sk.setsockopt(
+                        socket.SOL_SOCKET, socket.SO_RCVBUF, RX_BUFFER_BYTES
+                    )  # (a dup of the bus's)
         tx, rx = buses[0], buses[1]
         msg = can.Message(arbitration_id=0x30, data=bytes(8), is_extended_id=False)
-        send, recv = [], []
+        batch = frames.pack([msg] * 5)
+        send, recv, send_batch = [], [], []
         for _ in range(5):
             t0 = time.thread_time_ns()
             for _ in range(n):
                 tx.send(msg)
             t1 = time.thread_time_ns()
             k = 0
-            while rx.recv(0.0) is not None:
-                k += 1
+            if edge == "compiled":
+                while rx.recv_record(0.0) is not None:  # type: ignore[attr-defined]
+                    k += 1
+            else:
+                while rx.recv(0.0) is not None:
+                    k += 1
             t2 = time.thread_time_ns()
             for b in (buses[0], buses[2]):
                 while b.recv(0.0) is not None:
                     pass
             send.append((t1 - t0) / n / 1e3)
             recv.append((t2 - t1) / max(k, 1) / 1e3)
+            if edge == "compiled":
+                t0 = time.thread_time_ns()
+                for _ in range(n // 5):
+                    tx.send_records(batch)  # type: ignore[attr-defined]
+                send_batch.append((time.thread_time_ns() - t0) / (n // 5 * 5) / 1e3)
+                for b in buses:
+                    while b.recv(0.0) is not None:
+                        pass
     finally:
         for b in buses:
             b.shutdown()
-    return {"send_us": float(np.median(send)), "recv_us": float(np.median(recv))}
+    out = {"send_us": float(np.median(send)), "recv_us": float(np.median(recv))}
+    if send_batch:
+        out["send_batch_us"] = float(np.median(send_batch))
+    return out
 
 
 def two_process_bound(frames_per_step: float, cost: dict[str, float]) -> float:
@@ -334,7 +360,8 @@ def two_process_bound(frames_per_step: float, cost: dict[str, float]) -> float:
 
 
 def two_process(port: int, tmp: Path) -> dict[str, Any]:
-    """Plant and controller processes in lockstep: benchmarks/hil_loop.py's measurement of `hil bench run`."""
+    """Plant and controller processes in lockstep: benchmarks/hil_loop.py's measurement of `hil bench run`,
+    on the compiled udp_multicast edge (the default), and jt-ideal once more on python-can's own bus."""
     from hil_loop import lockstep_factor
 
     from hil.config.controller import ControllerConfig
@@ -343,9 +370,11 @@ def two_process(port: int, tmp: Path) -> dict[str, Any]:
     r["engines"] = {
         "plant": PlantConfig().engine,
         "controller": ControllerConfig().engine,
+        "bus_edge": PlantConfig().bus_edge,
     }
     # the deployable sensing: the Kalman filter on the real sensor frames, no bench-only truth frames
     r["kalman"] = lockstep_factor(f"udp_multicast:239.74.163.253:{port + 1}", tmp, "6-jt-limited-kalman.toml")
+    r["python_edge"] = lockstep_factor(f"udp_multicast:239.74.163.252:{port + 2}", tmp, edge="python")
     return r
 
 
@@ -363,11 +392,14 @@ def table(doc: dict[str, Any]) -> str:
     c = doc["codec_us_per_frame"]
     lines.append(f"| compiled codec, encode + decode (secured VALVE_CMD) | {c['secured_valve_cmd_us']['p50']:.2f} | "
                  f"{c['secured_valve_cmd_us']['p99']:.2f} | <= 2 us |")  # fmt: skip
-    f = doc["floor"]["bus_roundtrip"]
-    lines.append(f"| bus round trip, udp_multicast (the floor) | {f['p50']:.1f} | {f['p99']:.1f} | - |")
-    fc = doc["floor"].get("frame_cpu_us")
-    if fc:
-        lines.append(f"| python-can udp_multicast CPU per frame: send (3 sockets on the group) / receive | "
+    for edge in ("compiled", "python"):
+        f = doc["floor"]["bus_roundtrip_by_edge"][edge]
+        lines.append(
+            f"| bus round trip, udp_multicast, {edge} edge (the floor) | {f['p50']:.1f} | {f['p99']:.1f} | - |"
+        )
+        fc = doc["floor"]["frame_cpu_us_by_edge"][edge]
+        batch = f", {fc['send_batch_us']:.1f} a frame in a step's batch" if "send_batch_us" in fc else ""
+        lines.append(f"| ... CPU per frame, {edge} edge: send (3 sockets on the group{batch}) / receive | "
                      f"{fc['send_us']:.1f} / {fc['recv_us']:.1f} | | - |")  # fmt: skip
     lines += ["", "| lockstep | x real time | engines |", "|---|---:|---|"]
     lines.append(f"| in process | {rtf['inprocess']:.1f} | {rtf['inprocess_engines']} |")
@@ -384,6 +416,8 @@ def table(doc: dict[str, Any]) -> str:
         k = rtf["two_process_detail"]["kalman"]
         lines.append(f"| plant + controller processes, the Kalman case ({k['plant_frames_per_step']:.2f} plant frames "
                      f"a step) | {rtf['two_process_kalman']:.2f} | |")  # fmt: skip
+        lines.append(f"| plant + controller processes, jt-ideal on python-can's bus (the reference edge) | "
+                     f"{rtf['two_process_python_edge']:.2f} | |")  # fmt: skip
     lines.append(
         f"\nspeed-up of the compiled plant cycle at p50: {st['python']['p50'] / st['compiled']['p50']:.0f}x"
     )
@@ -434,14 +468,20 @@ def main() -> int:
             "two_process": None if two is None else two["realtime_factor_stepping"],
             "two_process_detail": two,
             "two_process_kalman": None if two is None else two["kalman"]["realtime_factor_stepping"],
+            "two_process_python_edge": None
+            if two is None
+            else two["python_edge"]["realtime_factor_stepping"],
         },
         "floor": {},
     }
-    rt = bench_bus_roundtrip(2000 if not args.quick else 300, args.port + 4)
-    fc = bench_frame_costs(2000 if not args.quick else 300, args.port + 6)
-    doc["floor"] = {"bus_roundtrip_us": rt["p50"], "bus_roundtrip": rt, "frame_cpu_us": fc}
+    n = 2000 if not args.quick else 300
+    rt = {e: bench_bus_roundtrip(n, args.port + 4, e) for e in ("compiled", "python")}
+    fc = {e: bench_frame_costs(n, args.port + 6, e) for e in ("compiled", "python")}
+    edge = PlantConfig().bus_edge  # what the two-process runs used
+    doc["floor"] = {"bus_roundtrip_us": rt[edge]["p50"], "bus_roundtrip": rt[edge], "frame_cpu_us": fc[edge],
+                    "bus_edge": edge, "bus_roundtrip_by_edge": rt, "frame_cpu_us_by_edge": fc}  # fmt: skip
     if two is not None:
-        doc["rtf"]["two_process_bound"] = two_process_bound(two["plant_frames_per_step"], fc)
+        doc["rtf"]["two_process_bound"] = two_process_bound(two["plant_frames_per_step"], fc[edge])
     write(args.out, doc, table(doc))
     return 0
 

@@ -60,6 +60,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not args.no_check:
         check_scenario(scn, str(args.scenario))
     if args.bus_edge:
+        from hil.bench.run import with_bus_edge
+
         scn = with_bus_edge(scn, args.bus_edge)
     _launch(args)
     out = _results_dir(args.out, scn.name)
@@ -71,14 +73,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     for line in report_lines(r, f"results in {out}, bus {r.info.get('bus', args.bus)}"):
         print(line)
     return r.rc if r.rc != EXIT_PASS or r.passed else 1
-
-
-def with_bus_edge(scn: ScenarioConfig, edge: str) -> ScenarioConfig:
-    """The scenario with both nodes' `bus_edge` set (the tap follows the plant's)."""
-    d = scn.model_dump()
-    d["plant"]["bus_edge"] = edge
-    d["controller"]["daemon"]["bus_edge"] = edge
-    return type(scn).model_validate(d)
 
 
 def _run_inprocess(scn: ScenarioConfig, out: Path, plots: bool) -> int:

@@ -47,7 +47,7 @@ from hil.bench.verdict import (
 )
 from hil.bus import open_bus
 from hil.codec import Codec, Frame
-from hil.config.common import ZenohConfig
+from hil.config.common import BusEdge, ZenohConfig
 from hil.config.controller import ControllerConfig
 from hil.config.plant import BENCH_FRAMES, OperatorEvent, PlantConfig
 from hil.config.scenario import ScenarioConfig
@@ -82,6 +82,14 @@ def effective_configs(scn: ScenarioConfig, out: Path, bus: str) -> tuple[PlantCo
     c["security"] = sec
     c["telemetry"]["enabled"] = scn.telemetry
     return PlantConfig.model_validate(p), ControllerConfig.model_validate(c)
+
+
+def with_bus_edge(scn: ScenarioConfig, edge: BusEdge) -> ScenarioConfig:
+    """The scenario with both nodes' `bus_edge` set (the bench's tap follows the plant's)."""
+    d = scn.model_dump()
+    d["plant"]["bus_edge"] = edge
+    d["controller"]["daemon"]["bus_edge"] = edge
+    return ScenarioConfig.model_validate(d)
 
 
 def operator_events(scn: ScenarioConfig) -> list[OperatorEvent]:
