@@ -72,7 +72,11 @@ def cmd_console(args: argparse.Namespace) -> int:
     if _console_at(sock_path):
         raise ConfigError(f"a console already serves {sock_path} (stop it, or give this one --socket PATH)")
     try:
-        bus = open_bus(bus_name, receive=("CTRL_STATUS", "JOINT_ENCODERS", "BENCH_SYNC"))
+        # the controller's edge: in lockstep the plant may step 5-10x faster than real time, and the console
+        # reads every encoder and BENCH_SYNC frame (its heartbeat keeps to plant time), ~12 000 a second
+        bus = open_bus(
+            bus_name, receive=("CTRL_STATUS", "JOINT_ENCODERS", "BENCH_SYNC"), edge=cfg.daemon.bus_edge
+        )
     except BusSpecError as exc:
         raise ConfigError(str(exc)) from None
     con = Console(cfg, bus, codec, bus_name, out=sys.stdout)
