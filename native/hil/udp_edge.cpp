@@ -368,7 +368,7 @@ int UdpEdge::drain() {
   std::vector<mmsghdr> hdr(BATCH);
   std::vector<iovec> iov(BATCH);
   const size_t cs = CMSG_SPACE(sizeof(timespec));
-  for (;;) {
+  for (int round = 0; round < MAX_ROUNDS; ++round) {  // bounded: a flood cannot keep one call from returning
     for (int i = 0; i < BATCH; ++i) {
       iov[i] = {&rx_[static_cast<size_t>(i) * MAX_BUFFER], MAX_BUFFER};
       hdr[i] = mmsghdr{};
@@ -414,6 +414,7 @@ int UdpEdge::drain() {
     }
     if (r < BATCH) return 0;
   }
+  return 0;
 }
 
 int UdpEdge::wait(double timeout_s) const {

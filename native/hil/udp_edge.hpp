@@ -50,8 +50,8 @@ class UdpEdge {
   // with the first failure's errno in *first_errno (0 when all went) and the count of failures in *failed.
   int send(const RawFrame* frames, int n, int* first_errno, int* failed);
 
-  // Take what has arrived without waiting; the datagrams go through decode_datagram into the queue.
-  // Returns 0, or an errno (the socket failed).
+  // Take what has arrived without waiting (at most MAX_ROUNDS * BATCH datagrams); the datagrams go through
+  // decode_datagram into the queue. Returns 0, or an errno (the socket failed).
   int drain();
   // Wait until the socket is readable or `timeout_s` passed (< 0: forever): 0 readable or timed out,
   // EINTR when a signal came (the caller runs Python's handlers and calls again), or another errno.
@@ -72,6 +72,7 @@ class UdpEdge {
 
  private:
   static constexpr int BATCH = 64;       // datagrams one recvmmsg takes
+  static constexpr int MAX_ROUNDS = 4;   // recvmmsg calls one drain makes at most
   static constexpr int MAX_BUFFER = 4096;  // python-can's max_buffer
   bool admits(const RawFrame& f) const;
 

@@ -199,6 +199,29 @@ def test_frames_cross_from_the_edge_to_python_can_and_back(pair: tuple[can.BusAB
     assert ref.recv(0.0) is None and edge.recv(0.0) is None
 
 
+def test_a_burst_arrives_whole_and_in_order(pair: tuple[can.BusABC, can.BusABC]) -> None:
+    """More frames than one receive takes (64 a recvmmsg, 4 of them a drain): none lost, none reordered."""
+    _, edge = pair
+    assert isinstance(edge, UdpEdgeBus)
+    burst = [can.Message(arbitration_id=i % 0x800, data=i.to_bytes(2, "little"), is_extended_id=False)
+             for i in range(600)]  # fmt: skip
+    assert edge.send_records(frames.pack(burst)) == (600, 0, 0)
+    got = []
+    while (rec := edge.recv_record(1.0)) is not None and len(got) < 600:
+        got.append(bytes(frames.unpack(rec)[0].data))
+    assert got == [bytes(m.data) for m in burst]
+
+
+def test_an_ipv6_group_works_as_python_cans(udp_spec: str) -> None:
+    port = parse_spec(udp_spec).port
+    spec = f"udp_multicast:[ff15:7079:7468:6f6e:6465:6d6f:6d63:6173]:{port}"  # python-can's default group
+    with open_bus(spec) as ref, open_bus(spec, edge="compiled") as edge:
+        m = can.Message(arbitration_id=0x12, data=b"ab", is_extended_id=False)
+        edge.send(m)
+        ref.send(m)
+        assert [_same(x, m) for x in _take(ref, 2) + _take(edge, 2)] == [True] * 4
+
+
 def test_the_filters_deliver_what_python_can_filters_deliver(udp_spec: str) -> None:
     names = ("VALVE_CMD", "BENCH_SYNC")
     with open_bus(udp_spec, receive=names) as ref, open_bus(udp_spec, receive=names, edge="compiled") as edge, \
