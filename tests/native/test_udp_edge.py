@@ -207,7 +207,7 @@ def test_a_burst_arrives_whole_and_in_order(pair: tuple[can.BusABC, can.BusABC])
              for i in range(600)]  # fmt: skip
     assert edge.send_records(frames.pack(burst)) == (600, 0, 0)
     got = []
-    while (rec := edge.recv_record(1.0)) is not None and len(got) < 600:
+    while len(got) < 600 and (rec := edge.recv_record(1.0)) is not None:
         got.append(bytes(frames.unpack(rec)[0].data))
     assert got == [bytes(m.data) for m in burst]
 
