@@ -20,6 +20,8 @@
 namespace nb = nanobind;
 using namespace nb::literals;
 
+void bind_udp_edge(nb::module_& m);  // udp_edge_bindings.cpp
+
 namespace {
 // a port capsule (hil/lockstep.hpp) -> its port, checked for the functions its side needs
 const hil::LockstepPort& port_of(nb::handle capsule, bool plant) {
@@ -200,6 +202,8 @@ NB_MODULE(_native, m) {
         return ns;
       },
       "tx"_a, "rx"_a, "name"_a, "values"_a, "n"_a);
+
+  bind_udp_edge(m);
 
   nb::class_<hil::PinModel>(m, "PinModel")
       .def(nb::init<const std::string&>(), "serialized"_a)
