@@ -406,7 +406,7 @@ def table(doc: dict[str, Any]) -> str:
     lines += ["", "| lockstep | x real time | engines |", "|---|---:|---|"]
     lines.append(f"| in process | {rtf['inprocess']:.1f} | {rtf['inprocess_engines']} |")
     if "inprocess_python_loop" in rtf:
-        lines.append(f"| ... the same engines under the harness's Python loop | {rtf['inprocess_python_loop']:.1f} | |")
+        lines.append(f"| ... the same engines under the harness's Python loop | {rtf['inprocess_python_loop']:.1f} | |")  # fmt: skip
     for kind, r in rtf["plant_process"].items():
         lines.append(
             f"| `hil-plant run` + minimal responder, udp_multicast | {r['rtf']:.2f} | plant: {kind} |"
