@@ -8,40 +8,30 @@
 
 namespace ctrl {
 
-// filterpy's predict, P = F P F^T + Q, on the structure of F and P (the cost of the controller's cycle was this
-// product): the rows of F that are rows of the identity (the random walks, the constant eps) leave their rows
-// and columns of F P F^T as P's, so only the others (m of them, 14 of 21 here) are multiplied out: G = F_m P in
-// one m x 21 product (coefficient-wise), G's columns of the identity rows are the m x (21 - m) block and, P being a covariance
-// (symmetric), its transpose; the m x m block is G F_m^T, one triangle of dot products, mirrored.
+// filterpy's predict, P = F P F^T + Q: the rows of F that are rows of the identity (the random walks, the
+// constant eps) copy their rows and columns of P exactly, so only the others are multiplied out (14 of 21 here),
+// gathered into one n x 21 block so that both products are one matrix product each (not n row products).
 void kf_predict(VecN& x, MatN& P, const MatN& F, const MatN& Q, const Vec6& u, const MatN6& B) {
   using Rows = Eigen::Matrix<double, Eigen::Dynamic, NX, Eigen::RowMajor, NX, NX>;
-  std::array<int, NX> rows, unit_rows;
-  int n = 0, m = 0;
+  std::array<int, NX> rows;
+  int n = 0;
   for (int i = 0; i < NX; ++i) {
     bool unit = true;
     for (int j = 0; j < NX && unit; ++j) unit = F(i, j) == (i == j ? 1.0 : 0.0);
-    if (unit)
-      unit_rows[static_cast<size_t>(m++)] = i;
-    else
-      rows[static_cast<size_t>(n++)] = i;
+    if (!unit) rows[static_cast<size_t>(n++)] = i;
   }
   x = F * x + B * u;
   Rows Fr(n, NX);
-  for (int a = 0; a < n; ++a) Fr.row(a) = F.row(rows[static_cast<size_t>(a)]);
-  Rows G(n, NX);
-  G.noalias() = Fr.lazyProduct(P);  // (small: a blocked product's packing cost more than it saved)
-  for (int a = 0; a < n; ++a) {
-    const int i = rows[static_cast<size_t>(a)];
-    for (int b = 0; b < m; ++b) {
-      const int j = unit_rows[static_cast<size_t>(b)];
-      P(i, j) = P(j, i) = G(a, j);
-    }
-    for (int b = a; b < n; ++b) {
-      const int j = rows[static_cast<size_t>(b)];
-      P(i, j) = P(j, i) = G.row(a).dot(Fr.row(b));
-    }
-  }
-  P += Q;
+  for (int k = 0; k < n; ++k) Fr.row(k) = F.row(rows[static_cast<size_t>(k)]);
+  Rows FPr(n, NX);
+  FPr.noalias() = Fr * P;
+  MatN FP = P;
+  for (int k = 0; k < n; ++k) FP.row(rows[static_cast<size_t>(k)]) = FPr.row(k);
+  Eigen::Matrix<double, NX, Eigen::Dynamic, 0, NX, NX> FPFc(NX, n);
+  FPFc.noalias() = FP * Fr.transpose();
+  MatN FPF = FP;
+  for (int k = 0; k < n; ++k) FPF.col(rows[static_cast<size_t>(k)]) = FPFc.col(k);
+  P = FPF + Q;
 }
 
 // filterpy's KalmanFilter.update, the Joseph form (I - K H) P (I - K H)^T + K R K^T multiplied out as
@@ -51,21 +41,17 @@ void kf_update(VecN& x, MatN& P, const Eigen::Matrix<double, NZ, 1>& z, const Ei
                const Eigen::Matrix<double, NZ, NX>& H) {
   using MatNZ = Eigen::Matrix<double, NX, NZ>;
   const Eigen::Matrix<double, NZ, 1> y = z - H * x;
-  // (every product here is 21 x NZ or NZ x 21, NZ <= 3: coefficient-wise, the blocked product's packing
-  // cost more than the products)
-  const MatNZ PHT = P.lazyProduct(H.transpose());
-  const Eigen::Matrix<double, NZ, NZ> S = H.lazyProduct(PHT) + R;
+  const MatNZ PHT = P * H.transpose();
+  const Eigen::Matrix<double, NZ, NZ> S = H * PHT + R;
   const Eigen::Matrix<double, NZ, NZ> SI = S.inverse();
-  const MatNZ K = PHT.lazyProduct(SI);
+  const MatNZ K = PHT * SI;
   x = x + K * y;
-  const Eigen::Matrix<double, NZ, NX> HP = H.lazyProduct(P);
   MatN A = P;
-  A.noalias() -= K.lazyProduct(HP);
-  const MatNZ AHT = A.lazyProduct(H.transpose());
-  const MatNZ KR = K.lazyProduct(R);
+  A.noalias() -= K * (H * P);
+  const MatNZ AHT = A * H.transpose();
   P = A;
-  P.noalias() -= AHT.lazyProduct(K.transpose());
-  P.noalias() += KR.lazyProduct(K.transpose());
+  P.noalias() -= AHT * K.transpose();
+  P.noalias() += K * R * K.transpose();
 }
 
 template void kf_update<1>(VecN&, MatN&, const Eigen::Matrix<double, 1, 1>&, const Eigen::Matrix<double, 1, 1>&,
@@ -158,18 +144,18 @@ void VehicleEstimator::discretise_(const Mat6& M, const Mat6& K, const Mat64& W)
   const double dt = dt_, h = dt_ * dt_ / 2;
   rhs_.leftCols<6>() = -K;
   rhs_.block<6, NMASS>(0, MASS0) = W;  // the weights of the mass parameters on the vehicle
-  R_.noalias() = Minv_.lazyProduct(rhs_);  // (6 x 6 by 6 x 21: coefficient-wise, no blocked-product packing)
+  R_.noalias() = Minv_ * rhs_;
   const Mat6 A_v = R_.middleCols<6>(6);
   F.topRows<6>() = R_ * h + pos_eye_;  // position rows: [I, I dt, 0] + R h
   Eigen::Matrix<double, 6, NX> AR;
-  AR.noalias() = A_v.lazyProduct(R_);
+  AR.noalias() = A_v * R_;
   F.middleRows<6>(6) = R_ * dt + AR * h;  // velocity rows: I + R dt + (A_v R + [0, A_p, 0]) h
   F.block<6, 6>(6, 6) += R_.leftCols<6>() * h + Mat6::Identity();
   B.topRows<6>() = Minv_ * h;
-  B.middleRows<6>(6) = Minv_ * dt + A_v.lazyProduct(Minv_) * h;
+  B.middleRows<6>(6) = Minv_ * dt + (A_v * Minv_) * h;
   // y <- y + alpha (T x + D u - y): the sensor's filter of the reading (tilt + acceleration leak)
-  F.middleRows<2>(Y0) = acc_sel_a_.lazyProduct(R_) + T_tilt_y_;
-  B.middleRows<2>(Y0) = acc_sel_a_.lazyProduct(Minv_);
+  F.middleRows<2>(Y0) = acc_sel_a_ * R_ + T_tilt_y_;
+  B.middleRows<2>(Y0) = acc_sel_a_ * Minv_;
 }
 
 void VehicleEstimator::predict(const Mat6& M_eff, const Mat6& K, const Vec6& u, const Mat64& W, const Vec6* u_sigma) {
@@ -177,22 +163,11 @@ void VehicleEstimator::predict(const Mat6& M_eff, const Mat6& K, const Vec6& u, 
   u_ = u;
   if (u_sigma == nullptr) {
     kf_predict(x, P, F, Q, u, B);
-  } else {  // VehicleEstimator._reaction_noise: Q + B diag(u_sigma^2) B^T x correlation cycles, multiplied out
-    // on the rows of B that are not zero (the others add exact zeros), one triangle, mirrored
-    std::array<int, NX> rows;
-    int n = 0;
-    for (int i = 0; i < NX; ++i)
-      if (!(B.row(i).array() == 0.0).all()) rows[static_cast<size_t>(n++)] = i;
-    Eigen::Matrix<double, Eigen::Dynamic, 6, Eigen::RowMajor, NX, 6> Bs(n, 6);
-    for (int a = 0; a < n; ++a) Bs.row(a) = B.row(rows[static_cast<size_t>(a)]).cwiseProduct(u_sigma->transpose());
-    MatN Qe = Q;
-    for (int a = 0; a < n; ++a)
-      for (int b = a; b < n; ++b) {
-        const int i = rows[static_cast<size_t>(a)], j = rows[static_cast<size_t>(b)];
-        const double v = Bs.row(a).dot(Bs.row(b)) * corr_cycles_;
-        Qe(i, j) = v + Q(i, j);
-        Qe(j, i) = v + Q(j, i);
-      }
+  } else {  // VehicleEstimator._reaction_noise: Q + B diag(u_sigma^2) B^T x correlation cycles
+    const MatN6 Bs = B * u_sigma->asDiagonal();
+    MatN Qe = Bs * Bs.transpose();
+    Qe *= corr_cycles_;
+    Qe += Q;
     kf_predict(x, P, F, Qe, u, B);
   }
   const double z = H_usnd.dot(x.transpose());
@@ -234,8 +209,7 @@ bool VehicleEstimator::update_(SensorTrack& track, const Eigen::Matrix<double, N
                                const Eigen::Matrix<double, NZ, NX>& H, const Eigen::Matrix<double, NZ, NZ>& R,
                                const Eigen::Matrix<double, NZ, 1>& z, double now, const int* observed,
                                int n_observed, const double* widen) {
-  const Eigen::Matrix<double, NZ, NX> HP = H.lazyProduct(P);  // (coefficient-wise, as in kf_update)
-  const Eigen::Matrix<double, NZ, NZ> S = HP.lazyProduct(H.transpose()) + R;
+  const Eigen::Matrix<double, NZ, NZ> S = H * P * H.transpose() + R;
   const double nis = y.dot(S.partialPivLu().solve(y));
   track.seen = true;
   track.t_last = now;
