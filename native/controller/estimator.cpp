@@ -164,10 +164,24 @@ void VehicleEstimator::predict(const Mat6& M_eff, const Mat6& K, const Vec6& u, 
   if (u_sigma == nullptr) {
     kf_predict(x, P, F, Q, u, B);
   } else {  // VehicleEstimator._reaction_noise: Q + B diag(u_sigma^2) B^T x correlation cycles
+    // (Bs Bs^T) corr + Q multiplied out on the rows of B that are not zero (14 of 21: the others add exact
+    // zeros to Q), each sum in order over the 6 inputs as the blocked product summed it: the same bits, without
+    // its packing
     const MatN6 Bs = B * u_sigma->asDiagonal();
-    MatN Qe = Bs * Bs.transpose();
-    Qe *= corr_cycles_;
-    Qe += Q;
+    std::array<int, NX> rows;
+    int n = 0;
+    for (int i = 0; i < NX; ++i)
+      if (!(Bs.row(i).array() == 0.0).all()) rows[static_cast<size_t>(n++)] = i;
+    MatN Qe = Q;
+    for (int a = 0; a < n; ++a)
+      for (int b = a; b < n; ++b) {
+        const int i = rows[static_cast<size_t>(a)], j = rows[static_cast<size_t>(b)];
+        double acc = Bs(i, 0) * Bs(j, 0);
+        for (int k = 1; k < 6; ++k) acc += Bs(i, k) * Bs(j, k);
+        acc *= corr_cycles_;
+        Qe(i, j) = acc + Q(i, j);
+        Qe(j, i) = acc + Q(j, i);
+      }
     kf_predict(x, P, F, Qe, u, B);
   }
   const double z = H_usnd.dot(x.transpose());
