@@ -71,6 +71,11 @@ class Runner:
         d = self.cfg.clock.duration
         return not self.running or (d is not None and self.engine.t >= d - 1e-9)
 
+    def _truth_connected(self) -> None:
+        """The truth publisher's session reaches the daemon's before the first step (hil.telemetry.truth)."""
+        if self.truth_pub is not None and not self.truth_pub.wait_connected():
+            log.warning("plant/truth: no Zenoh peer or router reached; its samples may reach no one")
+
     def wait_for_controller(self) -> bool:
         deadline = time.monotonic() + self.cfg.clock.start_timeout
         while self.running and (remaining := deadline - time.monotonic()) > 0:
@@ -87,6 +92,7 @@ class Runner:
                 self.cfg.clock.start_timeout,
             )
             return EXIT_NO_CONTROLLER
+        self._truth_connected()
         timeout = self.cfg.clock.lockstep_timeout
         while not self._done():
             self._send()
@@ -113,6 +119,7 @@ class Runner:
             log.error("no controller on %s within %.0f s (no CTRL_STATUS seen)", self.cfg.bus,
                       self.cfg.clock.start_timeout)  # fmt: skip
             return EXIT_NO_CONTROLLER
+        self._truth_connected()
         rt = realtime.apply(self.cfg.clock.realtime, log)
         log.info("real-time settings: %s, mlockall %s", rt["sched"]["policy"], rt["mlockall"]["applied"])
         gc = realtime.LoopGC()  # the runner's own garbage collected between steps, never inside one

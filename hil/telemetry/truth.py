@@ -6,11 +6,17 @@ costs the plant a few tens of microseconds per sample and never blocks, so no ha
 Like the controller's keys it is a zenoh.ext advanced publisher (hil.telemetry.reliable: numbered samples,
 `history_s` of cache, heartbeats), so `hil telemetry record` gets it whole too.
 The values are the rows of the plant's own truth record (truth.npz) at those steps.
+
+A lockstep plant may step 5-10x faster than real time: a 2 s scenario is over in a fraction of a second,
+sooner than Zenoh's reconnect back-off brings the plant's session to the daemon's. So the plant waits (the
+time master loses nothing by it) until its session reaches another before its first step (`wait_connected`),
+and its publisher outlives the last sample by LINGER_S, for a late joiner's history query to be answered.
 """
 
 from __future__ import annotations
 
 import json
+import time
 from typing import Any
 
 import zenoh
@@ -21,6 +27,8 @@ from hil.telemetry.reliable import declare_publisher
 from hil.telemetry.schema import JSON_ENCODINGS, SCHEMA_VERSION
 from hil.telemetry.session import open_session, release
 
+CONNECT_S = 10.0  # s (wall) the plant waits for its Zenoh session to reach another before it steps
+LINGER_S = 0.5  # s (wall) the publisher and its cache outlive the last sample
 FIELDS = ("ee", "ee_vel", "rpy", "veh_vel", "veh_rate", "cmd", "valves_active", "ctrl_state")
 
 
@@ -56,5 +64,17 @@ class TruthPublisher:
         except zenoh.ZError:
             pass  # a closing session: the record on disk is the reference, this is a view of it
 
+    def wait_connected(self, timeout: float = CONNECT_S) -> bool:
+        """True once this session has a peer or a router (Zenoh reports no event a caller could block on
+        that says so, hence the 10 ms polls); False after `timeout` (the plant runs anyway)."""
+        deadline = time.monotonic() + timeout
+        while not (self.session.info.peers_zid() or self.session.info.routers_zid()):
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
     def close(self) -> None:
+        if self.published:
+            time.sleep(LINGER_S)  # a late joiner's history query still finds the cache (module docstring)
         release(self._pub, self.session)
