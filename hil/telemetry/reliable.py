@@ -86,6 +86,7 @@ class KeyCounts:
     received: int = 0
     missed: int = 0
     before_first: int = 0
+    late: int = 0  # of `received`: fetched again after a history that came back short (Follower._ask_again)
     # per publisher (zid, eid): [first, last] sequence number delivered
     sources: dict[tuple[str, int], list[int]] = field(default_factory=dict)
 
@@ -113,8 +114,10 @@ class Follower:
     """
 
     def __init__(self, session: zenoh.Session, keys: Iterable[str], on_sample: SampleCallback,
-                 on_miss: MissCallback | None = None, on_join: JoinCallback | None = None) -> None:  # fmt: skip
+                 on_miss: MissCallback | None = None, on_join: JoinCallback | None = None,
+                 history_samples: int | None = None) -> None:  # fmt: skip
         self._session = session
+        self._history_samples = history_samples  # None: the whole cache (a test bounds it to provoke a gap)
         self._on_sample, self._on_miss, self._on_join = on_sample, on_miss, on_join
         self._cv = threading.Condition()
         self._closed = False
@@ -138,7 +141,7 @@ class Follower:
         # wait for it, and _sample takes the lock (declared under it, the two waited on each other for ever)
         sub = declare_advanced_subscriber(
             self._session, key, lambda s: self._sample(key, s),
-            history=HistoryConfig(detect_late_publishers=False), recovery=RecoveryConfig(periodic_queries=None, heartbeat=True),
+            history=HistoryConfig(detect_late_publishers=False, max_samples=self._history_samples), recovery=RecoveryConfig(periodic_queries=None, heartbeat=True),
         )  # fmt: skip
         listener = sub.sample_miss_listener(lambda m: self._miss(key, m))
         with self._cv:
@@ -164,11 +167,50 @@ class Follower:
                     joined = sn
                 else:
                     span[1] = sn
-        if joined and self._on_join is not None:
-            self._on_join(key, joined)
+        if joined:
+            self._ask_again(key, src, joined)
+            if self._on_join is not None:
+                self._on_join(key, joined)
         self._on_sample(key, sample)
         with self._cv:  # counted once handled: a waiter that sees it counted sees it handled
             self.counts[key].received += 1
+            self._cv.notify_all()
+
+    def _ask_again(self, key: str, src: tuple[str, int], first: int) -> None:
+        """A publisher's first sample here is its number `first` > 0: ask its cache once more for the ones
+        before it. Usually it no longer holds them (the tool joined later than `history_s`) and this gets
+        nothing; but zenoh-ext 1.10's history query sometimes comes back empty although the cache held
+        them (docs/telemetry.md, "Late joiners and lost samples"): those are delivered now, after the first
+        live ones, and counted as received instead of `before_first`."""
+        zid, eid = src
+        try:
+            self._session.get(
+                f"{key}/@adv/*/{zid}/{eid}/**?_sn=..{first - 1}", functools.partial(self._late, key, src),
+                accept_replies=zenoh.ReplyKeyExpr.ANY, consolidation=zenoh.ConsolidationMode.NONE,
+            )  # fmt: skip
+        except zenoh.ZError as exc:  # a closing session
+            log.info("%s: history not asked again: %s", key, exc)
+
+    def _late(self, key: str, src: tuple[str, int], reply: zenoh.Reply) -> None:
+        """A reply of `_ask_again`: a sample the history should have brought (older than the first one)."""
+        sample = reply.ok
+        si = sample.source_info if sample is not None else None
+        if sample is None or si is None:
+            return
+        sn = int(si.source_sn)
+        with self._cv:
+            c = self.counts[key]
+            span = c.sources.get(src)
+            if self._closed or span is None or sn >= span[0] or c.before_first <= 0:
+                return
+            c.before_first -= 1
+            c.late += 1
+            first_late = c.late == 1
+        if first_late:
+            log.info("%s: the history came back short; fetched again from the publisher's cache", key)
+        self._on_sample(key, sample)
+        with self._cv:
+            c.received += 1
             self._cv.notify_all()
 
     def _miss(self, key: str, miss: Miss) -> None:

@@ -249,3 +249,34 @@ def test_every_telemetry_key_has_a_schema_for_the_recorder() -> None:
     for key in (*keys.json_topics, keys.raw, keys.truth):
         assert key.rsplit("/", 1)[-1] in SCHEMAS, key
     assert Path(REPO / "config" / "zenoh-acl.json5").read_text().count("@adv/**") >= 10  # readers may query
+
+
+def test_a_history_that_comes_back_short_is_fetched_again_from_the_cache(
+    listener: zenoh.Session, endpoint: str, vehicle: str
+) -> None:
+    """zenoh-ext's history query sometimes comes back empty although the cache holds the samples (a race,
+    docs/telemetry.md); here it is made short on purpose (the subscriber asks for the last sample only): the
+    Follower asks the cache again for what comes before its first sample and counts none of it as lost."""
+    keys = Keys("mobman", vehicle)
+    sentinel = Collector()
+    sub = listener.declare_subscriber(
+        keys.raw, lambda s: sentinel.add(unpack_raw(s.payload.to_bytes())["seq"])
+    )
+    tel = _tel(endpoint, keys)  # 2 s of cache: all 300 cycles stay in it
+    seqs, on_sample = _raw_seqs(keys)
+    follower = None
+    try:
+        _offer(tel, 1)
+        sentinel.wait_for(lambda s: s == 0, 30)  # the link is up
+        _offer(tel, 299, start=1)
+        sentinel.wait_for(lambda s: s == 299, 60)
+        follower = Follower(listener, (keys.raw,), on_sample, history_samples=1)
+        assert follower.wait(lambda c: c[keys.raw].received >= 300, 30), follower.report()
+        counts, late = follower.report()[keys.raw], follower.counts[keys.raw].late
+    finally:
+        tel.close()
+        release(sub)
+        if follower is not None:
+            follower.close()
+    assert seqs[0] == 299 and sorted(seqs[1:]) == list(range(299))  # the last first, then the rest
+    assert counts == {"received": 300, "missed": 0, "before_first": 0, "lost": 0} and late == 299
