@@ -94,3 +94,34 @@ class LoopGC:
 
     def stop(self) -> None:
         gc.enable()
+
+
+BACKGROUND = {"other": os.SCHED_OTHER, "batch": os.SCHED_BATCH, "idle": os.SCHED_IDLE}
+
+
+def background(policy: str, nice: int, cpus: tuple[int, ...] | None = None) -> dict[str, Any]:
+    """Put this whole process below a loop (the telemetry sidecar, SidecarConfig): the scheduling `policy`
+    ("other", "batch", "idle"), `nice` added to the niceness and optionally a CPU set, on every thread it has
+    now; threads started later (Zenoh's runtimes) inherit them from the thread that starts them. Why per
+    thread: on Linux each of these is a thread's attribute, and an import may already have started one.
+
+    SCHED_BATCH keeps CFS from preempting the running loop when a sidecar thread wakes (it waits for the
+    loop's slice to end); nice 10 weighs it a tenth of the loop's. None needs a privilege (lowering one's own
+    priority never does). Returns what took effect (the sidecar logs it; the daemon's status shows it)."""
+    warnings: list[str] = []
+    tids = [int(t) for t in os.listdir("/proc/self/task")]
+    for tid in tids:
+        try:
+            if nice and policy != "idle":
+                os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + nice)
+            os.sched_setscheduler(tid, BACKGROUND[policy], os.sched_param(0))
+            if cpus:
+                os.sched_setaffinity(tid, set(cpus))
+        except ProcessLookupError:  # a thread that ended meanwhile
+            continue
+        except OSError as exc:
+            warnings.append(f"sidecar scheduling not applied to thread {tid}: {exc}")
+    pol = os.sched_getscheduler(0)
+    names = {v: k for k, v in BACKGROUND.items()}
+    return {"policy": names.get(pol, str(pol)), "nice": os.getpriority(os.PRIO_PROCESS, 0),
+            "cpus": sorted(os.sched_getaffinity(0)), "threads": len(tids), "warnings": warnings}  # fmt: skip

@@ -44,6 +44,18 @@ class ZenohConfig(ConfigModel):
     config_file: Path | None = None  # a full zenoh JSON5 config (access control etc.); overrides the above
 
 
+class SidecarConfig(ConfigModel):
+    """How the controller daemon runs its telemetry sidecar (hil.telemetry.sidecar, hil.realtime.background):
+    below the loop, so that on a shared core it takes only the time the loop leaves (docs/telemetry.md)."""
+
+    # SCHED_BATCH: a woken sidecar (or Zenoh) thread never preempts the running loop; SCHED_IDLE: it runs only
+    # on a CPU nothing else wants; "other": as the daemon's process
+    policy: Literal["other", "batch", "idle"] = "batch"
+    nice: Annotated[int, Field(ge=0, le=19)] = 10  # added to the daemon's niceness (other and batch)
+    cpu_affinity: tuple[Annotated[int, Field(ge=0)], ...] | None = None  # None: the daemon's CPUs
+    poll_ms: Annotated[float, Field(ge=0.5, le=100.0)] = 5.0  # ms between looks at the ring while cycling
+
+
 class TelemetryConfig(ConfigModel):
     enabled: bool = True
     prefix: str = "mobman"
@@ -55,3 +67,4 @@ class TelemetryConfig(ConfigModel):
     # (zenoh.ext cache; hil.telemetry.reliable); 0: no cache, misses are still detected and counted
     history_s: Annotated[float, Field(ge=0.0, le=60.0)] = 2.0
     zenoh: ZenohConfig = ZenohConfig()
+    sidecar: SidecarConfig = SidecarConfig()  # the controller daemon's sidecar only (the plant's is in-process)

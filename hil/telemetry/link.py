@@ -213,11 +213,28 @@ class TelemetryLink:
         log.info("telemetry closed: %s", self._final)
 
 
+def off_the_loop(tcfg: TelemetryConfig, loop_cpus: tuple[int, ...] | None) -> TelemetryConfig:
+    """The sidecar's configuration with its CPUs settled: unless `[telemetry.sidecar] cpu_affinity` names
+    some, every CPU this process may use except the loop's (`[daemon.realtime] cpu_affinity`), so that the
+    sidecar, Zenoh's threads and their caches keep off the loop's core; all of them if the loop has none
+    (or would leave none)."""
+    if tcfg.sidecar.cpu_affinity is not None or not loop_cpus:
+        return tcfg
+    rest = tuple(sorted(os.sched_getaffinity(0) - set(loop_cpus)))
+    if not rest:
+        return tcfg
+    return tcfg.model_copy(update={"sidecar": tcfg.sidecar.model_copy(update={"cpu_affinity": rest})})
+
+
 def start_publisher(
     cfg: ControllerConfig, tcfg: TelemetryConfig, goals: GoalInbox | None = None
 ) -> TelemetryLink:
-    """Start the sidecar and its publishing; raises ConfigError (exit 2) if Zenoh cannot start."""
+    """Start the sidecar and its publishing, off the loop's CPUs and below its priority
+    ([telemetry.sidecar]); raises ConfigError (exit 2) if Zenoh cannot start."""
+    tcfg = off_the_loop(tcfg, cfg.daemon.realtime.cpu_affinity)
     link = TelemetryLink(tcfg, cfg.model_dump_json(), goals, 1.0 / cfg.cycle.dt, cfg.daemon.log_level)
-    log.info("telemetry on %s/%s/** (sidecar pid %d), JSON at %g Hz, binary %s", tcfg.prefix, tcfg.vehicle,
-             link.pid, tcfg.json_rate_hz, "on" if tcfg.binary else "off")  # fmt: skip
+    sc = tcfg.sidecar
+    log.info("telemetry on %s/%s/** (sidecar pid %d: %s, nice +%d, CPUs %s), JSON at %g Hz, binary %s",
+             tcfg.prefix, tcfg.vehicle, link.pid, sc.policy, sc.nice, list(sc.cpu_affinity or ["any"]),
+             tcfg.json_rate_hz, "on" if tcfg.binary else "off")  # fmt: skip
     return link

@@ -70,6 +70,7 @@ class Publisher:
         # what the daemon's process runs with (engine, SCHED_FIFO, affinity, mlockall, the loop's GC): sent by
         # the daemon after start-up (hil.realtime) and refreshed on status queries, shown by the status
         self.runtime: dict[str, Any] = {}
+        self.sidecar: dict[str, Any] = {}  # the sidecar's own scheduling (hil.realtime.background), if one
         self._raw = (
             declare_publisher(session, keys.raw, RAW_ENCODING, loop_hz, tcfg.history_s)
             if tcfg.binary
@@ -145,7 +146,7 @@ class Publisher:
             "last": {"seq": c["seq"], "t": c["t"], "state": state_json(c)["state"],
                      "faults": health_json(c, "", {}, False)["fault_names"], "refused": self._latest_refused},
             "telemetry": self.counters(), "json_rate_hz": self.tcfg.json_rate_hz, "binary": self.tcfg.binary,
-            "history_s": self.tcfg.history_s, "runtime": self.runtime,
+            "history_s": self.tcfg.history_s, "runtime": self.runtime, "sidecar": self.sidecar,
             "keys": {"state": self.keys.state, "estimate": self.keys.estimate, "health": self.keys.health,
                      "raw": self.keys.raw, "goal": self.keys.goal},
         }  # fmt: skip

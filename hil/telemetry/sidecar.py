@@ -45,6 +45,7 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 from controller.goals import Goal, Ticket, Verdict
+from hil import realtime
 from hil.config.base import ConfigError
 from hil.config.common import TelemetryConfig
 from hil.telemetry.keys import Keys
@@ -149,6 +150,12 @@ def main(argv: list[str] | None = None) -> int:
     ring = Ring(a.ring_fd, init["slots"])
     os.close(a.ring_fd)
     tcfg = TelemetryConfig.model_validate(init["telemetry"])
+    sc = tcfg.sidecar  # below the loop before Zenoh starts a thread: its threads inherit it
+    sched = realtime.background(sc.policy, sc.nice, sc.cpu_affinity)
+    for w in sched.pop("warnings"):
+        log.warning(w)
+    log.info("telemetry sidecar pid %d: %s", os.getpid(), sched)
+    poll_s = sc.poll_ms * 1e-3
     try:
         session = open_session(tcfg.zenoh, "daemon")
     except ConfigError as exc:
@@ -158,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     inbox = RemoteInbox(channel) if init["goals"] else None
     pub = Publisher(session, Keys(tcfg.prefix, tcfg.vehicle), tcfg, init["config_json"], ring, inbox,
                     init["loop_hz"], init["pid"], init["started"], on_status=channel.ask_runtime)  # fmt: skip
+    pub.sidecar = {"pid": os.getpid(), **sched}
     stop = threading.Event()
     threading.Thread(
         target=_read, args=(conn, pub, channel, inbox, stop), name="control", daemon=True
@@ -166,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         conn.send(("ready",))
     while not stop.is_set():
         n = pub.pump()
-        stop.wait(POLL_S if n or pub.cycling() else IDLE_POLL_S)
+        stop.wait(poll_s if n or pub.cycling() else max(poll_s, IDLE_POLL_S))
     pub.close()
     ring.close()
     return 0

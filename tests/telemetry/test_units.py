@@ -13,9 +13,9 @@ import zenoh
 
 from controller.goals import Goal, GoalInbox, Verdict
 from controller.record import CycleRecord
-from hil.config.common import TelemetryConfig, ZenohConfig
+from hil.config.common import SidecarConfig, TelemetryConfig, ZenohConfig
 from hil.telemetry.keys import Keys
-from hil.telemetry.link import TelemetryLink
+from hil.telemetry.link import TelemetryLink, off_the_loop
 from hil.telemetry.operator import parse_request
 from hil.telemetry.ring import REFUSED_MAX, Ring, W
 from hil.telemetry.schema import RAW_SIZE, SCHEMAS, estimate_json, pack_raw, state_json, unpack_raw
@@ -169,3 +169,37 @@ def test_the_loop_goes_on_when_the_sidecar_dies(vehicle: str, endpoint: str) -> 
     tel.close()
     c = tel.counters()
     assert c["offered"] == 100 and c["dropped"] == 92 and c["published_raw"] == 0
+
+
+def test_the_sidecar_and_all_its_threads_run_below_the_loop(vehicle: str, endpoint: str) -> None:
+    """[telemetry.sidecar]: every thread of the sidecar, Zenoh's too (started after the setting, once a
+    subscriber's link is up and samples flow), has the policy, the added niceness and the CPUs configured;
+    the daemon's rule keeps it off the loop's CPUs."""
+    cpu = min(os.sched_getaffinity(0))
+    sc = SidecarConfig(policy="batch", nice=5, cpu_affinity=(cpu,))
+    keys = Keys("mobman", vehicle)
+    sub_s = open_session(ZenohConfig(listen=(endpoint,)), "tool")
+    got = threading.Semaphore(0)
+    sub = sub_s.declare_subscriber(keys.raw, lambda _: got.release())
+    tel = TelemetryLink(TelemetryConfig(vehicle=vehicle, zenoh=ZenohConfig(connect=(endpoint,)), sidecar=sc))
+    try:
+        tel.offer(record(1))
+        assert got.acquire(timeout=30)  # a sample went through the sidecar's Zenoh threads
+        pid = tel._proc.pid
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        assert len(tids) > 3  # the interpreter and Zenoh's runtimes
+        nice = min(19, os.getpriority(os.PRIO_PROCESS, 0) + 5)
+        for tid in tids:
+            assert os.sched_getscheduler(tid) == os.SCHED_BATCH, tid
+            assert os.getpriority(os.PRIO_PROCESS, tid) == nice, tid
+            assert os.sched_getaffinity(tid) == {cpu}, tid
+    finally:
+        tel.close()
+        release(sub, sub_s)
+    mine = os.sched_getaffinity(0)
+    assert off_the_loop(TelemetryConfig(), None).sidecar.cpu_affinity is None  # no pinned loop: any CPU
+    assert off_the_loop(TelemetryConfig(), tuple(mine)).sidecar.cpu_affinity is None  # none left: any
+    if len(mine) > 1:
+        loop = (max(mine),)
+        assert off_the_loop(TelemetryConfig(), loop).sidecar.cpu_affinity == tuple(sorted(mine - set(loop)))
+    assert off_the_loop(TelemetryConfig(sidecar=sc), (cpu,)).sidecar.cpu_affinity == (cpu,)  # as configured
