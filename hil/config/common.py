@@ -67,4 +67,5 @@ class TelemetryConfig(ConfigModel):
     # (zenoh.ext cache; hil.telemetry.reliable); 0: no cache, misses are still detected and counted
     history_s: Annotated[float, Field(ge=0.0, le=60.0)] = 2.0
     zenoh: ZenohConfig = ZenohConfig()
-    sidecar: SidecarConfig = SidecarConfig()  # the controller daemon's sidecar only (the plant's is in-process)
+    # the controller daemon's sidecar (the plant publishes its truth in-process)
+    sidecar: SidecarConfig = SidecarConfig()

@@ -10,13 +10,15 @@ Here the loop's share is a copy into shared memory; everything else runs in this
 
 What it owns: the Zenoh session, the advanced publishers, the JSON decimation, the status and config
 queryables, the liveliness token and the goal queryable (hil.telemetry.publisher, hil.telemetry.operator).
-It polls the ring every POLL_S (IDLE_POLL_S while the loop does not cycle): a poll costs the loop nothing,
-where a wake-up per batch would be a system call in the loop. 5 ms rather than 1: each poll publishes a
-batch (five samples at 1 kHz), so the sidecar, Zenoh's transmit thread and a local subscriber's receive
-thread wake a fifth as often, and each wake is a chance to take the loop's core on a small machine
-(benchmarks/telemetry.py, interleaved, live subscriber, loop p99 against telemetry off, a shared 2-core VM:
-1 ms +25 %, +25 %; 5 ms +10 %, +4 %, +70 %; 10 ms +19 %, +2 %: noisy, the trend fewer wakes). A sample
-waits at most POLL_S in the ring.
+It polls the ring every `[telemetry.sidecar] poll_ms` (5 ms; IDLE_POLL_S while the loop does not cycle): a
+poll costs the loop nothing, where a wake-up per batch would be a system call in the loop. 5 ms rather than 1:
+each poll publishes a batch (five samples at 1 kHz), so the sidecar, Zenoh's transmit thread and a local
+subscriber's receive thread wake a fifth as often. A sample waits at most poll_ms in the ring.
+
+Before its session opens it puts itself, and so every thread Zenoh starts later, below the loop
+(hil.realtime.background: SCHED_BATCH, nice +10, and off the loop's CPUs when the loop has its own,
+hil.telemetry.link.off_the_loop): on a small machine its work then waits for the loop instead of
+preempting it or sharing its core's caches (docs/telemetry.md, "Never blocks control").
 
 The control connection (a socketpair, pickled tuples; the daemon is this process's parent, the only peer):
 * daemon -> sidecar: ("init", {...}) first, then ("runtime", {...}), ("verdict", id, Verdict), ("close",);
@@ -55,7 +57,6 @@ from hil.telemetry.ring import REQUESTS, Ring
 from hil.telemetry.session import open_session
 
 log = logging.getLogger("hil-controller.telemetry")
-POLL_S = 5e-3  # s between looks at the ring while the loop cycles (see the module docstring)
 IDLE_POLL_S = 0.01  # s between looks while it does not
 REQUEST_MARGIN = 0.1  # s: the loop stops taking a request this long before the operator thread gives up
 
