@@ -10,13 +10,15 @@ Here the loop's share is a copy into shared memory; everything else runs in this
 
 What it owns: the Zenoh session, the advanced publishers, the JSON decimation, the status and config
 queryables, the liveliness token and the goal queryable (hil.telemetry.publisher, hil.telemetry.operator).
-It polls the ring every POLL_S (IDLE_POLL_S while the loop does not cycle): a poll costs the loop nothing,
-where a wake-up per batch would be a system call in the loop. 5 ms rather than 1: each poll publishes a
-batch (five samples at 1 kHz), so the sidecar, Zenoh's transmit thread and a local subscriber's receive
-thread wake a fifth as often, and each wake is a chance to take the loop's core on a small machine
-(benchmarks/telemetry.py, interleaved, live subscriber, loop p99 against telemetry off, a shared 2-core VM:
-1 ms +25 %, +25 %; 5 ms +10 %, +4 %, +70 %; 10 ms +19 %, +2 %: noisy, the trend fewer wakes). A sample
-waits at most POLL_S in the ring.
+It polls the ring every `[telemetry.sidecar] poll_ms` (5 ms; IDLE_POLL_S while the loop does not cycle): a
+poll costs the loop nothing, where a wake-up per batch would be a system call in the loop. 5 ms rather than 1:
+each poll publishes a batch (five samples at 1 kHz), so the sidecar, Zenoh's transmit thread and a local
+subscriber's receive thread wake a fifth as often. A sample waits at most poll_ms in the ring.
+
+Before its session opens it puts itself, and so every thread Zenoh starts later, below the loop
+(hil.realtime.background: SCHED_BATCH, nice +10, and off the loop's CPUs when the loop has its own,
+hil.telemetry.link.off_the_loop): on a small machine its work then waits for the loop instead of
+preempting it or sharing its core's caches (docs/telemetry.md, "Never blocks control").
 
 The control connection (a socketpair, pickled tuples; the daemon is this process's parent, the only peer):
 * daemon -> sidecar: ("init", {...}) first, then ("runtime", {...}), ("verdict", id, Verdict), ("close",);
@@ -45,6 +47,7 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 from controller.goals import Goal, Ticket, Verdict
+from hil import realtime
 from hil.config.base import ConfigError
 from hil.config.common import TelemetryConfig
 from hil.telemetry.keys import Keys
@@ -54,7 +57,6 @@ from hil.telemetry.ring import REQUESTS, Ring
 from hil.telemetry.session import open_session
 
 log = logging.getLogger("hil-controller.telemetry")
-POLL_S = 5e-3  # s between looks at the ring while the loop cycles (see the module docstring)
 IDLE_POLL_S = 0.01  # s between looks while it does not
 REQUEST_MARGIN = 0.1  # s: the loop stops taking a request this long before the operator thread gives up
 
@@ -149,6 +151,12 @@ def main(argv: list[str] | None = None) -> int:
     ring = Ring(a.ring_fd, init["slots"])
     os.close(a.ring_fd)
     tcfg = TelemetryConfig.model_validate(init["telemetry"])
+    sc = tcfg.sidecar  # below the loop before Zenoh starts a thread: its threads inherit it
+    sched = realtime.background(sc.policy, sc.nice, sc.cpu_affinity)
+    for w in sched.pop("warnings"):
+        log.warning(w)
+    log.info("telemetry sidecar pid %d: %s", os.getpid(), sched)
+    poll_s = sc.poll_ms * 1e-3
     try:
         session = open_session(tcfg.zenoh, "daemon")
     except ConfigError as exc:
@@ -158,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     inbox = RemoteInbox(channel) if init["goals"] else None
     pub = Publisher(session, Keys(tcfg.prefix, tcfg.vehicle), tcfg, init["config_json"], ring, inbox,
                     init["loop_hz"], init["pid"], init["started"], on_status=channel.ask_runtime)  # fmt: skip
+    pub.sidecar = {"pid": os.getpid(), **sched}
     stop = threading.Event()
     threading.Thread(
         target=_read, args=(conn, pub, channel, inbox, stop), name="control", daemon=True
@@ -166,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         conn.send(("ready",))
     while not stop.is_set():
         n = pub.pump()
-        stop.wait(POLL_S if n or pub.cycling() else IDLE_POLL_S)
+        stop.wait(poll_s if n or pub.cycling() else max(poll_s, IDLE_POLL_S))
     pub.close()
     ring.close()
     return 0
