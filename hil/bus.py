@@ -133,17 +133,20 @@ def open_bus(
     receive: Iterable[str] | None = None,
     contract: Contract | None = None,
     edge: BusEdge = "python",
+    reader: bool = False,
 ) -> can.BusABC:
     """A python-can bus for `spec` that delivers only the messages `receive` (all when None).
 
     `edge="compiled"` opens a udp_multicast spec through the compiled edge (hil.udp_edge: the same datagrams,
     without python-can's per-frame interpreter cost); every other kind is python-can's own either way.
+    `reader=True` gives that edge a receive thread of its own (hil.udp_edge.UdpEdgeBus: a logger that must
+    lose nothing while its Python thread waits for the GIL).
     The returned bus is a context manager; `shutdown()` (or leaving the `with`) closes it cleanly.
     """
     s = parse_spec(spec) if isinstance(spec, str) else spec
     filters = filters_for(receive, contract) if receive is not None else None
     if s.kind == "udp_multicast" and edge == "compiled":
-        return _open_udp_edge(s, filters)
+        return _open_udp_edge(s, filters, reader)
     if s.kind == "socketcan":
         try:
             return can.Bus(interface="socketcan", channel=s.channel, can_filters=filters, fd=False)
@@ -183,7 +186,7 @@ def edge_name(bus: can.BusABC) -> str:
     return "compiled edge" if hasattr(bus, "send_records") else "python-can"
 
 
-def _open_udp_edge(s: BusSpec, filters: list[can.typechecking.CanFilter] | None) -> can.BusABC:
+def _open_udp_edge(s: BusSpec, filters: list[can.typechecking.CanFilter] | None, reader: bool) -> can.BusABC:
     from hil.udp_edge import UdpEdgeBus
 
     if s.options:
@@ -193,7 +196,7 @@ def _open_udp_edge(s: BusSpec, filters: list[can.typechecking.CanFilter] | None)
         )
     try:
         return UdpEdgeBus(s.channel, s.port or DEFAULT_UDP_PORT, hop_limit=0, can_filters=filters,
-                          rcvbuf=RX_BUFFER_BYTES)  # fmt: skip
+                          rcvbuf=RX_BUFFER_BYTES, reader=reader)  # fmt: skip
     except OSError as exc:
         raise BusSpecError(f"bus spec {s}: cannot open the multicast group: {_one_line(exc)}") from None
 

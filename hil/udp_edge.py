@@ -53,11 +53,17 @@ class UdpEdgeBus(can.BusABC):
         hop_limit: int = 0,
         can_filters: can.typechecking.CanFilters | None = None,
         rcvbuf: int = 0,
+        reader: bool = False,
         **kwargs: Any,
     ) -> None:
+        """`reader`: a thread of the edge's own (C++, no GIL) takes every datagram as it arrives, for a consumer
+        on a Python thread that may wait behind the GIL for longer than the socket's queue lasts (the bench's
+        tap: at 6x real time ~40 000 frames a second, while the run beside it draws its figures)."""
         ids = exact_ids(can_filters)
         super().__init__(channel, can_filters=None, **kwargs)  # filtered in C++, before Python sees a frame
         self._edge = _native.UdpEdge(channel, port, hop_limit, rcvbuf, ids)
+        if reader:
+            self._edge.start_reader()
         self.channel_info = f"udp_multicast (compiled edge) {channel}:{port}"
 
     # -- the runners' fast paths (hil.busguard) ----------------------------------------------------------------

@@ -85,11 +85,11 @@ def effective_configs(scn: ScenarioConfig, out: Path, bus: str) -> tuple[PlantCo
 
 
 def with_bus_edge(scn: ScenarioConfig, edge: BusEdge) -> ScenarioConfig:
-    """The scenario with both nodes' `bus_edge` set (the bench's tap follows the plant's)."""
-    d = scn.model_dump()
-    d["plant"]["bus_edge"] = edge
-    d["controller"]["daemon"]["bus_edge"] = edge
-    return ScenarioConfig.model_validate(d)
+    """The scenario with both nodes' `bus_edge` set (the bench's tap follows the plant's). Copies, so that the
+    fields the scenario left out stay unset (a dump and validate would set them all: `bench_frames` then)."""
+    daemon = scn.controller.daemon.model_copy(update={"bus_edge": edge})
+    return scn.model_copy(update={"plant": scn.plant.model_copy(update={"bus_edge": edge}),
+                                  "controller": scn.controller.model_copy(update={"daemon": daemon})})  # fmt: skip
 
 
 def operator_events(scn: ScenarioConfig) -> list[OperatorEvent]:
@@ -188,9 +188,9 @@ def run_scenario(
     (out / "scenario.json").write_text(scn.model_dump_json(indent=2))
     t_wall = time.monotonic()
     listener = Progress(scn.clock)
-    logbus = open_bus(
-        bus_spec, edge=plant_cfg.bus_edge
-    )  # the tap reads what the plant sends, as the plant does
+    # the tap reads as the plant does, on a receive thread of its own: its Python thread may wait for the GIL
+    # behind the other run's figures for longer than the socket's queue lasts at 6x real time
+    logbus = open_bus(bus_spec, edge=plant_cfg.bus_edge, reader=True)
     writer = can.Logger(str(out / "can.blf"))
     logs = {n: out / f"{n}.log" for n in ("controller", "plant")}
     for path in logs.values():

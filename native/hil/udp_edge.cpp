@@ -9,6 +9,7 @@
 
 #include <algorithm>
 #include <cerrno>
+#include <chrono>
 #include <cmath>
 #include <cstring>
 #include <ctime>
@@ -298,8 +299,53 @@ UdpEdge::UdpEdge(const std::string& group, int port, int hop_limit, int rcvbuf, 
 UdpEdge::~UdpEdge() { close(); }
 
 void UdpEdge::close() {
+  if (threaded_ && reader_.joinable()) {
+    {
+      std::lock_guard<std::mutex> lk(mu_);
+      stop_ = true;
+    }
+    reader_.join();  // within one wait slice (20 ms)
+  }
   if (fd_ >= 0) ::close(fd_);
   fd_ = -1;
+}
+
+void UdpEdge::start_reader() {
+  if (threaded_ || fd_ < 0) return;
+  threaded_ = true;
+  reader_ = std::thread([this] { read_loop(); });
+}
+
+void UdpEdge::read_loop() {
+  for (;;) {
+    const int w = wait(0.020);
+    std::lock_guard<std::mutex> lk(mu_);
+    if (stop_) return;
+    const int err = (w != 0 && w != EINTR) ? w : drain();
+    if (err != 0) {
+      reader_err_ = err;
+      cv_.notify_all();
+      return;
+    }
+    if (pending()) cv_.notify_all();
+  }
+}
+
+int UdpEdge::take(RawFrame* f, double timeout_s) {
+  std::unique_lock<std::mutex> lk(mu_);
+  auto ready = [this] { return pending() || reader_err_ != 0; };
+  if (!ready() && timeout_s > 0) cv_.wait_for(lk, std::chrono::duration<double>(timeout_s), ready);
+  if (pending()) {
+    *f = pop();
+    return 1;
+  }
+  return reader_err_ != 0 ? -reader_err_ : 0;
+}
+
+UdpEdge::Counters UdpEdge::counters() {
+  std::unique_lock<std::mutex> lk(mu_, std::defer_lock);
+  if (threaded_) lk.lock();
+  return {datagrams, accepted, filtered, fd_dropped, malformed};
 }
 
 bool UdpEdge::admits(const RawFrame& f) const {

@@ -7,9 +7,12 @@
 #include <netinet/in.h>
 #include <sys/socket.h>
 
+#include <condition_variable>
 #include <cstdint>
+#include <mutex>
 #include <stdexcept>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "hil/frames.hpp"
@@ -63,9 +66,26 @@ class UdpEdge {
   bool pending() const { return head_ < queue_.size(); }
   RawFrame pop() {
     const RawFrame f = queue_[head_++];
-    if (head_ == queue_.size()) queue_.clear(), head_ = 0;
+    if (head_ == queue_.size()) {
+      queue_.clear(), head_ = 0;
+    } else if (head_ >= 4096 && 2 * head_ >= queue_.size()) {  // a reader thread keeps it from emptying
+      queue_.erase(queue_.begin(), queue_.begin() + static_cast<std::ptrdiff_t>(head_)), head_ = 0;
+    }
     return f;
   }
+
+  // Reader mode: a thread of the edge's own drains the socket as datagrams arrive (no GIL, no Python), so a
+  // consumer on a Python thread that waits behind the GIL for a while loses nothing (the bench's CAN log:
+  // at 6x real time ~40 000 frames a second would fill a 4 MB receive queue in about 0.1 s). After
+  // start_reader, frames come from take() only.
+  void start_reader();
+  bool threaded() const { return threaded_; }
+  // The next frame, waiting up to timeout_s: 1 (in *f), 0 (none yet), or -errno when the reader's socket failed.
+  int take(RawFrame* f, double timeout_s);
+  struct Counters {
+    uint64_t datagrams, accepted, filtered, fd_dropped, malformed;
+  };
+  Counters counters();
 
   // counters
   uint64_t datagrams = 0, accepted = 0, filtered = 0, fd_dropped = 0, malformed = 0;
@@ -87,6 +107,14 @@ class UdpEdge {
   std::vector<uint8_t> rx_;    // BATCH * MAX_BUFFER
   std::vector<uint8_t> ctl_;   // BATCH control buffers (SO_TIMESTAMPNS)
   std::string tx_;             // encoded datagrams of one send
+  // reader mode
+  void read_loop();
+  bool threaded_ = false;
+  bool stop_ = false;  // under mu_
+  int reader_err_ = 0;  // under mu_
+  std::mutex mu_;
+  std::condition_variable cv_;
+  std::thread reader_;
 };
 
 }  // namespace hil

@@ -9,6 +9,7 @@
 #include <cerrno>
 #include <chrono>
 #include <cstring>
+#include <algorithm>
 #include <optional>
 #include <system_error>
 
@@ -31,7 +32,30 @@ double now() {
   return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
 }
 
+// reader mode (UdpEdge::start_reader): the frames come from the edge's own thread; waited for in slices of
+// 50 ms, so a signal's handler runs within one
+nb::object take_frame(hil::UdpEdge& e, std::optional<double> timeout) {
+  const double deadline = timeout ? now() + *timeout : 0.0;
+  for (;;) {
+    const double slice = timeout ? std::min(std::max(deadline - now(), 0.0), 0.05) : 0.05;
+    hil::RawFrame f;
+    int r;
+    {
+      nb::gil_scoped_release release;
+      r = e.take(&f, slice);
+    }
+    if (r == 1) {
+      if (f.flags == hil::UdpEdge::MALFORMED_MARK) throw hil::DatagramError("could not unpack received message");
+      return record(f);
+    }
+    if (r < 0) raise_os_error(-r);
+    if (PyErr_CheckSignals() != 0) throw nb::python_error();
+    if (timeout && now() >= deadline) return nb::none();
+  }
+}
+
 nb::object recv_frame(hil::UdpEdge& e, std::optional<double> timeout) {
+  if (e.threaded()) return take_frame(e, timeout);
   const double deadline = timeout ? now() + *timeout : 0.0;
   for (;;) {
     if (e.pending()) {
@@ -116,10 +140,14 @@ void bind_udp_edge(nb::module_& m) {
       .def("recv", &recv_frame, "timeout"_a.none(),
            "The next accepted frame's record, or None at the timeout (None: wait forever); DatagramError for a "
            "datagram python-can would not unpack, OSError when the socket fails.")
-      .def("stats", [](const hil::UdpEdge& e) {
+      .def("start_reader", &hil::UdpEdge::start_reader,
+           "Drain the socket on a thread of the edge's own from now on (no frame waits for the GIL).")
+      .def_prop_ro("threaded", &hil::UdpEdge::threaded)
+      .def("stats", [](hil::UdpEdge& e) {
+        const auto c = e.counters();
         nb::dict d;
-        d["datagrams"] = e.datagrams, d["accepted"] = e.accepted, d["filtered"] = e.filtered;
-        d["fd_dropped"] = e.fd_dropped, d["malformed"] = e.malformed;
+        d["datagrams"] = c.datagrams, d["accepted"] = c.accepted, d["filtered"] = c.filtered;
+        d["fd_dropped"] = c.fd_dropped, d["malformed"] = c.malformed;
         return d;
       });
 }

@@ -212,6 +212,27 @@ def test_a_burst_arrives_whole_and_in_order(pair: tuple[can.BusABC, can.BusABC])
     assert got == [bytes(m.data) for m in burst]
 
 
+def test_a_reader_thread_loses_nothing_while_python_is_busy(udp_spec: str) -> None:
+    """A burst ten times what the socket's queue holds, while this thread (the consumer) is busy sending it:
+    the edge's own reader thread takes every frame; without it the queue overflows (the test's control)."""
+    s = parse_spec(udp_spec)
+    assert s.port is not None
+    burst = frames.pack([can.Message(arbitration_id=0x21, data=bytes(8), is_extended_id=False)] * 100)
+    with open_bus(udp_spec, edge="compiled") as tx, \
+            UdpEdgeBus(s.channel, s.port, rcvbuf=256 * 1024, reader=True) as threaded, \
+            UdpEdgeBus(s.channel, s.port, rcvbuf=256 * 1024) as plain:  # fmt: skip
+        assert isinstance(tx, UdpEdgeBus)
+        for _ in range(60):
+            tx.send_records(burst)
+        counts = []
+        for bus in (threaded, plain):
+            n = 0
+            while bus.recv_record(0.2) is not None:
+                n += 1
+            counts.append(n)
+    assert counts[0] == 6000 and counts[1] < 6000, counts
+
+
 def test_an_ipv6_group_works_as_python_cans(udp_spec: str) -> None:
     port = parse_spec(udp_spec).port
     spec = f"udp_multicast:[ff15:7079:7468:6f6e:6465:6d6f:6d63:6173]:{port}"  # python-can's default group
