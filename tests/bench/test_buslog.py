@@ -57,8 +57,11 @@ def test_a_receipt_time_is_on_the_monotonic_clock() -> None:
 def test_a_log_that_lost_frames_is_an_error_not_a_pass(
     monkeypatch: pytest.MonkeyPatch, tmp_path: Path, udp_spec: str
 ) -> None:
-    """A tap that reads only every 3 s lets the socket's queue overflow: the run is ERROR, named."""
+    """A tap that reads only every 3 s, without the edge's reader thread, lets the socket's queue overflow: the
+    run is ERROR, named."""
     monkeypatch.setattr(bench_run, "BusTap", functools.partial(buslog.BusTap, period=3.0))
+    real_open = bench_run.open_bus
+    monkeypatch.setattr(bench_run, "open_bus", lambda spec, **kw: real_open(spec, **(kw | {"reader": False})))
     res = run_scenario(
         load_scenario("ci-vcan-short.toml"), tmp_path, bus=udp_spec, progress=False, plots=False
     )
