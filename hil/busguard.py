@@ -81,6 +81,9 @@ class BusGuard:
         self._state_bad = False  # error-passive / bus-off, from an error frame or python-can's BusState
         self._episode = False  # a fault logged and not yet logged as over
         self.sent = 0
+        # the bus's record paths where it has them (hil.udp_edge), looked up once: they run for every frame
+        self._recv_record = getattr(bus, "recv_record", None)
+        self._send_records = getattr(bus, "send_records", None)
 
     # -- what went wrong -------------------------------------------------------------------------------------
     def _error(self, reason: str, detail: str) -> None:
@@ -142,7 +145,7 @@ class BusGuard:
     def recv_record(self, timeout: float | None) -> bytes | None:
         """`recv` as one hil.frames record (what the engines take): through the bus's own `recv_record` where
         it has one (hil.udp_edge), else a python-can Message packed."""
-        fast = getattr(self.bus, "recv_record", None)
+        fast = self._recv_record
         if fast is None:
             m = self.recv(timeout)
             return pack((m,)) if m is not None else None
@@ -161,7 +164,7 @@ class BusGuard:
     def send_records(self, records: bytes) -> int:
         """`send` of every hil.frames record (a step's frames at once where the bus can, hil.udp_edge); the
         number sent. A refused frame is counted and logged as in `send`, and the rest still go."""
-        fast = getattr(self.bus, "send_records", None)
+        fast = self._send_records
         if fast is None:
             return sum(self.send(m) for m in unpack(records))
         sent, refused, err = fast(records)

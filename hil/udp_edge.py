@@ -28,8 +28,6 @@ import can
 from hil import _native
 from hil.frames import pack, unpack
 
-FdNotSupported = -1  # UdpEdge.send's errno for a frame refused before the socket (an FD frame, fd=False)
-
 
 def exact_ids(filters: can.typechecking.CanFilters | None) -> list[int] | None:
     """The standard ids of python-can exact-match filters (hil.bus.filters_for), None for no filters."""
@@ -78,7 +76,8 @@ class UdpEdgeBus(can.BusABC):
             raise can.CanOperationError("could not unpack received message") from exc
 
     def send_records(self, records: bytes) -> tuple[int, int, int]:
-        """Send hil.frames records: (sent, refused, errno of the first refusal or 0; FdNotSupported)."""
+        """Send hil.frames records: (sent, refused, errno of the first refusal or 0; -1 for an FD frame, refused
+        before the socket as python-can refuses it on a bus opened with fd=False)."""
         return self._edge.send(records)  # type: ignore[no-any-return]
 
     def edge_stats(self) -> dict[str, int]:

@@ -140,8 +140,7 @@ bool data_of(const msgpack_object& o, std::vector<uint8_t>* out) {
 
 }  // namespace
 
-std::string encode_datagram(const RawFrame& f) {
-  std::string out;
+void append_datagram(std::string& out, const RawFrame& f) {
   msgpack_packer pk;
   msgpack_packer_init(&pk, &out, append);
   const bool remote = f.flags & FRAME_REMOTE;
@@ -158,6 +157,11 @@ std::string encode_datagram(const RawFrame& f) {
   key(&pk, "is_fd"), boolean(&pk, f.flags & FRAME_FD);
   key(&pk, "bitrate_switch"), msgpack_pack_false(&pk);
   key(&pk, "error_state_indicator"), msgpack_pack_false(&pk);
+}
+
+std::string encode_datagram(const RawFrame& f) {
+  std::string out;
+  append_datagram(out, f);
   return out;
 }
 
@@ -233,7 +237,12 @@ Datagram decode_datagram(const uint8_t* buf, size_t len, RawFrame* f) {
 
 UdpEdge::UdpEdge(const std::string& group, int port, int hop_limit, int rcvbuf, const std::vector<uint32_t>& ids,
                  bool filter)
-    : filter_(filter), ids_(ids), rx_(static_cast<size_t>(BATCH) * MAX_BUFFER), ctl_(BATCH * CMSG_SPACE(sizeof(timespec))) {
+    : filter_(filter),
+      ids_(ids),
+      rx_(static_cast<size_t>(BATCH) * MAX_BUFFER),
+      ctl_(BATCH * CMSG_SPACE(sizeof(timespec))),
+      rx_hdr_(BATCH),
+      rx_iov_(BATCH) {
   std::sort(ids_.begin(), ids_.end());
   in6_addr a6{};
   in_addr a4{};
@@ -366,27 +375,30 @@ int UdpEdge::send(const RawFrame* frames, int n, int* first_errno, int* failed) 
     ++*failed;
     if (i < first_index) first_index = i, *first_errno = err;
   };
-  // encode all first, then point one mmsghdr at each datagram (tx_ does not move once they are taken)
-  std::vector<size_t> start(n + 1, 0);
-  std::vector<int> index;
-  index.reserve(n);
+  // encode all first, then point one mmsghdr at each datagram (tx_ does not move once they are taken); the
+  // buffers are members, kept across calls: a step's send allocates nothing once they have grown
+  tx_start_.assign(static_cast<size_t>(n) + 1, 0);
+  tx_index_.clear();
   tx_.clear();
   for (int i = 0; i < n; ++i) {
-    start[i] = tx_.size();
+    tx_start_[i] = tx_.size();
     if (frames[i].flags & FRAME_FD) {
       refuse(i, -1);  // python-can: "cannot send FD message over bus with CAN FD disabled"
     } else {
-      tx_ += encode_datagram(frames[i]);
-      index.push_back(i);
+      append_datagram(tx_, frames[i]);
+      tx_index_.push_back(i);
     }
-    start[i + 1] = tx_.size();
+    tx_start_[i + 1] = tx_.size();
   }
-  std::vector<iovec> iov(index.size());
-  std::vector<mmsghdr> hdr(index.size());
+  auto& iov = tx_iov_;
+  auto& hdr = tx_hdr_;
+  const auto& index = tx_index_;
+  iov.resize(index.size());
+  hdr.resize(index.size());
   for (size_t j = 0; j < index.size(); ++j) {
     const int i = index[j];
-    iov[j].iov_base = &tx_[start[i]];
-    iov[j].iov_len = start[i + 1] - start[i];
+    iov[j].iov_base = &tx_[tx_start_[i]];
+    iov[j].iov_len = tx_start_[i + 1] - tx_start_[i];
     hdr[j] = mmsghdr{};
     hdr[j].msg_hdr.msg_name = &dest_;
     hdr[j].msg_hdr.msg_namelen = dest_len_;
@@ -411,8 +423,8 @@ int UdpEdge::send(const RawFrame* frames, int n, int* first_errno, int* failed) 
 
 int UdpEdge::drain() {
   if (fd_ < 0) return EBADF;
-  std::vector<mmsghdr> hdr(BATCH);
-  std::vector<iovec> iov(BATCH);
+  auto& hdr = rx_hdr_;  // members, sized BATCH at construction: a receive allocates nothing
+  auto& iov = rx_iov_;
   const size_t cs = CMSG_SPACE(sizeof(timespec));
   for (int round = 0; round < MAX_ROUNDS; ++round) {  // bounded: a flood cannot keep one call from returning
     for (int i = 0; i < BATCH; ++i) {

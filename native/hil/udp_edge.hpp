@@ -31,7 +31,9 @@ enum class Datagram { ACCEPT, FILTERED, FD_DROPPED, MALFORMED };
 // python-can's defaults for missing keys, its checks (ids, DLC vs data, remote/error/FD combinations), an
 // unknown key or a value of the wrong type refused (python-can raises CanOperationError on those).
 Datagram decode_datagram(const uint8_t* buf, size_t len, RawFrame* f);
-// Encode `f` as python-can's pack_message does (the same bytes as msgpack.packb(..., use_bin_type=True)).
+// Encode `f` as python-can's pack_message does (the same bytes as msgpack.packb(..., use_bin_type=True)),
+// appended to `out`; encode_datagram returns it alone.
+void append_datagram(std::string& out, const RawFrame& f);
 std::string encode_datagram(const RawFrame& f);
 
 class UdpEdge {
@@ -106,7 +108,13 @@ class UdpEdge {
   size_t head_ = 0;
   std::vector<uint8_t> rx_;    // BATCH * MAX_BUFFER
   std::vector<uint8_t> ctl_;   // BATCH control buffers (SO_TIMESTAMPNS)
+  std::vector<mmsghdr> rx_hdr_;  // BATCH of them, pointing into rx_ and ctl_
+  std::vector<iovec> rx_iov_;
   std::string tx_;             // encoded datagrams of one send
+  std::vector<size_t> tx_start_;  // where each frame's datagram starts in tx_
+  std::vector<int> tx_index_;     // the frames that go to the socket (an FD frame does not)
+  std::vector<iovec> tx_iov_;
+  std::vector<mmsghdr> tx_hdr_;
   // reader mode
   void read_loop();
   bool threaded_ = false;
