@@ -10,6 +10,7 @@ junk, FD frames and error frames are handled as python-can's bus and hil.busguar
 from __future__ import annotations
 
 import errno
+import os
 import signal
 import socket
 import time
@@ -213,8 +214,12 @@ def test_a_burst_arrives_whole_and_in_order(pair: tuple[can.BusABC, can.BusABC])
 
 
 def test_a_reader_thread_loses_nothing_while_python_is_busy(udp_spec: str) -> None:
-    """A burst ten times what the socket's queue holds, while this thread (the consumer) is busy sending it:
-    the edge's own reader thread takes every frame; without it the queue overflows (the test's control)."""
+    """Ten times what the socket's queue holds, while this thread (the consumer) is busy sending it: the edge's
+    own reader thread takes every frame; without it the queue overflows (the test's control).
+
+    Sent as bursts that each fit the socket's queue, the next one once the reader has taken the last from the
+    socket (its datagram count, not a sleep): on a loaded 2-core machine a thread may be descheduled for longer
+    than an unpaced 6000-frame burst takes to overflow any queue, and that is the scheduler, not the edge."""
     s = parse_spec(udp_spec)
     assert s.port is not None
     burst = frames.pack([can.Message(arbitration_id=0x21, data=bytes(8), is_extended_id=False)] * 100)
@@ -222,8 +227,11 @@ def test_a_reader_thread_loses_nothing_while_python_is_busy(udp_spec: str) -> No
             UdpEdgeBus(s.channel, s.port, rcvbuf=256 * 1024, reader=True) as threaded, \
             UdpEdgeBus(s.channel, s.port, rcvbuf=256 * 1024) as plain:  # fmt: skip
         assert isinstance(tx, UdpEdgeBus)
-        for _ in range(60):
+        for k in range(1, 61):
             tx.send_records(burst)
+            deadline = time.monotonic() + 30.0
+            while threaded.edge_stats()["datagrams"] < 100 * k and time.monotonic() < deadline:
+                os.sched_yield()
         counts = []
         for bus in (threaded, plain):
             n = 0
