@@ -208,6 +208,11 @@ class CompiledEngine:
     def lockstep_timeouts(self) -> int:
         return int(self._e.lockstep_timeouts)
 
+    def reserve(self, steps: int) -> None:
+        """Room for `steps` more truth rows in C++ now (the chunks made and their pages mapped before the run:
+        the in-process lockstep took a new 1.6 MB chunk's faults inside its steps at step 4096)."""
+        self._e.reserve_truth(steps)
+
     def meta(self) -> dict[str, object]:
         """As plant_emulator.core.PlantCore.meta."""
         e = self._e

@@ -80,6 +80,8 @@ class PlantEngine(Protocol):
 
     def cycle(self, frames: bytes, lockstep: bool) -> bytes: ...
 
+    def reserve(self, steps: int) -> None: ...  # room for `steps` more truth rows now (a run of known length)
+
     def meta(self) -> dict[str, object]: ...
 
     # the plant's codec: what it refused (by message and reason), its SecOC receivers
@@ -163,6 +165,9 @@ class PythonEngine:
         self.receive(blob)
         self.core.advance()
         return self.sample(lockstep)
+
+    def reserve(self, steps: int) -> None:
+        self.core.truth.reserve(steps)
 
     def meta(self) -> dict[str, object]:
         return self.core.meta()

@@ -49,6 +49,13 @@ class TruthRecorder:
             a[i] = row[k]
         self.n += 1
 
+    def reserve(self, rows: int) -> None:
+        """Room for `rows` more rows now, so that a run of known length never grows its columns while it steps."""
+        more = self.n + rows - len(self._cols["t"])
+        if more > 0:
+            for k, a in self._cols.items():
+                self._cols[k] = np.concatenate((a, np.zeros((more, a.shape[1]))))
+
     def columns(self) -> dict[str, NDArray[np.float64]]:
         return {k: (a[: self.n, 0] if a.shape[1] == 1 else a[: self.n]) for k, a in self._cols.items()}
 

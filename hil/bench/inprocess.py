@@ -128,6 +128,7 @@ def run_inprocess(
     ctrl = make_controller_engine(ctrl_cfg)
     out = InprocessResult(truth={}, plant=plant, controller=ctrl)
     steps = round(duration / plant_cfg.dt)
+    plant.reserve(steps)  # the run's memory made before its steps (stepping_s times the steps alone)
     if log is not None:
         ctrl.start_log(steps)
     ports = _ports(plant, ctrl) if driver != "python" and tamper is None and not record else None

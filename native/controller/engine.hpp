@@ -49,7 +49,8 @@ class Engine {
   void start_log(size_t cycles = 0) {  // room for `cycles` records up front: a run of known length never regrows
     logging_ = true;
     log_.clear();
-    log_.reserve(cycles * RAW_RECORD_SIZE);
+    log_.resize(cycles * RAW_RECORD_SIZE);  // written once, so that the pages are mapped before the run: the
+    log_.clear();                           // lockstep bench took a page fault every 14 cycles (perf)
     refusals_.clear();
     last_refused_.clear();
   }

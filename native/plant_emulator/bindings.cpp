@@ -275,6 +275,9 @@ NB_MODULE(_native, m) {
       .def("lockstep_timeout", [](Engine& c) { c.e.core.lockstep_timeout(); })
       .def("advance", [](Engine& c) { c.e.core.advance(); })
       .def("take_truth", &Engine::take_truth)
+      .def(
+          "reserve_truth", [](Engine& c, size_t rows) { c.e.core.truth.reserve(rows); }, "rows"_a,
+          "Room for `rows` more truth rows made now (a run of known length: no allocation while it steps).")
       .def_prop_ro("step_index", [](const Engine& c) { return c.e.core.step_index; })
       .def_prop_ro("t", [](const Engine& c) { return c.e.core.t(); })
       .def_prop_ro("truth_n", [](const Engine& c) { return c.e.core.truth.n(); })

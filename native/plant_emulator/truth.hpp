@@ -26,6 +26,12 @@ class TruthRecorder {
     ++n_;
     return chunks_[chunk].get() + row * TRUTH_WIDTH;
   }
+  // room for `rows` more rows in chunks made (and zeroed, so their pages are mapped) now: a run of known length
+  // then takes no page faults and no new chunk while it steps
+  void reserve(size_t rows) {
+    while (chunks_.size() * TRUTH_CHUNK_ROWS < pending_ + rows)
+      chunks_.push_back(std::make_unique<double[]>(TRUTH_CHUNK_ROWS * TRUTH_WIDTH));
+  }
   long n() const { return n_; }  // rows recorded since the start
   size_t pending() const { return pending_; }  // rows not yet taken
   void copy_pending(double* out) const {  // pending() rows, TRUTH_WIDTH each
