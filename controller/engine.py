@@ -362,8 +362,9 @@ class MoveCheck:
     """controller.feasibility for the compiled core's move requests (goals.check_move's second half): called
     from C++ once per move request with the line's start and target relative to the shoulder, inside the
     cycle: its own model is built here, at start-up, not at the first request (a stall of the real-time loop
-    at the first move). The check itself is Python, ~7 ms: a move request costs the real-time loop that many
-    cycles. (Holds nothing of the engine: no cycle.)"""
+    at the first move). The check itself is Python, ~4-5 ms (its solves at half numpy.linalg.solve's cost: see
+    controller.feasibility): a move request costs the real-time loop that many cycles. (Holds nothing of the
+    engine: no cycle.)"""
 
     def __init__(self, cfg: ControllerConfig) -> None:
         self.cfg = cfg

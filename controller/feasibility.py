@@ -40,6 +40,24 @@ from hil.trajectory import Line, Profile
 Array = NDArray[np.float64]
 SAMPLES = 32
 JOINTS = ("j1 (yaw)", "j2 (shoulder)", "j3 (elbow)")
+# numpy.linalg.solve's own gufunc and the floating-point policy solve wraps around every call (a singular matrix
+# raises LinAlgError): the move check's ~160 small solves run inside one such policy, the same bits without
+# solve's per-call checks and context (half of its cost; the check runs inside a controller cycle)
+_solve1 = np.linalg._umath_linalg.solve1
+
+
+def _singular(err: str, flag: int) -> None:
+    raise np.linalg.LinAlgError("Singular matrix")
+
+
+def _solve_policy() -> np.errstate:
+    return np.errstate(call=_singular, invalid="call", over="ignore", divide="ignore", under="ignore")
+
+
+def _lin_solve(a: Array, b: Array) -> Array:
+    """np.linalg.solve(a, b) for one square system and one vector, inside _solve_policy()."""
+    x: Array = _solve1(a, b, signature="dd->d")
+    return x
 
 
 def fmt_vec(a: Array | tuple[float, ...] | list[float]) -> str:
@@ -121,7 +139,18 @@ class Feasibility:
         self.joints_at(p1, q_start, f"{head}: the target", "the controller refuses it")
         line = Line(self.shoulder_V + p0, self.shoulder_V + p1, 0.0, duration, profile)
         gravity_comp, kp = self._law_terms(law, q_start)
-        q, dt = np.asarray(q_start, dtype=float), duration / SAMPLES
+        q = np.asarray(q_start, dtype=float)
+        with _solve_policy():
+            peak_qd, peak_tau, peak_err, worst = self._samples(line, head, q, duration / SAMPLES, law,
+                                                               gravity_comp, kp)  # fmt: skip
+        if worst[1]:
+            raise InfeasibleError(f"{worst[1]} (its limit less the {self.headroom:.0%} feasibility_headroom): "
+                             "a longer duration or a shorter move")  # fmt: skip
+        return Demand(peak_qd, peak_tau, peak_err)
+
+    def _samples(self, line: Line, head: str, q: Array, dt: float, law: str, gravity_comp: bool,
+                 kp: Array) -> tuple[Array, Array, float, tuple[float, str]]:  # fmt: skip
+        """The line's SAMPLES checks (inside _solve_policy()): the peaks and the worst excess."""
         qd, qdd = np.zeros(3), np.zeros(3)
         peak_qd, peak_tau, peak_err = np.zeros(3), np.zeros(3), 0.0
         worst: tuple[float, str] = (1.0, "")  # (demand / allowed, what) of the worst excess
@@ -138,7 +167,7 @@ class Feasibility:
                 qd, qdd, tau, g = self._dynamics(q, J, xd, xdd)
                 force = tau - g if gravity_comp else tau
                 if law == "JT":
-                    err = float(np.linalg.norm(np.linalg.solve(J.T, force) / kp))
+                    err = float(np.linalg.norm(_lin_solve(J.T, force) / kp))
                 else:
                     err = float(np.linalg.norm(J @ (force / kp)))
             except np.linalg.LinAlgError:
@@ -148,10 +177,7 @@ class Feasibility:
             worst = max(worst, self._excess(where, qd, tau, err))
             peak_qd, peak_tau = np.maximum(peak_qd, np.abs(qd)), np.maximum(peak_tau, np.abs(tau))
             peak_err = max(peak_err, err)
-        if worst[1]:
-            raise InfeasibleError(f"{worst[1]} (its limit less the {self.headroom:.0%} feasibility_headroom): "
-                             "a longer duration or a shorter move")  # fmt: skip
-        return Demand(peak_qd, peak_tau, peak_err)
+        return peak_qd, peak_tau, peak_err, worst
 
     def _law_terms(self, law: str, q: Array) -> tuple[bool, Array]:
         """Whether the law compensates gravity, and its stiffness: JT's K_p (N/m, eq. 9), or the joint PD's
@@ -173,7 +199,7 @@ class Feasibility:
             if float(err @ err) < 1e-20:
                 return q, J3
             try:
-                q = q + np.linalg.solve(J3, err)
+                q = q + _lin_solve(J3, err)
             except np.linalg.LinAlgError:
                 break
         try:
@@ -187,13 +213,11 @@ class Feasibility:
         with viscous friction, and the gravity torques."""
         model, data, vm = self.mm.model, self.mm.data, self.mm.idx.v_m
         qf, v, a = self.mm.fixed_base_q(q), np.zeros(model.nv), np.zeros(model.nv)
-        qd: Array = np.asarray(np.linalg.solve(J, xd), dtype=np.float64)
+        qd: Array = _lin_solve(J, xd)
         v[vm] = qd
         pin.forwardKinematics(model, data, qf, v, a)
         acc = pin.getFrameClassicalAcceleration(model, data, self.mm.ee_id, pin.LOCAL_WORLD_ALIGNED)
-        qdd: Array = np.asarray(
-            np.linalg.solve(J, xdd - np.array(acc.linear)), dtype=np.float64
-        )  # x_ddot = J qdd + J_dot qd
+        qdd: Array = _lin_solve(J, xdd - np.array(acc.linear))  # x_ddot = J qdd + J_dot qd
         a[vm] = qdd
         tau: Array = np.array(pin.rnea(model, data, qf, v, a)[vm]) + self.V * qd
         g: Array = np.array(pin.computeGeneralizedGravity(model, data, qf)[vm])

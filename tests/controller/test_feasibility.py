@@ -121,3 +121,21 @@ def test_a_bus_move_the_valves_cannot_drive_is_refused_and_named_a_move_refusal(
     assert out.record.refused.startswith("move 5 (quick) refused: ")
     assert "j2 (shoulder) needs" in out.record.refused
     assert out.record.state == State.ENABLED and not out.record.move_active  # holding, not faulted
+
+
+def test_the_checks_solver_is_numpys_solve_bit_for_bit_and_raises_on_a_singular_matrix() -> None:
+    """The move check's solves (numpy.linalg.solve's gufunc inside solve's own floating-point policy, once per
+    check): the same bits as np.linalg.solve, and LinAlgError on a singular system as np.linalg.solve."""
+    from controller.feasibility import _lin_solve, _solve_policy
+
+    rng = np.random.default_rng(7)
+    with _solve_policy():
+        for _ in range(200):
+            a, b = rng.normal(size=(3, 3)), rng.normal(size=3)
+            assert np.linalg.solve(a, b).tobytes() == _lin_solve(a, b).tobytes()
+            assert np.linalg.solve(a.T, b).tobytes() == _lin_solve(a.T, b).tobytes()  # (a view, as J.T)
+        singular = np.array([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 1.0, 1.0]])
+        with pytest.raises(np.linalg.LinAlgError):
+            np.linalg.solve(singular, np.ones(3))
+        with pytest.raises(np.linalg.LinAlgError):
+            _lin_solve(singular, np.ones(3))

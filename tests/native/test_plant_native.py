@@ -144,6 +144,23 @@ def test_the_compiled_engine_is_deterministic(tmp_path: Path) -> None:
     assert all(np.array_equal(ca[k], cb[k]) for k in ca) and a.truth.n == 1500
 
 
+@pytest.mark.parametrize("kind", ["compiled", "python"])
+def test_a_reserved_truth_records_the_same_rows(kind: str) -> None:
+    """reserve(steps) makes a run's truth storage up front (the in-process lockstep's steps then allocate
+    nothing): the rows recorded past the first chunk (4096 rows) and past the reservation are the same."""
+    cfg = PlantConfig.model_validate(PlantConfig().model_dump() | {"engine": kind})
+    a, b = (make_engine(cfg, secure=False) for _ in range(2))
+    a.reserve(4200)
+    a.reserve(10)  # less than it has: nothing more
+    steps = 4400
+    for _ in range(steps):
+        a.advance()
+        b.advance()
+    ca, cb = a.truth.columns(), b.truth.columns()
+    assert ca.keys() == cb.keys() and a.truth.n == b.truth.n == steps
+    assert all(np.array_equal(ca[k], cb[k]) for k in ca)
+
+
 def test_received_bytes_that_are_not_records_are_refused() -> None:
     e = make_engine(PlantConfig(), secure=False)
     with pytest.raises(ValueError, match="whole number of frame records"):
