@@ -9,10 +9,14 @@
 namespace ctrl {
 
 // filterpy's predict, P = F P F^T + Q: the rows of F that are rows of the identity (the random walks, the
-// constant eps) copy their rows and columns of P exactly, so only the others are multiplied out (14 of 21 here),
-// gathered into one n x 21 block so that both products are one matrix product each (not n row products).
+// constant eps) copy their rows and columns of P exactly, so only the others are multiplied out (14 of 21 here).
+// Each product's row (column) is the sum over k, in order from k = 0, of F(i, k) times a row (column) of P: the
+// summation Eigen's blocked product (n x 21 by 21 x 21, built for SSE2 without FMA) does for every element, so the
+// same bits (checked element by element against it on random matrices of every n from 2 to 21; n = 1 is a
+// matrix-vector product, summed otherwise: it stays Eigen's), without the product's packing (a quarter of the
+// in-process lockstep's time was these two products). Each sum is one vector of 21 (P's columns are contiguous:
+// P^T's for the first product), -ffp-contract=off keeping every multiply and add rounded as Eigen's were.
 void kf_predict(VecN& x, MatN& P, const MatN& F, const MatN& Q, const Vec6& u, const MatN6& B) {
-  using Rows = Eigen::Matrix<double, Eigen::Dynamic, NX, Eigen::RowMajor, NX, NX>;
   std::array<int, NX> rows;
   int n = 0;
   for (int i = 0; i < NX; ++i) {
@@ -21,16 +25,36 @@ void kf_predict(VecN& x, MatN& P, const MatN& F, const MatN& Q, const Vec6& u, c
     if (!unit) rows[static_cast<size_t>(n++)] = i;
   }
   x = F * x + B * u;
-  Rows Fr(n, NX);
-  for (int k = 0; k < n; ++k) Fr.row(k) = F.row(rows[static_cast<size_t>(k)]);
-  Rows FPr(n, NX);
-  FPr.noalias() = Fr * P;
-  MatN FP = P;
-  for (int k = 0; k < n; ++k) FP.row(rows[static_cast<size_t>(k)]) = FPr.row(k);
-  Eigen::Matrix<double, NX, Eigen::Dynamic, 0, NX, NX> FPFc(NX, n);
-  FPFc.noalias() = FP * Fr.transpose();
-  MatN FPF = FP;
-  for (int k = 0; k < n; ++k) FPF.col(rows[static_cast<size_t>(k)]) = FPFc.col(k);
+  if (n < 2) {  // (Eigen's matrix-vector products, as before)
+    using Rows = Eigen::Matrix<double, Eigen::Dynamic, NX, Eigen::RowMajor, NX, NX>;
+    Rows Fr(n, NX);
+    for (int k = 0; k < n; ++k) Fr.row(k) = F.row(rows[static_cast<size_t>(k)]);
+    Rows FPr(n, NX);
+    FPr.noalias() = Fr * P;
+    MatN FP = P;
+    for (int k = 0; k < n; ++k) FP.row(rows[static_cast<size_t>(k)]) = FPr.row(k);
+    Eigen::Matrix<double, NX, Eigen::Dynamic, 0, NX, NX> FPFc(NX, n);
+    FPFc.noalias() = FP * Fr.transpose();
+    MatN FPF = FP;
+    for (int k = 0; k < n; ++k) FPF.col(rows[static_cast<size_t>(k)]) = FPFc.col(k);
+    P = FPF + Q;
+    return;
+  }
+  const MatN Pt = P.transpose();
+  MatN FP = P;  // F P: row i = sum_k F(i, k) P(k, :)
+  for (int a = 0; a < n; ++a) {
+    const int i = rows[static_cast<size_t>(a)];
+    VecN acc = VecN::Zero();
+    for (int k = 0; k < NX; ++k) acc += F(i, k) * Pt.col(k);
+    FP.row(i) = acc.transpose();
+  }
+  MatN FPF = FP;  // (F P) F^T: column i = sum_k (F P)(:, k) F(i, k)
+  for (int a = 0; a < n; ++a) {
+    const int i = rows[static_cast<size_t>(a)];
+    VecN acc = VecN::Zero();
+    for (int k = 0; k < NX; ++k) acc += FP.col(k) * F(i, k);
+    FPF.col(i) = acc;
+  }
   P = FPF + Q;
 }
 
