@@ -20,9 +20,11 @@ void kf_predict(VecN& x, MatN& P, const MatN& F, const MatN& Q, const Vec6& u, c
   std::array<int, NX> rows;
   int n = 0;
   for (int i = 0; i < NX; ++i) {
-    bool unit = true;
-    for (int j = 0; j < NX && unit; ++j) unit = F(i, j) == (i == j ? 1.0 : 0.0);
-    if (!unit) rows[static_cast<size_t>(n++)] = i;
+    for (int j = 0; j < NX; ++j)
+      if (F(i, j) != (i == j ? 1.0 : 0.0)) {  // (most rows differ at once: no scan of all 21)
+        rows[static_cast<size_t>(n++)] = i;
+        break;
+      }
   }
   x = F * x + B * u;
   if (n < 2) {  // (Eigen's matrix-vector products, as before)
@@ -48,14 +50,13 @@ void kf_predict(VecN& x, MatN& P, const MatN& F, const MatN& Q, const Vec6& u, c
     for (int k = 0; k < NX; ++k) acc += F(i, k) * Pt.col(k);
     FP.row(i) = acc.transpose();
   }
-  MatN FPF = FP;  // (F P) F^T: column i = sum_k (F P)(:, k) F(i, k)
+  P = FP + Q;  // (F P) F^T + Q: F P's columns but for the rows' own, column i = sum_k (F P)(:, k) F(i, k)
   for (int a = 0; a < n; ++a) {
     const int i = rows[static_cast<size_t>(a)];
     VecN acc = VecN::Zero();
     for (int k = 0; k < NX; ++k) acc += FP.col(k) * F(i, k);
-    FPF.col(i) = acc;
+    P.col(i) = acc + Q.col(i);
   }
-  P = FPF + Q;
 }
 
 // filterpy's KalmanFilter.update, the Joseph form (I - K H) P (I - K H)^T + K R K^T multiplied out as
