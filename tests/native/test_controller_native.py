@@ -106,6 +106,38 @@ def test_predict_equals_filterpy(state: tuple[np.ndarray, np.ndarray], model: tu
     assert _close(x_c, x_f, x) and _close(P_c, P_f, P)
 
 
+def _sum_in_order(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a @ b with every element summed over k in order from k = 0, each product and sum rounded (Python floats)."""
+    out = np.empty((a.shape[0], b.shape[1]))
+    for i in range(a.shape[0]):
+        for j in range(b.shape[1]):
+            acc = 0.0
+            for k in range(a.shape[1]):
+                acc = acc + float(a[i, k]) * float(b[k, j])
+            out[i, j] = acc
+    return out
+
+
+@settings(max_examples=40, deadline=None)
+@given(filter_states(), transitions())
+def test_predict_covariance_is_the_ordered_sums_bit_for_bit(state: tuple[np.ndarray, np.ndarray],
+                                                            model: tuple[np.ndarray, ...]) -> None:  # fmt: skip
+    """The compiled predict's F P F^T + Q is, bit for bit, the rows of F that are not identity rows multiplied out
+    as sums over k in order (what Eigen's blocked product summed on this build, and what the paper table's runs
+    were made with: a change of this arithmetic shows in the table's Kalman cases), identity rows copied."""
+    x, P = state
+    F, Q, u, B = model
+    rows = [i for i in range(NX) if not np.array_equal(F[i], np.eye(NX)[i])]
+    if len(rows) < 2:  # (one row: Eigen's matrix-vector product, summed otherwise)
+        return
+    FP = P.copy()
+    FP[rows] = _sum_in_order(F[rows], P)
+    FPF = FP.copy()
+    FPF[:, rows] = _sum_in_order(FP, F[rows].T)
+    _, P_c = _native.kf_predict(x, P, F, Q, u, B)
+    assert P_c.tobytes() == (FPF + Q).tobytes()
+
+
 @settings(max_examples=300, deadline=None)
 @given(filter_states(), measurements(), st.floats(1e-2, 10.0))
 def test_update_equals_filterpy(state: tuple[np.ndarray, np.ndarray], meas: tuple[np.ndarray, ...],
