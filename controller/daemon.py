@@ -32,6 +32,7 @@ from hil.bus import BusSpecError, edge_name, open_bus
 from hil.busguard import BusGuard
 from hil.config.base import exit_on_config_error, load_toml
 from hil.config.controller import ControllerConfig
+from hil.contract import default_contract
 
 log = logging.getLogger("hil-controller")
 _ENABLED = State.ENABLED
@@ -109,7 +110,9 @@ class Daemon:
         self._state = -1  # the last state and refusal logged: the journal shows every transition and why
         self._refused = ""
         self._channel = getattr(bus, "channel_info", None)
+        self._realtime, self._dt = cfg.cycle.clock == "realtime", cfg.cycle.dt  # read every cycle
         self.guard = BusGuard(bus, "hil-controller")  # error frames, bus-off, failing sends -> BUS_FAULT
+        self._sync_id = default_contract().info["BENCH_SYNC"].frame_id  # where a lockstep step's frames end
 
     def stop(self, *_: object) -> None:
         self.running = False
@@ -122,23 +125,25 @@ class Daemon:
     def cycle(self, now: float) -> None:
         t0 = time.perf_counter()
         eng = self.engine
-        if self.goals is not None:
-            self.goals.apply(eng, now)
+        goals = self.goals
+        if goals is not None:
+            goals.apply(eng, now)
         guard = self.guard
         guard.poll_state()
         eng.bus_fault = guard.fault
-        self._send(eng.command(now))  # the valve command goes out first ...
+        send = guard.send_records  # a refused frame is counted and logged there, and faults the next cycle
+        send(eng.command(now))  # the valve command goes out first ...
         status = eng.finish()  # ... then the rest of the cycle
-        if self.goals is not None:
-            self.goals.settle(eng)
+        if goals is not None:
+            goals.settle(eng)
         if status:
-            self._send(status)
+            send(status)
         dt = time.perf_counter() - t0
         state, refused = eng.state, eng.refused
         tel = self.telemetry
         if tel is not None and (eng.offer_ring() & RING_MAIL or tel.pending):  # the record into the ring
             tel.service()  # operator requests came, or verdicts go back
-        if self.cfg.cycle.clock == "realtime" and dt > self.cfg.cycle.dt:
+        if self._realtime and dt > self._dt:
             eng.overruns += 1
         if self.log is not None:
             self.log.append_raw(eng.record_raw(self.cycles & 0xFFFFFFFF), dt * 1e6, refused)
@@ -175,9 +180,14 @@ class Daemon:
                 last = now
 
     def run_lockstep(self) -> None:
+        """One cycle per accepted BENCH_SYNC, at time STEP * dt. A step's frames come in one call (the bus edge
+        takes what has arrived up to BENCH_SYNC, hil.busguard.BusGuard.recv_records) and go to the engine in
+        one call: the engine queues them until its cycle either way, and a batch never runs past a BENCH_SYNC."""
         synced = False
         hello = self.cfg.cycle.hello_period
+        dt = self.cfg.cycle.dt
         next_hello = time.monotonic()
+        recv, receive, sync_id = self.guard.recv_records, self.engine.receive, self._sync_id
         while self.running:
             # the hello goes out on its own clock until the first BENCH_SYNC: other nodes' frames (an
             # operator console's cyclic OPERATOR_CMD) must not keep it back by waking the receive
@@ -187,12 +197,12 @@ class Daemon:
             # synced: a short wait, so that a SIGTERM (select resumes after the handler, PEP 475) ends the run
             # within 50 ms of the plant's last step rather than 0.5 s (a bench suite stops seven of them)
             wait = max(0.0, next_hello - time.monotonic()) if not synced else 0.05
-            rec = self.guard.recv_record(wait)
+            rec = recv(wait, sync_id)
             if rec is None:
                 continue
-            if self.engine.receive(rec) & RX_SYNC:
+            if receive(rec) & RX_SYNC:
                 synced = True
-                self.cycle(self.engine.sync_step * self.cfg.cycle.dt)
+                self.cycle(self.engine.sync_step * dt)
 
     def shutdown(self) -> None:
         """Leave the valves neutral and the bus closed."""

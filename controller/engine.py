@@ -57,6 +57,7 @@ SENDS = ("VALVE_CMD", "CTRL_STATUS")  # what the controller sends: checked again
 NEUTRAL = {"ACTIVE": 0.0, "VALVE_J1": 0.0, "VALVE_J2": 0.0, "VALVE_J3": 0.0}
 PROFILES: dict[str, int] = {"one_minus_cos": 0, "half_sine": 1}
 PROFILE_NAMES: dict[int, Profile] = {0: "one_minus_cos", 1: "half_sine"}
+_STATES = tuple(State)  # by value (0..4): the compiled core's state read every cycle without an enum lookup
 
 
 class ControllerEngine(Protocol):
@@ -485,7 +486,8 @@ class CompiledEngine(_Common):
 
     @property
     def state(self) -> State:
-        return State(self.core.state)
+        state: State = _STATES[self.core.state]
+        return state
 
     @property
     def latched(self) -> Fault:

@@ -23,11 +23,12 @@ from collections.abc import Callable
 
 import can
 
-from hil.frames import ERROR, pack, unpack
+from hil.frames import ERROR, SIZE, pack, unpack
 
 log = logging.getLogger("hil.busguard")
 
 HOLD_S = 0.100  # the fault stays this long after the last error (clean traffic before it clears)
+_NEVER = -float("inf")  # `_t_error` before the first error
 # SocketCAN error-frame classes (linux/can/error.h): the bits of an error frame's id
 CAN_ERR_TX_TIMEOUT, CAN_ERR_LOSTARB, CAN_ERR_CRTL, CAN_ERR_PROT = 0x1, 0x2, 0x4, 0x8
 CAN_ERR_TRX, CAN_ERR_ACK, CAN_ERR_BUSOFF, CAN_ERR_BUSERROR, CAN_ERR_RESTARTED = 0x10, 0x20, 0x40, 0x80, 0x100
@@ -77,13 +78,17 @@ class BusGuard:
         self.name = name
         self.clock = clock
         self.counts: Counter[str] = Counter()  # reason -> count
-        self._t_error = -float("inf")
+        self._t_error = _NEVER
         self._state_bad = False  # error-passive / bus-off, from an error frame or python-can's BusState
         self._episode = False  # a fault logged and not yet logged as over
         self.sent = 0
         # the bus's record paths where it has them (hil.udp_edge), looked up once: they run for every frame
         self._recv_record = getattr(bus, "recv_record", None)
+        self._recv_records = getattr(bus, "recv_records", None)
         self._send_records = getattr(bus, "send_records", None)
+        # python-can's default `state` (a backend without one of its own: udp_multicast, virtual, the compiled
+        # edge) is always ACTIVE: polling it is a no-op but for clearing `_state_bad`, done without the poll
+        self._state_fixed = getattr(type(bus), "state", None) is can.BusABC.state
 
     # -- what went wrong -------------------------------------------------------------------------------------
     def _error(self, reason: str, detail: str) -> None:
@@ -96,6 +101,8 @@ class BusGuard:
     @property
     def fault(self) -> bool:
         """The bus is faulted now (error-passive / bus-off, or an error within the last HOLD_S)."""
+        if not self._state_bad and self._t_error == _NEVER:  # nothing ever went wrong: no clock read
+            return False
         bad = self._state_bad or self.clock() - self._t_error < HOLD_S
         if not bad and self._episode:
             self._episode = False
@@ -108,6 +115,9 @@ class BusGuard:
 
     def poll_state(self) -> None:
         """python-can's view of the controller's state, where the backend has one (pcan, kvaser, ...)."""
+        if self._state_fixed:  # BusABC.state: ACTIVE, never bad
+            self._state_bad = False
+            return
         try:
             state = self.bus.state
         except (NotImplementedError, AttributeError, can.CanError, OSError):
@@ -160,6 +170,26 @@ class BusGuard:
             self._error_frame(unpack(rec)[0])
             return None
         return rec
+
+    def recv_records(self, timeout: float | None, stop_id: int) -> bytes | None:
+        """`recv_record`, and with it every frame already arrived up to and including the first of id `stop_id`,
+        in one blob (hil.udp_edge.UdpEdgeBus.recv_records; one record a call on a bus without it): a lockstep
+        runner hands a step's frames to its engine in one call. Error frames are taken out as `recv_record`
+        takes them (the edge ends a batch at one, so only the last can be); None when nothing came, or only that."""
+        fast = self._recv_records
+        if fast is None:
+            return self.recv_record(timeout)
+        try:
+            blob: bytes | None = fast(timeout, stop_id)
+        except (can.CanError, OSError) as exc:
+            self._error(
+                send_failure_reason(exc).replace("send_failed", "recv_failed"), " ".join(str(exc).split())
+            )
+            return None
+        if blob is not None and blob[5 - SIZE] & ERROR:  # the last record's flags byte (hil.frames.RECORD)
+            self._error_frame(unpack(blob[-SIZE:])[0])
+            return blob[:-SIZE] or None
+        return blob
 
     def send_records(self, records: bytes) -> int:
         """`send` of every hil.frames record (a step's frames at once where the bus can, hil.udp_edge); the

@@ -8,7 +8,8 @@ udp_multicast spends ~15 us of interpreter on a send and ~10 us on a receive (ms
 msgpack-c and filtered in C++, and cross to Python as the 24-byte records (hil.frames) the engines speak.
 
 `UdpEdgeBus` is a `can.BusABC`: `recv`/`send` work as on any python-can bus (a `Message` each), and the
-runners' `hil.busguard.BusGuard` uses `recv_record`/`send_records` when the bus has them. python-can's own
+runners' `hil.busguard.BusGuard` uses `recv_record`/`send_records` when the bus has them (and `recv_records`:
+a lockstep runner takes a step's frames up to the one it waits for in one call). python-can's own
 `UdpMulticastBus` stays the reference edge (`bus_edge = "python"` in either node's configuration); the tests
 hold the two equal datagram for datagram (tests/native/test_udp_edge.py) and run for run.
 
@@ -63,6 +64,7 @@ class UdpEdgeBus(can.BusABC):
         if reader:
             self._edge.start_reader()
         self.channel_info = f"udp_multicast (compiled edge) {channel}:{port}"
+        self.send_records = self._edge.send  # type: ignore[method-assign]  # the hot path: no frame of ours
 
     # -- the runners' fast paths (hil.busguard) ----------------------------------------------------------------
     def recv_record(self, timeout: float | None) -> bytes | None:
@@ -72,6 +74,16 @@ class UdpEdgeBus(can.BusABC):
         when the socket fails."""
         try:
             return self._edge.recv(timeout)  # type: ignore[no-any-return]
+        except _native.DatagramError as exc:
+            raise can.CanOperationError("could not unpack received message") from exc
+
+    def recv_records(self, timeout: float | None, stop_id: int) -> bytes | None:
+        """`recv_record`, then every frame already arrived up to and including the first of id `stop_id` (the
+        frame a runner's cycle waits for) or an error frame, in one blob of records: a step's frames in one call
+        (None at the timeout). A frame after the stop stays queued, so the batches split the stream where a
+        frame-by-frame runner would start its cycle; the reader thread's mode returns one frame a call."""
+        try:
+            return self._edge.recv_batch(timeout, stop_id)  # type: ignore[no-any-return]
         except _native.DatagramError as exc:
             raise can.CanOperationError("could not unpack received message") from exc
 

@@ -28,6 +28,7 @@ from hil.bus import BusSpecError, edge_name, open_bus
 from hil.busguard import BusGuard
 from hil.config.base import exit_on_config_error, load_toml
 from hil.config.plant import PlantConfig
+from hil.contract import default_contract
 from plant_emulator.engine import (
     CONSUMES,
     CTRL_STATUS_BIT,
@@ -40,8 +41,7 @@ from plant_emulator.engine import (
 log = logging.getLogger("hil-plant")
 __all__ = ["CONSUMES", "PLANT_NODES", "Runner", "main"]
 EXIT_NO_CONTROLLER = 3
-
-
+VALVE_CMD_ID = default_contract().info["VALVE_CMD"].frame_id  # the frame a lockstep step waits for
 MAX_CATCHUP_S = 0.050  # s of lag the real-time runner makes up by stepping back to back
 
 
@@ -93,23 +93,32 @@ class Runner:
             )
             return EXIT_NO_CONTROLLER
         self._truth_connected()
-        timeout = self.cfg.clock.lockstep_timeout
-        while not self._done():
-            self._send()
-            deadline = time.monotonic() + timeout
+        # the step's loop with everything it calls looked up once: it runs at several kHz in lockstep
+        clock, eng, bus = self.cfg.clock, self.engine, self.bus
+        lockstep = clock.mode == "lockstep"
+        end = None if clock.duration is None else clock.duration - 1e-9  # _done's test
+        sample, receive, advance = eng.sample, eng.receive, eng.advance
+        send, recv = bus.send_records, bus.recv_records
+        monotonic, truth_pub = time.monotonic, self.truth_pub
+        timeout = clock.lockstep_timeout
+        while self.running and (end is None or eng.t < end):
+            self.sent += send(sample(lockstep))
+            deadline = monotonic() + timeout
             while True:
-                remaining = deadline - time.monotonic()
-                rec = self.bus.recv_record(max(remaining, 0.0)) if remaining > 0 else None
+                # what has arrived up to the VALVE_CMD, in one call (hil.busguard.BusGuard.recv_records): a batch
+                # never runs past one, so the step takes the frames a frame-by-frame receive would
+                remaining = deadline - monotonic()
+                rec = recv(remaining, VALVE_CMD_ID) if remaining > 0 else None
                 if rec is None:
-                    self.engine.lockstep_timeout()
-                    timeout = self.cfg.clock.lockstep_absent_timeout
+                    eng.lockstep_timeout()
+                    timeout = clock.lockstep_absent_timeout
                     break
-                if self._handle(rec) & VALVE_CMD_BIT:
-                    timeout = self.cfg.clock.lockstep_timeout
+                if receive(rec) & VALVE_CMD_BIT:
+                    timeout = clock.lockstep_timeout
                     break
-            self.engine.advance()
-            if self.truth_pub is not None:
-                self.truth_pub.offer(self.engine.truth, self.engine.t)
+            advance()
+            if truth_pub is not None:
+                truth_pub.offer(eng.truth, eng.t)
         return 0
 
     def run_realtime(self) -> int:

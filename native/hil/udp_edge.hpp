@@ -66,6 +66,7 @@ class UdpEdge {
   // could not be decoded (python-can raises there, at that point of the stream).
   static constexpr uint8_t MALFORMED_MARK = 0xFF;
   bool pending() const { return head_ < queue_.size(); }
+  const RawFrame& front() const { return queue_[head_]; }  // the next pop(), while pending()
   RawFrame pop() {
     const RawFrame f = queue_[head_++];
     if (head_ == queue_.size()) {

@@ -319,6 +319,68 @@ def test_an_error_frame_through_the_edge_faults_the_guard(pair: tuple[can.BusABC
     assert g.counts["bus_off"] == 1 and g.fault
 
 
+def _untimed(blob: bytes) -> list[tuple[Any, ...]]:
+    return [r[:-1] for r in frames.RECORD.iter_unpack(blob)]
+
+
+def test_a_batch_ends_at_its_stop_frame_or_an_error_frame_and_loses_nothing(
+    pair: tuple[can.BusABC, can.BusABC],
+) -> None:
+    """recv_records (a lockstep runner's receive): the frames that have arrived up to and including the first of
+    the stop id, in one blob; a frame after it waits for the next call, an error frame ends a batch and is taken
+    out (counted) by the guard; concatenated, the batches are the stream a frame-by-frame receive gives."""
+    ref, edge = pair
+    stop = 0x400
+    stream = [can.Message(arbitration_id=i, data=bytes([i & 0xFF]), is_extended_id=False)
+              for i in (0x10, 0x11, stop, 0x12, 0x40, 0x13, stop, 0x14)]  # fmt: skip
+    stream[4] = can.Message(arbitration_id=0x40, data=bytes(8), is_error_frame=True, is_extended_id=False)
+    for m in stream:
+        ref.send(m)
+    want = frames.pack([m for m in stream if not m.is_error_frame])
+    g = BusGuard(edge)
+    batches: list[bytes] = []
+    for _ in range(len(stream)):
+        if sum(len(b) for b in batches) == len(want):
+            break
+        blob = g.recv_records(2.0, stop)
+        if blob is not None:
+            batches.append(blob)
+    assert _untimed(b"".join(batches)) == _untimed(want)
+    for b in batches:
+        ids = [r[0] for r in frames.RECORD.iter_unpack(b)]
+        assert stop not in ids[:-1], ids  # never past a stop frame
+    assert g.counts["bus_off"] == 1 and g.fault
+    assert g.recv_records(0.0, stop) is None
+
+
+def test_a_datagram_that_does_not_decode_ends_a_batch_and_fails_the_next_receive(
+    pair: tuple[can.BusABC, can.BusABC], udp_spec: str
+) -> None:
+    _, edge = pair
+    s = parse_spec(udp_spec)
+    good = [can.Message(arbitration_id=0x42 + k, data=b"\x09", is_extended_id=False) for k in range(2)]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
+        raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+        for d in (pack_message(good[0]), b"\x93junk", pack_message(good[1])):
+            raw.sendto(d, (s.channel, s.port))
+    g = BusGuard(edge)
+    first = g.recv_records(2.0, 0x400)
+    assert first is not None and _untimed(first) == _untimed(frames.pack(good[:1]))
+    assert g.recv_records(2.0, 0x400) is None and g.counts["recv_failed"] == 1
+    last = g.recv_records(2.0, 0x400)
+    assert last is not None and _untimed(last) == _untimed(frames.pack(good[1:]))
+
+
+def test_a_bus_without_batches_gives_one_frame_a_call(pair: tuple[can.BusABC, can.BusABC]) -> None:
+    """python-can's own bus (the reference edge): recv_records falls back to recv_record."""
+    ref, edge = pair
+    sent = _frames()[:3]
+    edge.send_records(frames.pack(sent))
+    g = BusGuard(ref)
+    got = [g.recv_records(2.0, 0x7FF) for _ in sent]
+    assert [_untimed(b) for b in got if b is not None] == [_untimed(frames.pack([m])) for m in sent]
+
+
 def test_a_send_on_a_closed_edge_is_counted_with_its_reason(udp_spec: str) -> None:
     edge = open_bus(udp_spec, edge="compiled")
     assert isinstance(edge, UdpEdgeBus)
