@@ -55,9 +55,10 @@ class UdpEdgeBus(can.BusABC):
         reader: bool = False,
         **kwargs: Any,
     ) -> None:
-        """`reader`: a thread of the edge's own (C++, no GIL) takes every datagram as it arrives, for a consumer
-        on a Python thread that may wait behind the GIL for longer than the socket's queue lasts (the bench's
-        tap: at 6x real time ~40 000 frames a second, while the run beside it draws its figures)."""
+        """`reader`: a thread of the edge's own (C++, no GIL) takes every datagram as it arrives (at most once a
+        millisecond: not woken by each burst of a lockstep step), for a consumer on a Python thread that may wait
+        behind the GIL for longer than the socket's queue lasts (the bench's tap: at 6x real time ~40 000 frames
+        a second, while the run beside it draws its figures)."""
         ids = exact_ids(can_filters)
         super().__init__(channel, can_filters=None, **kwargs)  # filtered in C++, before Python sees a frame
         self._edge = _native.UdpEdge(channel, port, hop_limit, rcvbuf, ids)
@@ -81,7 +82,7 @@ class UdpEdgeBus(can.BusABC):
         """`recv_record`, then every frame already arrived up to and including the first of id `stop_id` (the
         frame a runner's cycle waits for) or an error frame, in one blob of records: a step's frames in one call
         (None at the timeout). A frame after the stop stays queued, so the batches split the stream where a
-        frame-by-frame runner would start its cycle; the reader thread's mode returns one frame a call."""
+        frame-by-frame runner would start its cycle (a stop_id of -1: everything queued, the bench's tap)."""
         try:
             return self._edge.recv_batch(timeout, stop_id)  # type: ignore[no-any-return]
         except _native.DatagramError as exc:

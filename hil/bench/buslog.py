@@ -23,7 +23,10 @@ from collections.abc import Sequence
 
 import can
 
+from hil import frames
+
 PERIOD = 0.002  # s: at 5x real time about 30 plant frames, far inside a socket's default receive queue
+ALL = -1  # recv_records' stop id that no frame has: a batch is everything queued (up to an error frame)
 
 
 class BusTap:
@@ -38,15 +41,24 @@ class BusTap:
         self._thread.start()
 
     def _drain(self) -> None:
-        recv = self.bus.recv
-        while (msg := recv(0.0)) is not None:
-            self.frames += 1
-            for listener in self.listeners:
-                try:
-                    listener.on_message_received(msg)
-                except Exception as exc:  # a listener's bug: kept for the run's report, the log goes on
-                    if self.error is None:
-                        self.error = exc
+        batch = getattr(self.bus, "recv_records", None)  # the compiled edge: all that is queued in one call
+        if batch is None:
+            recv = self.bus.recv
+            while (msg := recv(0.0)) is not None:
+                self._deliver(msg)
+            return
+        while (blob := batch(0.0, ALL)) is not None:
+            for msg in frames.unpack(blob):  # the Messages its recv makes, without its per-frame calls
+                self._deliver(msg)
+
+    def _deliver(self, msg: can.Message) -> None:
+        self.frames += 1
+        for listener in self.listeners:
+            try:
+                listener.on_message_received(msg)
+            except Exception as exc:  # a listener's bug: kept for the run's report, the log goes on
+                if self.error is None:
+                    self.error = exc
 
     def _run(self) -> None:
         while not self._stop.wait(self.period):

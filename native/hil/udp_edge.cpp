@@ -328,15 +328,25 @@ void UdpEdge::start_reader() {
 void UdpEdge::read_loop() {
   for (;;) {
     const int w = wait(0.020);
-    std::lock_guard<std::mutex> lk(mu_);
-    if (stop_) return;
-    const int err = (w != 0 && w != EINTR) ? w : drain();
-    if (err != 0) {
-      reader_err_ = err;
-      cv_.notify_all();
-      return;
+    bool full;
+    {
+      std::lock_guard<std::mutex> lk(mu_);
+      if (stop_) return;
+      const uint64_t before = datagrams;
+      const int err = (w != 0 && w != EINTR) ? w : drain();
+      if (err != 0) {
+        reader_err_ = err;
+        cv_.notify_all();
+        return;
+      }
+      if (pending()) cv_.notify_all();
+      full = datagrams - before >= static_cast<uint64_t>(MAX_ROUNDS * BATCH);
     }
-    if (pending()) cv_.notify_all();
+    // then a pause, unless that drain took all it could: woken by every datagram, this thread would be a third
+    // one scheduled several times a lockstep step between the two processes whose lockstep is the run (the
+    // reason hil.bench.buslog reads in batches); the datagrams wait in the socket's queue meanwhile, with the
+    // kernel's receive times
+    if (!full) std::this_thread::sleep_for(std::chrono::microseconds(READER_PAUSE_US));
   }
 }
 
@@ -349,6 +359,14 @@ int UdpEdge::take(RawFrame* f, double timeout_s) {
     return 1;
   }
   return reader_err_ != 0 ? -reader_err_ : 0;
+}
+
+void UdpEdge::take_more(std::vector<RawFrame>& out, int64_t stop_id) {
+  std::lock_guard<std::mutex> lk(mu_);
+  while (pending() && front().flags != MALFORMED_MARK) {
+    out.push_back(pop());
+    if (ends_batch(out.back(), stop_id)) return;
+  }
 }
 
 UdpEdge::Counters UdpEdge::counters() {

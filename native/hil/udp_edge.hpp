@@ -77,14 +77,22 @@ class UdpEdge {
     return f;
   }
 
-  // Reader mode: a thread of the edge's own drains the socket as datagrams arrive (no GIL, no Python), so a
-  // consumer on a Python thread that waits behind the GIL for a while loses nothing (the bench's CAN log:
-  // at 6x real time ~40 000 frames a second would fill a 4 MB receive queue in about 0.1 s). After
-  // start_reader, frames come from take() only.
+  // Reader mode: a thread of the edge's own drains the socket as datagrams arrive, at most once every
+  // READER_PAUSE_US (no GIL, no Python), so a consumer on a Python thread that waits behind the GIL for a while
+  // loses nothing (the bench's CAN log: at 6x real time ~40 000 frames a second would fill a 4 MB receive queue
+  // in about 0.1 s), and the thread is not woken by each of a lockstep step's bursts. After start_reader,
+  // frames come from take() only.
   void start_reader();
   bool threaded() const { return threaded_; }
   // The next frame, waiting up to timeout_s: 1 (in *f), 0 (none yet), or -errno when the reader's socket failed.
   int take(RawFrame* f, double timeout_s);
+  // A batch (hil.udp_edge.UdpEdgeBus.recv_records) ends at a frame of the id its runner's cycle waits for and at an
+  // error frame; take_more appends to `out` the frames the reader has queued, up to the end of the batch and not
+  // past a malformed datagram's mark (which the next take reports).
+  static bool ends_batch(const RawFrame& f, int64_t stop_id) {
+    return (f.flags & FRAME_ERROR) || static_cast<int64_t>(f.id) == stop_id;
+  }
+  void take_more(std::vector<RawFrame>& out, int64_t stop_id);
   struct Counters {
     uint64_t datagrams, accepted, filtered, fd_dropped, malformed;
   };
@@ -96,6 +104,7 @@ class UdpEdge {
  private:
   static constexpr int BATCH = 64;       // datagrams one recvmmsg takes
   static constexpr int MAX_ROUNDS = 4;   // recvmmsg calls one drain makes at most
+  static constexpr int READER_PAUSE_US = 1000;  // the reader's pause after a drain (~40 frames at 6x real time)
   static constexpr int MAX_BUFFER = 4096;  // python-can's max_buffer
   bool admits(const RawFrame& f) const;
 

@@ -82,29 +82,26 @@ nb::object recv_frame(hil::UdpEdge& e, std::optional<double> timeout) {
   }
 }
 
-// A batch ends at a frame of the id the runner's cycle waits for (BENCH_SYNC, VALVE_CMD) and at an error frame
-// (hil.busguard takes it out): a frame after either stays queued for the next call, so a runner that hands a
-// batch to its engine in one call sees the same frames before each cycle as one that hands them over one by one.
-bool ends_batch(const hil::RawFrame& f, int64_t stop_id) {
-  return (f.flags & hil::FRAME_ERROR) || static_cast<int64_t>(f.id) == stop_id;
-}
-
-// recv_frame's first frame (its wait, its errors), then every frame already arrived up to the end of the batch,
-// as one blob of records. A malformed datagram after the first frame ends the batch before it: the next call
-// raises for it, where a frame-by-frame receive would. The reader thread's mode takes one frame a call.
+// recv_frame's first frame (its wait, its errors), then every frame already arrived up to the end of the batch
+// (UdpEdge::ends_batch), as one blob of records. A malformed datagram after the first frame ends the batch before
+// it: the next call raises for it, where a frame-by-frame receive would.
 nb::object recv_batch(hil::UdpEdge& e, std::optional<double> timeout, int64_t stop_id) {
   nb::object first = recv_frame(e, timeout);
-  if (first.is_none() || e.threaded()) return first;
+  if (first.is_none()) return first;
   hil::RawFrame f;
   std::memcpy(&f, nb::cast<nb::bytes>(first).c_str(), sizeof f);
-  if (ends_batch(f, stop_id)) return first;
+  if (hil::UdpEdge::ends_batch(f, stop_id)) return first;
   thread_local std::vector<hil::RawFrame> batch;  // kept across calls: a step's receive allocates nothing
   batch.assign(1, f);
-  for (;;) {
-    if (!e.pending() && (e.drain() != 0 || !e.pending())) break;  // a failing socket: raised by the next call
-    if (e.front().flags == hil::UdpEdge::MALFORMED_MARK) break;
-    batch.push_back(e.pop());
-    if (ends_batch(batch.back(), stop_id)) break;
+  if (e.threaded()) {
+    e.take_more(batch, stop_id);  // what the reader has queued
+  } else {
+    for (;;) {
+      if (!e.pending() && (e.drain() != 0 || !e.pending())) break;  // a failing socket: raised by the next call
+      if (e.front().flags == hil::UdpEdge::MALFORMED_MARK) break;
+      batch.push_back(e.pop());
+      if (hil::UdpEdge::ends_batch(batch.back(), stop_id)) break;
+    }
   }
   return nb::bytes(reinterpret_cast<const char*>(batch.data()), batch.size() * sizeof(hil::RawFrame));
 }
@@ -171,7 +168,7 @@ void bind_udp_edge(nb::module_& m) {
            "datagram python-can would not unpack, OSError when the socket fails.")
       .def("recv_batch", &recv_batch, "timeout"_a.none(), "stop_id"_a,
            "recv, then every frame already arrived up to and including the first of id `stop_id` or an error "
-           "frame, as one blob of records (None at the timeout); the reader thread's mode takes one frame.")
+           "frame, as one blob of records (None at the timeout).")
       .def("start_reader", &hil::UdpEdge::start_reader,
            "Drain the socket on a thread of the edge's own from now on (no frame waits for the GIL).")
       .def_prop_ro("threaded", &hil::UdpEdge::threaded)

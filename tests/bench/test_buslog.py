@@ -48,6 +48,43 @@ def test_every_frame_reaches_every_listener_in_order(virtual_spec: str) -> None:
     assert isinstance(tap.error, RuntimeError)
 
 
+class _KeepAll(_Keep):
+    def __init__(self) -> None:
+        super().__init__()
+        self.msgs: list[can.Message] = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.msgs.append(msg)
+
+
+def test_the_tap_on_the_compiled_edge_gets_the_messages_python_cans_bus_gives(udp_spec: str) -> None:
+    """The tap reads the compiled edge (its reader thread) in batches of all that is queued: the listeners get
+    the Messages python-can's own bus gives them a frame a call, error, remote and extended frames among them."""
+    from hil.bus import open_bus
+
+    sent = [
+        can.Message(arbitration_id=i % 0x800, data=bytes([i % 256]), is_extended_id=False) for i in range(300)
+    ]
+    sent[7] = can.Message(arbitration_id=0x40, data=bytes(8), is_error_frame=True, is_extended_id=False)
+    sent[8] = can.Message(arbitration_id=0x123ABC, data=b"x", is_extended_id=True)
+    sent[9] = can.Message(arbitration_id=0x55, is_remote_frame=True, dlc=3, is_extended_id=False)
+    with open_bus(udp_spec) as tx, open_bus(udp_spec, edge="compiled", reader=True) as edge, \
+            open_bus(udp_spec) as ref:  # fmt: skip
+        keep = [_KeepAll(), _KeepAll()]
+        taps = [buslog.BusTap(edge, [keep[0]]), buslog.BusTap(ref, [keep[1]])]
+        for m in sent:
+            tx.send(m)
+        deadline = time.monotonic() + 30.0
+        while min(t.frames for t in taps) < len(sent) and time.monotonic() < deadline:
+            time.sleep(0.01)  # polling the taps' counts, not synchronising anything
+        for t in taps:
+            t.stop()
+    a, b = keep[0].msgs, keep[1].msgs
+    assert len(a) == len(b) == len(sent)
+    assert all(x.equals(y, timestamp_delta=None, check_channel=False) for x, y in zip(a, b, strict=True))
+    assert all(x.equals(m, timestamp_delta=None, check_channel=False) for x, m in zip(a, sent, strict=True))
+
+
 def test_a_receipt_time_is_on_the_monotonic_clock() -> None:
     msg = can.Message(timestamp=time.time() - 0.25)
     assert buslog.receipt(msg) == pytest.approx(time.monotonic() - 0.25, abs=0.01)
