@@ -5,7 +5,9 @@ thread: on the two-core bench machine that is a third process scheduled six time
 the two processes whose lockstep is the run (every wake-up of a sleeping core is an inter-processor
 interrupt, tens of microseconds on a virtual machine). The tap sleeps PERIOD instead and then takes
 everything queued, without blocking: the frames wait in the socket's queue (they carry their receive
-timestamps, so nothing downstream learns a later time), and the lockstep's own wake-ups are left alone.
+timestamps, so nothing downstream learns a later time), and the lockstep's own wake-ups are left alone. On the
+compiled edge (hil.udp_edge) a reader thread of the edge's own drains the socket at most once a millisecond and
+a batch is everything it has queued, taken in one call and unpacked here.
 Measured (`hil bench run 3-jt-ideal.toml` at SCHED_FIFO 40 on the shared VM, two-process lockstep on
 udp_multicast): 2.0-2.3x real time with
 the Notifier, 2.6-3.1x with the batched tap.
