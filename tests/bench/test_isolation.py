@@ -19,7 +19,7 @@ import can
 import pytest
 
 from hil.bench.busaddr import own_udp_bus
-from hil.bench.cli import load_scenario
+from hil.bench.cli import load_scenario, scenario_dir
 from hil.bench.run import run_bus
 from hil.bus import parse_spec
 from hil.codec import Codec, Frame
@@ -56,8 +56,14 @@ def _foreign_frames(run: Path) -> tuple[int, list[int], int]:
 @pytest.mark.slow
 def test_two_benches_side_by_side_never_see_each_others_frames(tmp_path: Path) -> None:
     outs = [tmp_path / "a", tmp_path / "b"]
+    # the short CI run, four times as long: at the compiled engines' ~5x its 1.6 s took ~0.3 s of stepping, less
+    # than the two processes' start-up stagger on a loaded 2-core host, and the runs did not always overlap
+    scn = (scenario_dir() / "ci-vcan-short.toml").read_text()
+    assert "duration = 1.6\n" in scn
+    longer = tmp_path / "side-by-side.toml"
+    longer.write_text(scn.replace("duration = 1.6\n", "duration = 6.4\n"))
     procs = [
-        subprocess.Popen([sys.executable, "-m", "hil.cli", "bench", "run", "ci-vcan-short.toml", "--out", str(o),
+        subprocess.Popen([sys.executable, "-m", "hil.cli", "bench", "run", str(longer), "--out", str(o),
                           "--no-plots", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
         for o in outs
     ]  # fmt: skip

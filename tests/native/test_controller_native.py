@@ -187,7 +187,9 @@ def test_gated_updates_equal_the_reference(gate: tuple[float, int], state: tuple
         tr = getattr(est, {"incl": "incl", "usnd": "usnd", "arm": "arm"}[sensor])
         acc, gated, in_row, resets, nis, _ = b.core.est_track(sensor)
         assert (tr.accepted, tr.gated, tr.gated_in_row, tr.resets) == (acc, gated, in_row, resets)
-        assert abs(tr.last_nis - nis) <= 1e-9 * max(1.0, tr.last_nis)
+        # NIS = y^T S^-1 y carries S's conditioning too (arm: a difference of 6e-8 at cond(S) ~ 1e8, seed 1008)
+        nis_tol = max(1e-9, 1e-14 * float(np.linalg.cond(S_arm))) if sensor == "arm" else 1e-9
+        assert abs(tr.last_nis - nis) <= nis_tol * max(1.0, tr.last_nis)
         tol_i = tol if sensor == "arm" else TOL
         # the arm's state correction K (d_tau - S_m x_m) carries the innovation's cancellation as well: over 8000
         # updates of random states (seeds 0-2299, four frames each) the posteriors' x stood apart by up to
