@@ -5,7 +5,9 @@ thread: on the two-core bench machine that is a third process scheduled six time
 the two processes whose lockstep is the run (every wake-up of a sleeping core is an inter-processor
 interrupt, tens of microseconds on a virtual machine). The tap sleeps PERIOD instead and then takes
 everything queued, without blocking: the frames wait in the socket's queue (they carry their receive
-timestamps, so nothing downstream learns a later time), and the lockstep's own wake-ups are left alone.
+timestamps, so nothing downstream learns a later time), and the lockstep's own wake-ups are left alone. On the
+compiled edge (hil.udp_edge) a reader thread of the edge's own drains the socket at most once a millisecond and
+a batch is everything it has queued, taken in one call and unpacked here.
 Measured (`hil bench run 3-jt-ideal.toml` at SCHED_FIFO 40 on the shared VM, two-process lockstep on
 udp_multicast): 2.0-2.3x real time with
 the Notifier, 2.6-3.1x with the batched tap.
@@ -23,7 +25,10 @@ from collections.abc import Sequence
 
 import can
 
+from hil import frames
+
 PERIOD = 0.002  # s: at 5x real time about 30 plant frames, far inside a socket's default receive queue
+ALL = -1  # recv_records' stop id that no frame has: a batch is everything queued (up to an error frame)
 
 
 class BusTap:
@@ -38,15 +43,24 @@ class BusTap:
         self._thread.start()
 
     def _drain(self) -> None:
-        recv = self.bus.recv
-        while (msg := recv(0.0)) is not None:
-            self.frames += 1
-            for listener in self.listeners:
-                try:
-                    listener.on_message_received(msg)
-                except Exception as exc:  # a listener's bug: kept for the run's report, the log goes on
-                    if self.error is None:
-                        self.error = exc
+        batch = getattr(self.bus, "recv_records", None)  # the compiled edge: all that is queued in one call
+        if batch is None:
+            recv = self.bus.recv
+            while (msg := recv(0.0)) is not None:
+                self._deliver(msg)
+            return
+        while (blob := batch(0.0, ALL)) is not None:
+            for msg in frames.unpack(blob):  # the Messages its recv makes, without its per-frame calls
+                self._deliver(msg)
+
+    def _deliver(self, msg: can.Message) -> None:
+        self.frames += 1
+        for listener in self.listeners:
+            try:
+                listener.on_message_received(msg)
+            except Exception as exc:  # a listener's bug: kept for the run's report, the log goes on
+                if self.error is None:
+                    self.error = exc
 
     def _run(self) -> None:
         while not self._stop.wait(self.period):
