@@ -2,7 +2,8 @@
 test: it measures this machine).
 
     .venv/bin/python benchmarks/plant.py [--out results/bench/plant.json] [--steps 5000] [--repeats 3]
-                                         [--process-steps 3000] [--quick] [--no-two-process] [--profile F]
+                                         [--process-steps 3000] [--runs 5] [--process-runs 3] [--quick]
+                                         [--no-two-process] [--profile F]
 
 Reports, as JSON (--out; the keys the issue names are marked *) and a markdown table on stdout:
 * `step_us.{compiled,python}`*: one plant cycle with frames, as a runner calls it (`engine.cycle`: a SecOC
@@ -27,6 +28,8 @@ Reports, as JSON (--out; the keys the issue names are marked *) and a markdown t
   two-process runs used (`floor.bus_edge`; both edges in `floor.bus_roundtrip_by_edge`);
   `floor.frame_cpu_us`: its CPU per frame, a send to three sockets on the group and a queued receive;
   `rtf.two_process_bound`: the two-process lockstep's factor from those costs alone (two_process_bound).
+The lockstep factors are medians: `--runs` in-process runs per driver (5), `--process-runs` two-process runs per
+case (3), alternating, every run's factor beside the median (`*_runs`); one in-process run steps for ~0.1 s.
 Figures depend on the machine and its load: compare runs made on the same machine, back to back.
 """
 
@@ -361,23 +364,43 @@ def two_process_bound(frames_per_step: float, cost: dict[str, float]) -> float:
     return 1e3 / (s * (cost["send_us"] + cost["recv_us"]) + cost["recv_us"])
 
 
-def two_process(port: int, tmp: Path) -> dict[str, Any]:
+def _median_run(runs: list[dict[str, Any]], key: str = "rtf") -> dict[str, Any]:
+    """The run whose `key` is the median (the lower of the middle two), all runs' `key` beside it as `runs`."""
+    ordered = sorted(runs, key=lambda r: float(r[key]))
+    return ordered[(len(ordered) - 1) // 2] | {"runs": [float(r[key]) for r in runs]}
+
+
+def two_process(port: int, tmp: Path, n_runs: int = 3) -> dict[str, Any]:
     """Plant and controller processes in lockstep: benchmarks/hil_loop.py's measurement of `hil bench run`,
-    on the compiled udp_multicast edge (the default), and jt-ideal once more on python-can's own bus."""
+    on the compiled udp_multicast edge (the default), and jt-ideal once more on python-can's own bus; each case
+    `n_runs` times, the cases alternating, the median run reported."""
     from hil_loop import lockstep_factor
 
     from hil.config.controller import ControllerConfig
 
-    r = lockstep_factor(f"udp_multicast:239.74.163.254:{port}", tmp)
+    key = "realtime_factor_stepping"
+    cases = {"jt-ideal": ("3-jt-ideal.toml", "compiled"), "kalman": ("6-jt-limited-kalman.toml", "compiled"),
+             "python_edge": ("3-jt-ideal.toml", "python")}  # fmt: skip
+    done: dict[str, list[dict[str, Any]]] = {c: [] for c in cases}
+    for k in range(n_runs):
+        (tmp / f"two-{k}").mkdir()
+        for i, (case, (scenario, edge)) in enumerate(cases.items()):
+            bus = f"udp_multicast:239.74.163.{254 - i}:{port + i}"
+            done[case].append(lockstep_factor(bus, tmp / f"two-{k}", scenario, edge=edge))  # type: ignore[arg-type]
+    r = _median_run(done["jt-ideal"], key)
     r["engines"] = {
         "plant": PlantConfig().engine,
         "controller": ControllerConfig().engine,
         "bus_edge": PlantConfig().bus_edge,
     }
     # the deployable sensing: the Kalman filter on the real sensor frames, no bench-only truth frames
-    r["kalman"] = lockstep_factor(f"udp_multicast:239.74.163.253:{port + 1}", tmp, "6-jt-limited-kalman.toml")
-    r["python_edge"] = lockstep_factor(f"udp_multicast:239.74.163.252:{port + 2}", tmp, edge="python")
+    r["kalman"] = _median_run(done["kalman"], key)
+    r["python_edge"] = _median_run(done["python_edge"], key)
     return r
+
+
+def _span(runs: list[float]) -> str:
+    return f"of {len(runs)}: {min(runs):.1f}-{max(runs):.1f}"
 
 
 def table(doc: dict[str, Any]) -> str:
@@ -404,24 +427,26 @@ def table(doc: dict[str, Any]) -> str:
         lines.append(f"| ... CPU per frame, {edge} edge: send (3 sockets on the group{batch}) / receive | "
                      f"{fc['send_us']:.1f} / {fc['recv_us']:.1f} | | - |")  # fmt: skip
     lines += ["", "| lockstep | x real time | engines |", "|---|---:|---|"]
-    lines.append(f"| in process | {rtf['inprocess']:.1f} | {rtf['inprocess_engines']} |")
+    lines.append(f"| in process (median {_span(rtf['inprocess_runs'])}) | {rtf['inprocess']:.1f} | {rtf['inprocess_engines']} |")  # fmt: skip
     if "inprocess_python_loop" in rtf:
-        lines.append(f"| ... the same engines under the harness's Python loop | {rtf['inprocess_python_loop']:.1f} | |")  # fmt: skip
+        lines.append(f"| ... the same engines under the harness's Python loop ({_span(rtf['inprocess_python_loop_runs'])}) "
+                     f"| {rtf['inprocess_python_loop']:.1f} | |")  # fmt: skip
     for kind, r in rtf["plant_process"].items():
         lines.append(
             f"| `hil-plant run` + minimal responder, udp_multicast | {r['rtf']:.2f} | plant: {kind} |"
         )
     if rtf["two_process"] is not None:
-        lines.append(f"| plant + controller processes, udp_multicast | {rtf['two_process']:.2f} | "
+        lines.append(f"| plant + controller processes, udp_multicast (median {_span(rtf['two_process_runs'])}) "
+                     f"| {rtf['two_process']:.2f} | "
                      f"{rtf['two_process_detail']['engines']} |")  # fmt: skip
         if "two_process_bound" in rtf:
             lines.append(f"| ... its bound from the frame costs alone ({rtf['two_process_detail']['plant_frames_per_step']:.2f} "
                          f"plant frames a step, no compute, no wake-ups) | {rtf['two_process_bound']:.2f} | |")  # fmt: skip
         k = rtf["two_process_detail"]["kalman"]
         lines.append(f"| plant + controller processes, the Kalman case ({k['plant_frames_per_step']:.2f} plant frames "
-                     f"a step) | {rtf['two_process_kalman']:.2f} | |")  # fmt: skip
-        lines.append(f"| plant + controller processes, jt-ideal on python-can's bus (the reference edge) | "
-                     f"{rtf['two_process_python_edge']:.2f} | |")  # fmt: skip
+                     f"a step; {_span(rtf['two_process_kalman_runs'])}) | {rtf['two_process_kalman']:.2f} | |")  # fmt: skip
+        lines.append(f"| plant + controller processes, jt-ideal on python-can's bus (the reference edge; "
+                     f"{_span(rtf['two_process_detail']['python_edge']['runs'])}) | {rtf['two_process_python_edge']:.2f} | |")  # fmt: skip
     lines.append(
         f"\nspeed-up of the compiled plant cycle at p50: {st['python']['p50'] / st['compiled']['p50']:.0f}x"
     )
@@ -439,24 +464,34 @@ def main() -> int:
     )
     p.add_argument("--port", type=int, default=44100, help="udp_multicast port (outside the tests' range)")
     p.add_argument("--no-two-process", action="store_true", help="skip the plant + controller process run")
+    p.add_argument(
+        "--runs", type=int, default=5, help="in-process lockstep runs per driver (the median reported)"
+    )
+    p.add_argument("--process-runs", type=int, default=3,
+                   help="two-process lockstep runs per case (the median reported)")  # fmt: skip
     p.add_argument("--quick", action="store_true", help="short runs (a smoke test)")
     p.add_argument(
         "--profile", type=Path, help="run the compiled plant process under cProfile, stats to this file"
     )
     args = p.parse_args()
     if args.quick:
-        args.steps, args.python_steps, args.repeats = 1000, 200, 1
+        args.steps, args.python_steps, args.repeats, args.runs = 1000, 200, 1, 1
         args.process_steps, args.no_two_process = min(args.process_steps, 500), True
     import plant_emulator
 
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
         steps = bench_cycles(args.steps, args.repeats, args.python_steps, tmp)
-        inproc = bench_inprocess(tmp)
-        inproc_py = bench_inprocess(tmp, driver="python")
+        # the lockstep factors are medians of several runs, the drivers alternating: one in-process run steps for
+        # ~0.1 s, and a neighbour's burst on the VM halved single runs (31 and 56-61x in one quarter hour)
+        runs: dict[str, list[dict[str, Any]]] = {"compiled": [], "python": []}
+        for _ in range(args.runs):
+            for driver in runs:
+                runs[driver].append(bench_inprocess(tmp, driver=driver))
+        inproc, inproc_py = _median_run(runs["compiled"]), _median_run(runs["python"])
         procs = {kind: bench_plant_process(args.process_steps, args.port, kind, args.profile if kind == "compiled" else None)
                  for kind in ("compiled", "python") if args.process_steps > 1}  # fmt: skip
-        two = None if args.no_two_process else two_process(args.port + 2, tmp)
+        two = None if args.no_two_process else two_process(args.port + 2, tmp, args.process_runs)
     doc: dict[str, Any] = {
         "plant_emulator": str(Path(plant_emulator.__file__).parent),
         "machine": machine() | {"load_1min": os.getloadavg()[0]},
@@ -467,13 +502,17 @@ def main() -> int:
         "dynamics_step": bench_dynamics(min(args.steps, 2000)),
         "rtf": {
             "inprocess": inproc["rtf"],
+            "inprocess_runs": [r["rtf"] for r in runs["compiled"]],
             "inprocess_with_startup": inproc["rtf_with_startup"],
             "inprocess_engines": inproc["engines"],
             "inprocess_python_loop": inproc_py["rtf"],
+            "inprocess_python_loop_runs": [r["rtf"] for r in runs["python"]],
             "plant_process": procs,
             "two_process": None if two is None else two["realtime_factor_stepping"],
+            "two_process_runs": None if two is None else two["runs"],
             "two_process_detail": two,
             "two_process_kalman": None if two is None else two["kalman"]["realtime_factor_stepping"],
+            "two_process_kalman_runs": None if two is None else two["kalman"]["runs"],
             "two_process_python_edge": None
             if two is None
             else two["python_edge"]["realtime_factor_stepping"],
