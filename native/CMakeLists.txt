@@ -85,7 +85,7 @@ function(mobman_module target package)
 endfunction()
 
 mobman_module(hil_native_module hil hil/bindings.cpp hil/bench/inprocess.cpp hil/udp_edge.cpp
-  hil/udp_edge_bindings.cpp)
+  hil/udp_datagram.cpp hil/udp_edge_bindings.cpp)
 target_include_directories(hil_native_module PRIVATE "${MSGPACK_INCLUDE_DIR}")
 target_link_libraries(hil_native_module PRIVATE "${MSGPACK_LIB}")
 # the controller's cycle (mirrors controller/*.py); Pinocchio only through hil::PinModel (model.cpp)

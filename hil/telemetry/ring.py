@@ -97,7 +97,7 @@ class Ring:
 
     @property
     def buffer(self) -> memoryview:
-        """The whole mapping (for the compiled engine's writer, controller.engine.CompiledEngine.attach_ring)."""
+        """The whole mapping (for the compiled engine's writer, controller.compiled.CompiledEngine.attach_ring)."""
         return self._mv
 
     @property

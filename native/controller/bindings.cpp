@@ -24,7 +24,7 @@ using namespace ctrl;
 
 namespace {
 
-// -- the configuration, from the nested dict controller/engine.py builds out of the validated ControllerConfig --
+// -- the configuration, from the nested dict controller/compiled.py builds out of the validated ControllerConfig --
 double num(const nb::dict& d, const char* k) { return nb::cast<double>(d[k]); }
 bool flag(const nb::dict& d, const char* k) { return nb::cast<bool>(d[k]); }
 Vec3 vec3(const nb::dict& d, const char* k) {

@@ -1,5 +1,5 @@
 // The controller's configuration as the compiled core reads it (mirrors hil/config/controller.py). Filled once
-// from the validated pydantic model by controller/engine.py (`native_config`), never parsed here: the Python
+// from the validated pydantic model by controller/compiled.py (`native_config`), never parsed here: the Python
 // side stays the one place that validates configuration. Derived constants that need a library the core does
 // not link (the chi-square gates of scipy, the DBC timeouts of the contract) are computed there too.
 #pragma once

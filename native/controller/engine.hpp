@@ -77,7 +77,7 @@ class Engine {
   ControllerCore& core() { return core_; }
   hil::Codec& codec() { return codec_; }
 
-  // telemetry (controller.engine.CompiledEngine.offer_ring): the last cycle's record into the sidecar's
+  // telemetry (controller.compiled.CompiledEngine.offer_ring): the last cycle's record into the sidecar's
   // ring, numbered by the ring's count of offered samples; returns RingProducer's WRITTEN | MAIL flags
   int offer_ring() {
     if (!ring.attached()) return 0;

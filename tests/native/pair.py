@@ -23,8 +23,9 @@ from typing import Any
 
 import numpy as np
 
+from controller.compiled import CompiledEngine
 from controller.core import ControllerCore
-from controller.engine import CompiledEngine, PythonEngine, make_engine
+from controller.engine import PythonEngine, make_engine
 from controller.record import CycleRecord
 from hil.bench.cli import load_scenario, scenario_dir
 from hil.bench.run import effective_configs

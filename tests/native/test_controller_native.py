@@ -24,7 +24,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from controller import _native
-from controller.engine import RING_MAIL, RING_WRITTEN, CompiledEngine, PythonEngine, make_engine
+from controller.compiled import CompiledEngine
+from controller.engine import RING_MAIL, RING_WRITTEN, PythonEngine, make_engine
 from controller.safety import Fault, State
 from hil.bench.cli import scenario_dir
 from hil.codec import Codec
