@@ -86,8 +86,8 @@ class BusGuard:
         self._recv_record = getattr(bus, "recv_record", None)
         self._recv_records = getattr(bus, "recv_records", None)
         self._send_records = getattr(bus, "send_records", None)
-        # python-can's default `state` (a backend without one of its own: udp_multicast, virtual, the compiled
-        # edge) is always ACTIVE: polling it is a no-op but for clearing `_state_bad`, done without the poll
+        # python-can's default `state` (a backend without one of its own: socketcan, udp_multicast, virtual, the
+        # compiled edge) is always ACTIVE whatever the controller did: it says nothing, so it clears nothing
         self._state_fixed = getattr(type(bus), "state", None) is can.BusABC.state
 
     # -- what went wrong -------------------------------------------------------------------------------------
@@ -114,9 +114,11 @@ class BusGuard:
         return self.counts.most_common(1)[0][0] if self.counts else ""
 
     def poll_state(self) -> None:
-        """python-can's view of the controller's state, where the backend has one (pcan, kvaser, ...)."""
-        if self._state_fixed:  # BusABC.state: ACTIVE, never bad
-            self._state_bad = False
+        """python-can's view of the controller's state, where the backend has one (pcan, kvaser, ...). Where it
+        has none (python-can's default, always ACTIVE: SocketCAN among them) the error frames alone set and clear
+        the state: a bus-off lasts until the controller reports CAN_ERR_RESTARTED, not until the next cycle's
+        poll (which, read as ACTIVE, used to end every bus-off HOLD_S after its error frame)."""
+        if self._state_fixed:
             return
         try:
             state = self.bus.state

@@ -97,6 +97,33 @@ def test_error_frames_are_counted_never_delivered(cls: int, data: bytes, reason:
     bus.shutdown()
 
 
+class StatelessBus(FailingBus):
+    """A backend without a state of its own (python-can's default BusABC.state, always ACTIVE: SocketCAN's)."""
+
+    state = can.BusABC.state  # type: ignore[assignment]
+
+
+@pytest.mark.parametrize(("cls", "data"), [(0x40, bytes(8)), (0x04, bytes([0, 0x20, 0, 0, 0, 0, 0, 0]))])
+def test_a_bus_off_by_error_frame_outlasts_the_cycles_state_polls(cls: int, data: bytes) -> None:
+    """The daemon polls the bus state every cycle; on a backend whose python-can state knows nothing (always
+    ACTIVE) that poll must not end a bus-off / error-passive that an error frame reported: it lasts until
+    CAN_ERR_RESTARTED, then HOLD_S of clean traffic."""
+    bus, clock = StatelessBus(), Clock()
+    g = BusGuard(bus, clock=clock)
+    bus.rx = [_error_frame(cls, data)]
+    assert g.recv(0.0) is None
+    for _ in range(200):  # 200 cycles of 1 ms, 2 HOLD_S
+        g.poll_state()
+        clock.t += 0.001
+        assert g.fault
+    bus.rx = [_error_frame(0x100)]  # CAN_ERR_RESTARTED
+    g.recv(0.0)
+    clock.t += HOLD_S
+    g.poll_state()
+    assert not g.fault
+    bus.shutdown()
+
+
 def test_python_can_bus_state_error_passive_and_bus_off() -> None:
     bus, clock = FailingBus(), Clock()
     g = BusGuard(bus, clock=clock)
