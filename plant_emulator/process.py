@@ -93,32 +93,26 @@ class Runner:
             )
             return EXIT_NO_CONTROLLER
         self._truth_connected()
-        # the step's loop with everything it calls looked up once: it runs at several kHz in lockstep
-        clock, eng, bus = self.cfg.clock, self.engine, self.bus
-        lockstep = clock.mode == "lockstep"
-        end = None if clock.duration is None else clock.duration - 1e-9  # _done's test
-        sample, receive, advance = eng.sample, eng.receive, eng.advance
-        send, recv = bus.send_records, bus.recv_records
-        monotonic, truth_pub = time.monotonic, self.truth_pub
+        clock, eng, recv = self.cfg.clock, self.engine, self.bus.recv_records
         timeout = clock.lockstep_timeout
-        while self.running and (end is None or eng.t < end):
-            self.sent += send(sample(lockstep))
-            deadline = monotonic() + timeout
+        while not self._done():
+            self._send()
+            deadline = time.monotonic() + timeout
             while True:
                 # what has arrived up to the VALVE_CMD, in one call (hil.busguard.BusGuard.recv_records): a batch
                 # never runs past one, so the step takes the frames a frame-by-frame receive would
-                remaining = deadline - monotonic()
+                remaining = deadline - time.monotonic()
                 rec = recv(remaining, VALVE_CMD_ID) if remaining > 0 else None
                 if rec is None:
                     eng.lockstep_timeout()
                     timeout = clock.lockstep_absent_timeout
                     break
-                if receive(rec) & VALVE_CMD_BIT:
+                if self._handle(rec) & VALVE_CMD_BIT:
                     timeout = clock.lockstep_timeout
                     break
-            advance()
-            if truth_pub is not None:
-                truth_pub.offer(eng.truth, eng.t)
+            eng.advance()
+            if self.truth_pub is not None:
+                self.truth_pub.offer(eng.truth, eng.t)
         return 0
 
     def run_realtime(self) -> int:

@@ -5,7 +5,6 @@ the cycle runs, and an enabled loop leaves no cyclic garbage, so the garbage col
 from __future__ import annotations
 
 import gc
-import random
 import subprocess
 import sys
 from pathlib import Path
@@ -16,12 +15,12 @@ import pytest
 from controller.daemon import Daemon
 from controller.engine import make_engine
 from controller.safety import State
-from hil import frames
 from hil.bench.cli import load_scenario
 from hil.bench.run import effective_configs
 from hil.config.controller import ControllerConfig
 from hil.contract import default_contract
 from plant_emulator.engine import make_engine as make_plant
+from tests.replay_bus import ReplayBus
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -114,66 +113,15 @@ def test_the_command_goes_out_before_the_status(stream: tuple[object, list[bytes
         assert len(ids) == (2 if k % 10 == 0 else 1), (k, ids)  # CTRL_STATUS every 10 ms
 
 
-class ReplayBus(can.BusABC):
-    """Delivers recorded frames one record a call (`recv_record`, as python-can's bus through hil.busguard) or,
-    where `batched`, as the compiled udp edge batches them (`recv_records`: what has arrived, up to and including
-    the first frame of `stop_id`; here a random part of that, as a step's datagrams trickle in); keeps what is
-    sent; stops the daemon when the frames run out."""
-
-    def __init__(self, blob: bytes, batched: bool) -> None:
-        super().__init__(channel="replay")
-        self.records = [blob[k : k + frames.SIZE] for k in range(0, len(blob), frames.SIZE)]
-        self.i, self.sent, self.daemon = 0, bytearray(), None
-        self.batched, self.rng = batched, random.Random(7)
-
-    def __getattr__(self, name: str) -> object:  # no recv_records unless batched: the guard falls back
-        if name == "recv_records" and self.batched:
-            return self._recv_records
-        raise AttributeError(name)
-
-    def _next(self) -> bytes | None:
-        if self.i == len(self.records):
-            assert self.daemon is not None
-            self.daemon.running = False
-            return None
-        self.i += 1
-        return self.records[self.i - 1]
-
-    def recv_record(self, timeout: float | None) -> bytes | None:
-        return self._next()
-
-    def _recv_records(self, timeout: float | None, stop_id: int) -> bytes | None:
-        out = self._next()
-        if out is None:
-            return None
-        arrived = self.rng.randint(0, 8)
-        while (
-            frames.RECORD.unpack(out[-frames.SIZE :])[0] != stop_id and arrived and self.i < len(self.records)
-        ):
-            out += self._next() or b""
-            arrived -= 1
-        return out
-
-    def send_records(self, records: bytes) -> tuple[int, int, int]:
-        self.sent += records
-        return len(records) // frames.SIZE, 0, 0
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        raise AssertionError("the daemon sends records")
-
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        raise AssertionError("the daemon receives records")
-
-
 def test_a_lockstep_step_taken_in_batches_runs_as_frame_by_frame(stream: tuple[object, list[bytes]]) -> None:
     """run_lockstep on a bus that hands over what has arrived up to BENCH_SYNC in one call (the compiled edge's
     recv_records) sends, byte for byte, what it sends taking the frames one by one (python-can's bus)."""
     cfg, blobs = stream
     sent = []
     for batched in (False, True):
-        bus = ReplayBus(b"".join(blobs), batched)
+        bus = ReplayBus(b"".join(blobs), batched, seed=7, max_extra=8, who="the daemon")
         d = Daemon(cfg, bus, make_engine(cfg))  # type: ignore[arg-type]
-        bus.daemon = d  # type: ignore[assignment]
+        bus.on_end = d.stop  # the frames ran out: the run is over
         d.run_lockstep()
         bus.shutdown()
         assert d.cycles == len(blobs)

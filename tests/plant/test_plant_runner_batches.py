@@ -4,19 +4,17 @@ call (python-can's bus): the same frames sent, byte for byte, and the same groun
 
 from __future__ import annotations
 
-import random
 from pathlib import Path
 
-import can
 import numpy as np
 
 from controller.engine import make_engine as make_controller
-from hil import frames
 from hil.bench.cli import load_scenario
 from hil.bench.run import effective_configs
 from hil.config.plant import PlantConfig
 from plant_emulator.engine import make_engine
 from plant_emulator.process import Runner
+from tests.replay_bus import ReplayBus
 
 STEPS = 300
 
@@ -36,50 +34,11 @@ def controller_frames(tmp: Path) -> tuple[PlantConfig, bytes]:
     return plant_cfg, b"".join(out)
 
 
-class ReplayBus(can.BusABC):
-    """The controller's recorded frames, a record a call or (`batched`) a random part of what has arrived up to
-    and including the first of `stop_id`; keeps what the plant sends."""
-
-    def __init__(self, blob: bytes, batched: bool) -> None:
-        super().__init__(channel="replay")
-        self.records = [blob[k : k + frames.SIZE] for k in range(0, len(blob), frames.SIZE)]
-        self.i, self.sent, self.batched, self.rng = 0, bytearray(), batched, random.Random(3)
-
-    def __getattr__(self, name: str) -> object:  # no recv_records unless batched: the guard falls back
-        if name == "recv_records" and self.batched:
-            return self._recv_records
-        raise AttributeError(name)
-
-    def recv_record(self, timeout: float | None) -> bytes | None:
-        if self.i == len(self.records):
-            return None
-        self.i += 1
-        return self.records[self.i - 1]
-
-    def _recv_records(self, timeout: float | None, stop_id: int) -> bytes | None:
-        out = self.recv_record(timeout)
-        arrived = self.rng.randint(0, 3)
-        while out is not None and frames.RECORD.unpack(out[-frames.SIZE :])[0] != stop_id and arrived:
-            out += self.recv_record(timeout) or b""
-            arrived -= 1
-        return out
-
-    def send_records(self, records: bytes) -> tuple[int, int, int]:
-        self.sent += records
-        return len(records) // frames.SIZE, 0, 0
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        raise AssertionError("the runner sends records")
-
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        raise AssertionError("the runner receives records")
-
-
 def test_a_lockstep_step_taken_in_batches_runs_as_frame_by_frame(tmp_path: Path) -> None:
     cfg, blob = controller_frames(tmp_path)
     runs = []
     for batched in (False, True):
-        bus = ReplayBus(blob, batched)
+        bus = ReplayBus(blob, batched, seed=3, max_extra=3)
         runner = Runner(cfg, bus, make_engine(cfg, secure=False))
         assert runner.run_lockstep() == 0
         bus.shutdown()

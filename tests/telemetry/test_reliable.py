@@ -69,6 +69,21 @@ def listener(endpoint: str) -> Iterator[zenoh.Session]:
     release(s)
 
 
+def _sentinel(listener: zenoh.Session, keys: Keys) -> tuple[Any, Collector]:
+    """A plain subscriber to the raw key (its declaration, and the cycle numbers it got)."""
+    got = Collector()
+    sub = listener.declare_subscriber(keys.raw, lambda s: got.add(unpack_raw(s.payload.to_bytes())["seq"]))
+    return sub, got
+
+
+def _publish_all(tel: TelemetryLink, sentinel: Collector, n: int) -> None:
+    """Cycles 0 .. n-1 offered and seen published by `sentinel`: the first alone, until the link is up."""
+    _offer(tel, 1)
+    sentinel.wait_for(lambda s: s == 0, 30)  # the link is up
+    _offer(tel, n - 1, start=1)
+    sentinel.wait_for(lambda s: s == n - 1, 60)  # all n published
+
+
 def _raw_seqs(follower_keys: Keys) -> tuple[list[int], Any]:
     seqs: list[int] = []
 
@@ -128,18 +143,12 @@ def test_a_late_subscriber_gets_the_history_and_counts_what_is_older(
     """1500 cycles before a subscriber joins, with 1 s of history (1000 raw samples, 50 of each JSON key):
     it gets the last 1000 cycles, then the live ones, and counts the 500 before as older than the history."""
     keys = Keys("mobman", vehicle)
-    sentinel = Collector()
-    sub = listener.declare_subscriber(
-        keys.raw, lambda s: sentinel.add(unpack_raw(s.payload.to_bytes())["seq"])
-    )
+    sub, sentinel = _sentinel(listener, keys)
     tel = _tel(endpoint, keys, history_s=1.0)
     seqs, on_sample = _raw_seqs(keys)
     follower = None
     try:
-        _offer(tel, 1)
-        sentinel.wait_for(lambda s: s == 0, 30)  # the link is up
-        _offer(tel, 1499, start=1)
-        sentinel.wait_for(lambda s: s == 1499, 60)  # all 1500 published
+        _publish_all(tel, sentinel, 1500)
         follower = Follower(listener, (keys.raw, *keys.json_topics), on_sample)
         assert follower.wait(_all_accounted(_expected(keys, 1500)), 60), follower.report()
         _offer(tel, 100, start=1500)  # and live after the history, in order
@@ -258,18 +267,12 @@ def test_a_history_that_comes_back_short_is_fetched_again_from_the_cache(
     docs/telemetry.md); here it is made short on purpose (the subscriber asks for the last sample only): the
     Follower asks the cache again for what comes before its first sample and counts none of it as lost."""
     keys = Keys("mobman", vehicle)
-    sentinel = Collector()
-    sub = listener.declare_subscriber(
-        keys.raw, lambda s: sentinel.add(unpack_raw(s.payload.to_bytes())["seq"])
-    )
+    sub, sentinel = _sentinel(listener, keys)
     tel = _tel(endpoint, keys)  # 2 s of cache: all 300 cycles stay in it
     seqs, on_sample = _raw_seqs(keys)
     follower = None
     try:
-        _offer(tel, 1)
-        sentinel.wait_for(lambda s: s == 0, 30)  # the link is up
-        _offer(tel, 299, start=1)
-        sentinel.wait_for(lambda s: s == 299, 60)
+        _publish_all(tel, sentinel, 300)
         follower = Follower(listener, (keys.raw,), on_sample, history_samples=1)
         assert follower.wait(lambda c: c[keys.raw].received >= 300, 30), follower.report()
         counts, late = follower.report()[keys.raw], follower.counts[keys.raw].late
