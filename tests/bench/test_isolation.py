@@ -86,8 +86,10 @@ def test_two_benches_side_by_side_never_see_each_others_frames(tmp_path: Path) -
         spans.append((min(ts), max(ts)))
     (a0, a1), (b0, b1) = spans
     assert a0 < b1 and b0 < a1, f"the two runs did not overlap in time: {spans}"  # the test tested something
-    # and the check would have seen a foreign frame: run b's log under run a's keys is all rejected MACs
+    # and the check would have seen a foreign frame: run b's log under run a's keys is rejected MACs, but for what
+    # VALVE_CMD's 16-bit MAC lets through by chance (2 / 2^16 a frame, docs/reliability.md: ~0.4 of the ~6400
+    # frames of a run; one did, in CI, at frame 3445)
     codec = Codec(None, keys=load_keys(outs[0] / "keys.toml"))
     with can.BLFReader(str(outs[1] / "can.blf")) as log:
         valve = [codec.decode(m) for m in log if m.arbitration_id == 0x020]
-    assert valve and not any(isinstance(v, Frame) for v in valve)
+    assert valve and sum(isinstance(v, Frame) for v in valve) <= 5, len(valve)  # P(> 5) ~ 4e-6
