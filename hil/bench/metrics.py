@@ -4,7 +4,8 @@ The reference is the nominal move: a straight line in the inertial frame from th
 target (both relative to the shoulder at the vehicle's reference pose), timed by the operator's move
 command. Against it: the maximum end-effector error during the move, the steady-state error (mean over the
 last `ss_window` of the run), the settling time (the last moment after the end of the commanded motion at
-which the end-effector is outside `band` of its steady state), and the vehicle's peak heave and pitch.
+which the end-effector is outside `band` of its steady state), the vehicle's peak heave and pitch, and each
+valve's chatter during the hold after the move (hil.bench.chatter; reported, not judged).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hil.bench.chatter import HOLD_AFTER, valve_chatter
 from hil.trajectory import Line, Profile
 
 Array = NDArray[np.float64]
@@ -46,6 +48,9 @@ class Metrics:
     peak_pitch_mrad: float
     peak_roll_mrad: float
     settled: bool  # False when the end-effector never stayed inside the band before the run ended
+    # per valve (yaw, shoulder, elbow) from HOLD_AFTER after the move; None when the hold is too short
+    valve_chatter_hz: tuple[float, float, float] | None = None  # reversal cycles per second
+    valve_hf_rms_pct: tuple[float, float, float] | None = None  # % RMS above 20 Hz
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -76,6 +81,7 @@ def compute(cols: dict[str, Array], ref: Reference, band: float = 5e-4, ss_windo
     settling = float(t[idx[-1]] + (t[1] - t[0]) - ref.t_end) if len(idx) else 0.0
     settled = not (len(idx) and t[idx[-1]] >= t[-1] - ss_window)
     i0 = int(np.searchsorted(t, ref.t_move))
+    chatter = valve_chatter(cols, ref.t_end + HOLD_AFTER) if "cmd" in cols else None
     return Metrics(
         max_error_mm=float(err[moving].max() * 1e3),
         steady_state_mm=float(np.linalg.norm(ss - ref.target) * 1e3),
@@ -85,4 +91,6 @@ def compute(cols: dict[str, Array], ref: Reference, band: float = 5e-4, ss_windo
         peak_pitch_mrad=float(np.abs(cols["rpy"][:, 1]).max() * 1e3),
         peak_roll_mrad=float(np.abs(cols["rpy"][:, 0]).max() * 1e3),
         settled=settled,
+        valve_chatter_hz=chatter.hz if chatter else None,
+        valve_hf_rms_pct=chatter.hf_rms_pct if chatter else None,
     )
