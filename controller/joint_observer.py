@@ -7,7 +7,9 @@ the valves are believed to deliver (command -> static gain -> first-order lag) a
 encoder (triple pole at -w: gains 3 w dt, 3 w^2 dt, w^3 dt). The state a_d absorbs what the model gets
 wrong (an unmodelled payload, mass errors), so velocity and acceleration stay unbiased under model errors.
 While the valves are closed the joints are held and the model acceleration is zero. The acceleration
-estimate drives the vehicle estimator's model of the arm's reaction.
+estimate drives the vehicle estimator's model of the arm's reaction. The bandwidth is the encoder's count
+through the damping term: above ~17 Hz one count's velocity kick (l2 = 3 w^2 dt) outweighs K_p's own count
+and the hold becomes a limit cycle across a count boundary (docs/controller.md, "Joint observer bandwidth").
 """
 
 from __future__ import annotations

@@ -107,7 +107,9 @@ class ActuatorModelConfig(ConfigModel):
     rated_torque: Vec3Pos = (1000.0, 3000.0, 1500.0)  # N m at 100 %
     lag: Vec3Pos = (0.005, 0.005, 0.005)  # s, used by the PD gain design
     viscous_friction: Vec3NonNeg = (30.0, 60.0, 40.0)  # N m s/rad, V of eq. 5 (PD gain design)
-    observer_bandwidth_hz: Pos = 40.0  # joint observer: how fast the encoder corrects the torque model
+    # joint observer: how fast the encoder corrects the torque model; its reaction to one encoder count through
+    # K_d must stay below K_p's own (docs/controller.md, "Joint observer bandwidth"): 40 Hz made the hold chatter
+    observer_bandwidth_hz: Pos = 10.0
 
 
 class LimitsConfig(ConfigModel):

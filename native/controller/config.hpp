@@ -76,7 +76,7 @@ struct ActuatorModelConfig {
   Vec3 rated_torque{1000.0, 3000.0, 1500.0};
   Vec3 lag = Vec3::Constant(0.005);
   Vec3 viscous_friction{30.0, 60.0, 40.0};
-  double observer_bandwidth_hz = 40.0;
+  double observer_bandwidth_hz = 10.0;  // hil.config.controller: a count through K_d below K_p's
 };
 
 struct LimitsConfig {

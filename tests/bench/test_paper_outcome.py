@@ -74,3 +74,23 @@ def test_the_learnt_masses_take_the_model_errors_steady_state_below_half_a_milli
     assert paper_law is not None and learnt is not None
     assert learnt.steady_state_mm < 0.5
     assert paper_law.steady_state_mm > 1.0
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["jt-limited-exact", "jt-limited-kalman", "jt-limited-kalman-model-errors",
+     "jt-limited-kalman-model-errors-compensated", "pd-locked"],
+)  # fmt: skip
+def test_the_valves_hold_without_chattering_after_the_move(suite: dict[str, InprocessRun], case: str) -> None:
+    """The cases whose damping term sees the encoders (all but the ideal ones, which take the end-effector's
+    velocity from the bench frames). With the joint observer at 40 Hz a single count moved the damping torque
+    by more than K_p's own count (yaw: 69 against 12 N m) and the hold became a limit cycle across a count
+    boundary: yaw 3.3-3.7 % RMS above 20 Hz, 39-45 reversals a second in the Kalman cases, shoulder and elbow
+    0.9-1.7 % (docs/controller.md, "Joint observer bandwidth"); at 10 Hz: yaw <= 0.75 % and 14-17 Hz, the
+    others <= 0.43 %. The bounds sit between the two, at 1.6-2 times the figures measured with the fix."""
+    m = suite[case].metrics
+    assert m is not None and m.valve_hf_rms_pct is not None and m.valve_chatter_hz is not None
+    yaw, shoulder, elbow = m.valve_hf_rms_pct
+    assert yaw < 1.5, m.valve_hf_rms_pct
+    assert shoulder < 0.7 and elbow < 0.7, m.valve_hf_rms_pct
+    assert m.valve_chatter_hz[0] < 30.0, m.valve_chatter_hz
