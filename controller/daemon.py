@@ -80,6 +80,7 @@ class TelemetrySink(Protocol):
     def pending(self) -> bool: ...
     def attach(self, engine: ControllerEngine) -> None: ...
     def service(self) -> None: ...
+    def make_room(self) -> None: ...
     def close(self) -> None: ...
 
 
@@ -113,6 +114,8 @@ class Daemon:
         self._realtime, self._dt = cfg.cycle.clock == "realtime", cfg.cycle.dt  # read every cycle
         self.guard = BusGuard(bus, "hil-controller")  # error frames, bus-off, failing sends -> BUS_FAULT
         self._sync_id = default_contract().info["BENCH_SYNC"].frame_id  # where a lockstep step's frames end
+        # lockstep (virtual time): a full telemetry ring waits, bounded, for the sidecar; real time drops at once
+        self._make_room = telemetry.make_room if telemetry is not None and not self._realtime else None
 
     def stop(self, *_: object) -> None:
         self.running = False
@@ -141,6 +144,8 @@ class Daemon:
         dt = time.perf_counter() - t0
         state, refused = eng.state, eng.refused
         tel = self.telemetry
+        if self._make_room is not None:
+            self._make_room()
         if tel is not None and (eng.offer_ring() & RING_MAIL or tel.pending):  # the record into the ring
             tel.service()  # operator requests came, or verdicts go back
         if self._realtime and dt > self._dt:

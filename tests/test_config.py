@@ -10,6 +10,7 @@ import pytest
 
 from hil.config.base import EXIT_CONFIG, ConfigError, ConfigModel, load_toml, parse_config
 from hil.config.plant import PlantConfig
+from hil.config.scenario import ScenarioConfig
 
 # (file body, the key as printed, words of the problem)
 MISTAKES: dict[str, tuple[str | bytes, str, str]] = {
@@ -159,6 +160,17 @@ def test_parse_config_cross_field_check_names_the_table() -> None:
     with pytest.raises(ConfigError) as exc:
         parse_config(PlantConfig, {"security": {"mode": "secoc"}}, "f.toml")
     assert str(exc.value).startswith("f.toml: [security]: mode 'secoc' needs key_file")
+
+
+def test_a_lockstep_telemetry_wait_as_long_as_the_plants_patience_is_refused() -> None:
+    """A controller waiting for its telemetry ring must not look lost to the plant (its lockstep_timeout)."""
+    body = {"name": "t", "telemetry": True, "controller": {"telemetry": {"lockstep_wait_s": 0.5}},
+            "plant": {"clock": {"lockstep_timeout": 0.5}}}  # fmt: skip
+    with pytest.raises(ConfigError) as exc:
+        parse_config(ScenarioConfig, body, "s.toml")
+    assert "lockstep_wait_s = 0.5 s must stay below" in str(exc.value)
+    body["plant"] = {"clock": {"lockstep_timeout": 0.6}}
+    assert parse_config(ScenarioConfig, body, "s.toml").controller.telemetry.lockstep_wait_s == 0.5
 
 
 def test_config_is_immutable() -> None:

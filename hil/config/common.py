@@ -65,6 +65,10 @@ class TelemetryConfig(ConfigModel):
     json_rate_hz: RateHz = 50.0  # decimated, human-readable samples
     binary: bool = True  # compact samples at the full loop rate
     queue: Annotated[int, Field(ge=1, le=100000)] = 256  # bounded hand-off from the loop; full -> dropped
+    # lockstep only (virtual time, no deadline): how long a cycle may wait for the sidecar to free a slot of a
+    # full ring, so that a bench recording holds every cycle; 0: drop at once, as in real time. Below the
+    # plant's [clock] lockstep_timeout (2 s), so a waiting controller is never taken for a lost one.
+    lockstep_wait_s: Annotated[float, Field(ge=0.0, le=1.0)] = 0.5
     # s of samples each publisher keeps (per key, at its rate) for late joiners and lost-sample recovery
     # (zenoh.ext cache; hil.telemetry.reliable); 0: no cache, misses are still detected and counted
     history_s: Annotated[float, Field(ge=0.0, le=60.0)] = 2.0

@@ -106,6 +106,11 @@ class ScenarioConfig(ConfigModel):
             raise ValueError(f"[move] id {self.move.id} is not in the controller's moves")
         if self.move is not None and self.move.at < self.enable.at:
             raise ValueError(f"[move] at = {self.move.at} s is before [enable] at = {self.enable.at} s")
+        wait, late = self.controller.telemetry.lockstep_wait_s, self.plant.clock.lockstep_timeout
+        if self.clock == "lockstep" and self.telemetry and wait >= late:
+            raise ValueError(f"[controller.telemetry] lockstep_wait_s = {wait} s must stay below the plant's "
+                             f"[plant.clock] lockstep_timeout = {late} s: a controller waiting for its telemetry "
+                             "would be taken for a lost one")  # fmt: skip
         return self
 
     def move_duration(self) -> float:

@@ -15,6 +15,10 @@ Why it never blocks control, and costs the loop little:
   it took the operator thread's before; `service` also sends the verdicts the cycle settled.
 If the sidecar dies, the loop goes on: the ring fills and every further sample is counted as dropped, goals
 no longer arrive (control never depends on telemetry); `close` reports its exit.
+
+In lockstep alone (virtual time: the plant waits for the controller, no deadline is missed) the daemon calls
+`make_room` before each hand-off: a full ring waits, bounded, for the sidecar, so that a bench run at several
+times real time records every cycle instead of dropping when the sidecar is kept off the CPU for a while.
 """
 
 from __future__ import annotations
@@ -35,12 +39,13 @@ from hil.config.common import TelemetryConfig
 from hil.config.controller import ControllerConfig
 from hil.telemetry.keys import Keys
 from hil.telemetry.publisher import counters_of
-from hil.telemetry.ring import REQUESTS, Ring
+from hil.telemetry.ring import REQUESTS, R, Ring, W
 from hil.telemetry.schema import pack_raw
 
 log = logging.getLogger("hil-controller.telemetry")
 START_TIMEOUT = 120.0  # s for the sidecar to import, open its session and declare everything
 CLOSE_TIMEOUT = 10.0  # s for it to publish the rest, send the final sample and linger
+WAIT_POLL_S = 0.0005  # s between looks at a full ring while a lockstep cycle waits (sidecar: every 5 ms)
 
 
 class TelemetryLink:
@@ -59,6 +64,10 @@ class TelemetryLink:
         self._engine: Any = None  # the engine writing into the ring (attach)
         self.ring, fd = Ring.create(tcfg.queue)
         self._put, self._requests = self.ring.put, self.ring.q  # the loop's path: no attribute chains
+        self._slots, self._wait_s = tcfg.queue, tcfg.lockstep_wait_s
+        self._armed = self._wait_s > 0.0  # make_room waits (until a wait runs out; again once half is free)
+        self.waits = 0  # lockstep cycles that found the ring full and waited for the sidecar
+        self.wait_timeouts = 0  # ... of which the bound ran out (the sample then dropped, counted)
         ours, theirs = socket.socketpair()
         try:
             self._proc = subprocess.Popen(
@@ -123,6 +132,32 @@ class TelemetryLink:
             self._send_verdicts()
         if self._requests[REQUESTS] != self._req_seen:
             self._mail()
+
+    def make_room(self) -> None:
+        """Lockstep's rule, before a cycle's hand-off: a full ring waits up to `lockstep_wait_s` for the sidecar
+        to take samples, so that nothing is dropped because the sidecar (SCHED_BATCH, nice +10) was kept off the
+        CPU for longer than the ring lasts at the bench's pace. A wait that runs out, or a sidecar that has
+        exited, drops as real time does, and the waiting stops until the sidecar has emptied half the ring: a
+        stuck sidecar costs a run one bound, not one a cycle. The fast path is two loads of the ring's header;
+        real time never calls this (a full ring drops at once there, the loop never waits)."""
+        q = self._requests
+        backlog = q[W] - q[R]
+        if backlog < self._slots:
+            if not self._armed and backlog <= self._slots // 2 and self._wait_s > 0.0:
+                self._armed = True
+            return
+        if not self._armed:
+            return
+        self.waits += 1
+        t_end = time.monotonic() + self._wait_s
+        while q[W] - q[R] >= self._slots:
+            if self._proc.poll() is not None or time.monotonic() >= t_end:
+                self._armed = False
+                self.wait_timeouts += 1
+                log.warning("telemetry: the sidecar took no sample for %g s (lockstep): dropping until it "
+                            "has taken half the ring", self._wait_s)  # fmt: skip
+                return
+            time.sleep(WAIT_POLL_S)
 
     @property
     def dropped(self) -> int:
@@ -210,7 +245,8 @@ class TelemetryLink:
         self._final = counters_of(self.ring)
         self.ring.close()
         self._conn.close()
-        log.info("telemetry closed: %s", self._final)
+        waited = f", lockstep cycles that waited for a free slot {self.waits} ({self.wait_timeouts} ran out)"
+        log.info("telemetry closed: %s%s", self._final, waited if self.waits else "")
 
 
 def off_the_loop(tcfg: TelemetryConfig, loop_cpus: tuple[int, ...] | None) -> TelemetryConfig:

@@ -127,3 +127,41 @@ def test_a_lockstep_step_taken_in_batches_runs_as_frame_by_frame(stream: tuple[o
         assert d.cycles == len(blobs)
         sent.append(bytes(bus.sent))
     assert sent[0] == sent[1]
+
+
+class Sink:
+    """A telemetry sink that logs which of its calls the loop makes, in order."""
+
+    def __init__(self) -> None:
+        self.calls: list[str] = []
+        self.runtime: dict[str, object] = {}
+        self.pending = False
+
+    def attach(self, engine: object) -> None:
+        self.calls.append("attach")
+
+    def make_room(self) -> None:
+        self.calls.append("make_room")
+
+    def service(self) -> None:
+        self.calls.append("service")
+
+    def close(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_only_a_lockstep_loop_may_wait_for_the_telemetry_ring(
+    stream: tuple[object, list[bytes]], clock: str
+) -> None:
+    """In virtual time a full telemetry ring may hold the cycle (bounded: hil.telemetry.link.make_room) so that
+    a bench recording loses nothing; in real time the loop never waits for telemetry: not one call."""
+    cfg, blobs = stream
+    assert isinstance(cfg, ControllerConfig)
+    cfg = cfg.model_copy(update={"cycle": cfg.cycle.model_copy(update={"clock": clock})})
+    sink = Sink()
+    d = Daemon(cfg, Bus(), make_engine(cfg), sink)  # type: ignore[arg-type]
+    for k, blob in enumerate(blobs[:20]):
+        d.engine.receive(blob)
+        d.cycle(k * 1e-3)
+    assert sink.calls == ["attach"] + (["make_room"] * 20 if clock == "lockstep" else [])

@@ -61,10 +61,8 @@ def test_a_recorder_started_2s_before_the_daemon_holds_every_sample_of_the_run(
     d = with_telemetry(base, vehicle, {"listen": [endpoint]}).model_dump(mode="json")
     d["plant"]["truth"]["zenoh"] = True
     d["plant"]["telemetry"] |= {"vehicle": vehicle, "zenoh": {"connect": [endpoint]}}
-    # a ring that holds the whole run (~1600 cycles): what is under test is the recorder's completeness, not the
-    # sidecar's pace; at the lockstep's ~6x real time the default 256 slots are ~40 ms of the SCHED_BATCH sidecar
-    # being kept off the CPU, which a loaded CI host exceeded (141 samples dropped, counted as they must be)
-    d["controller"]["telemetry"]["queue"] = 4096
+    # the default ring (256 slots, ~40 ms at the lockstep's ~6x real time, which a loaded host's SCHED_BATCH
+    # sidecar was once kept off the CPU for longer than: 141 dropped): in lockstep a full ring waits for it
     scn = ScenarioConfig.model_validate(d)
     out_mcap = tmp_path / "run.mcap"
     t_start = time.time_ns()

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -169,6 +171,55 @@ def test_the_loop_goes_on_when_the_sidecar_dies(vehicle: str, endpoint: str) -> 
     tel.close()
     c = tel.counters()
     assert c["offered"] == 100 and c["dropped"] == 92 and c["published_raw"] == 0
+
+
+def test_in_lockstep_a_full_ring_waits_for_the_sidecar_and_nothing_is_dropped(
+    vehicle: str, endpoint: str
+) -> None:
+    """A lockstep cycle may wait (virtual time): 500 cycles offered as fast as the loop can into a ring of 8
+    slots, which the sidecar empties every 5 ms, all arrive; without the wait about 490 would be dropped."""
+    tcfg = TelemetryConfig(vehicle=vehicle, queue=8, zenoh=ZenohConfig(listen=(endpoint,)))
+    tel = TelemetryLink(tcfg)
+    rec = record(7)
+    for _ in range(500):
+        tel.make_room()
+        tel.offer(rec)
+    tel.close()
+    c = tel.counters()
+    assert (c["offered"], c["dropped"], c["published_raw"]) == (500, 0, 500), c
+    assert tel.waits > 0 and tel.wait_timeouts == 0
+
+
+def test_a_stuck_sidecar_holds_a_lockstep_loop_for_one_bound_then_it_drops(
+    vehicle: str, endpoint: str
+) -> None:
+    """A sidecar that takes nothing (stopped) costs the loop one wait of `lockstep_wait_s`, not one a cycle:
+    the samples the full ring cannot take are dropped and counted; once the sidecar has emptied the ring
+    the waiting is armed again and nothing more is lost."""
+    tcfg = TelemetryConfig(
+        vehicle=vehicle, queue=8, lockstep_wait_s=0.05, zenoh=ZenohConfig(listen=(endpoint,))
+    )
+    tel = TelemetryLink(tcfg)
+    rec = record(8)
+    os.kill(tel.pid, signal.SIGSTOP)
+    try:
+        for _ in range(100):
+            tel.make_room()
+            tel.offer(rec)
+        assert (tel.waits, tel.wait_timeouts, tel.dropped) == (1, 1, 92)
+    finally:
+        os.kill(tel.pid, signal.SIGCONT)
+    t_end = time.monotonic() + 30.0
+    while tel.backlog and time.monotonic() < t_end:  # a condition, with a deadline: the sidecar catching up
+        time.sleep(0.005)
+    assert tel.backlog == 0
+    for _ in range(200):
+        tel.make_room()
+        tel.offer(rec)
+    tel.close()
+    c = tel.counters()
+    assert (c["offered"], c["dropped"], c["published_raw"]) == (300, 92, 208), c
+    assert tel.wait_timeouts == 1
 
 
 def test_the_sidecar_and_all_its_threads_run_below_the_loop(vehicle: str, endpoint: str) -> None:
