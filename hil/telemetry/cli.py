@@ -118,8 +118,9 @@ def cmd_echo(args: argparse.Namespace) -> int:
 
 def cmd_record(args: argparse.Namespace) -> int:
     """Exit 0; with --until-final 1 when some announced samples could not be recovered (the summary line
-    says how many of which key, and why: missed, before_first or not_seen)."""
-    from hil.telemetry.record import McapRecorder
+    says how many of which key, and why: missed, before_first or not_seen), or when the daemon went away
+    without its final sample (`daemon_gone`: what it published is then unknown)."""
+    from hil.telemetry.record import SETTLE_S, McapRecorder
 
     stop = _stop_event()
     print(f"recording to {args.out}", flush=True)
@@ -127,13 +128,18 @@ def cmd_record(args: argparse.Namespace) -> int:
         session, keys = _session(args, stop)
     except Interrupted:
         return 0
-    rec = McapRecorder(session, keys, args.out, raw=not args.no_raw)
+    rec = McapRecorder(session, keys, args.out, raw=not args.no_raw, say=_note)
     print(f"recording {keys.prefix}/{keys.vehicle}/{{controller/*,plant/truth}} to {args.out}", flush=True)
     if args.until_final:
 
         def until_final() -> None:
-            rec.final.wait()
-            rec.settle()
+            rec.ended.wait()
+            # a withdrawn token first: the final sample of a daemon that exited cleanly may still be on its way
+            if rec.final.wait(SETTLE_S):
+                rec.settle()
+            else:
+                _note("the daemon went away without its final health sample (killed or crashed?): what it "
+                      "published last is unknown, the recording cannot be proved complete")  # fmt: skip
             stop.set()
 
         threading.Thread(target=until_final, daemon=True).start()
@@ -142,6 +148,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     counts = rec.close()
     release(session)
     summary = {"out": str(args.out), "messages": counts, "final_seen": rec.final.is_set(),
+               "daemon_gone": rec.gone.is_set() and not rec.final.is_set(),
                "complete": complete, "samples": rec.report()}  # fmt: skip
     print(json.dumps(summary), flush=True)
     return 1 if args.until_final and not complete else 0

@@ -10,7 +10,10 @@ subscriber callbacks under a lock (the Writer is not thread-safe).
 The samples come through a Follower (hil.telemetry.reliable): a recorder started before the daemon, or
 after it within the daemon's `history_s`, gets every sample from the first, and one that loses samples on
 the way gets them again from the daemon's cache or counts them. `--until-final` stops at the daemon's final
-health sample once every sample it announces has arrived or is known lost (`settle`), and says which.
+health sample once every sample it announces has arrived or is known lost (`settle`), and says which. A
+daemon that goes away without a final sample (killed, crashed, powered off: its liveliness token
+`controller/alive` is withdrawn) ends the recording too, SETTLE_S later, with `daemon_gone` in the summary:
+what it had published then is unknown, so the file cannot be proved complete and the tool exits 1.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import json
 import math
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
@@ -33,7 +37,9 @@ SETTLE_S = 5.0  # s (wall) after the final sample for the last gaps to be recove
 
 
 class McapRecorder:
-    def __init__(self, session: zenoh.Session, keys: Keys, path: str | Path, raw: bool = True) -> None:
+    def __init__(self, session: zenoh.Session, keys: Keys, path: str | Path, raw: bool = True,
+                 say: Callable[[str], None] | None = None) -> None:  # fmt: skip
+        self._say = say or (lambda _: None)  # the daemons coming and going (the CLI's notes on stderr)
         self.path = Path(path)
         self.keys = keys
         self._fh: IO[bytes] = self.path.open("wb")
@@ -42,12 +48,31 @@ class McapRecorder:
         self._lock = threading.Lock()
         self.counts: dict[str, int] = {}
         self.final = threading.Event()
+        self.gone = threading.Event()  # every daemon token seen has been withdrawn (set again on a new one)
+        self.ended = threading.Event()  # the final sample came, or the daemon went away
+        self._alive: set[str] = set()
         self.final_doc: dict[str, Any] | None = None
         self._closed = False
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self.topics = [keys.state, keys.estimate, keys.health, *((keys.raw,) if raw else ()), keys.truth]
         self.follower = Follower(session, self.topics, self._on_sample)
+        self._presence = session.liveliness().declare_subscriber(keys.alive, self._on_presence, history=True)
+
+    def _on_presence(self, sample: zenoh.Sample) -> None:
+        """The daemons' liveliness tokens: the last one withdrawn without a final sample ends `--until-final`."""
+        key = str(sample.key_expr)
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(key)
+                self.gone.clear()
+                self._say(f"{key}: the daemon is up")
+            elif key in self._alive:
+                self._alive.discard(key)
+                self._say(f"{key}: the daemon went away")
+                if not self._alive:
+                    self.gone.set()
+                    self.ended.set()
 
     def _channel(self, key: str) -> int:
         """The channel of a concrete key (created on its first sample: a wildcard vehicle has many)."""
@@ -86,6 +111,7 @@ class McapRecorder:
         if topic == self.keys.health and doc.get("final"):
             self.final_doc = doc
             self.final.set()
+            self.ended.set()
 
     def expected(self) -> dict[str, int]:
         """What the final health sample says was published per controller key (empty before it)."""
@@ -125,6 +151,7 @@ class McapRecorder:
         return bool(exp) and all(rep[k]["received"] == n for k, n in exp.items())
 
     def close(self) -> dict[str, int]:
+        self._presence.undeclare()
         self.follower.close()
         with self._lock:
             self._closed = True

@@ -15,6 +15,7 @@ from subprocess import Popen
 
 import pytest
 import zenoh
+from mcap.reader import make_reader
 
 from hil.config.base import ConfigError
 from hil.config.common import ZenohConfig
@@ -117,3 +118,26 @@ def test_acl_only_the_operator_may_call_the_goal_queryable(
     release(operator, viewer)
     daemon.send_signal(signal.SIGTERM)
     assert daemon.wait(30) == 0, watch.text()
+
+
+def test_a_recording_until_final_ends_when_the_daemon_is_killed_and_says_so(
+    tmp_path: Path, udp_spec: str, endpoint: str, vehicle: str, spawn: Spawn
+) -> None:
+    """`record --until-final` waits for the daemon's final health sample; a daemon killed by SIGKILL never
+    sends one, and the withdrawal of its liveliness token ends the recording instead of a wait forever: the
+    summary says `daemon_gone`, the exit is 1 (not provably complete) and the MCAP file is finished."""
+    toml = write_controller_toml(tmp_path / "c.toml", udp_spec, vehicle, {"listen": [endpoint]})
+    daemon = spawn("-m", "controller.daemon", "--config", str(toml))
+    out = tmp_path / "r.mcap"
+    rec = spawn("-m", "hil.cli", "telemetry", "record", str(out), "--connect", endpoint,
+                "--vehicle", vehicle, "--until-final")  # fmt: skip
+    watch = LogWatch(rec, "the daemon is up")
+    assert watch.ready.wait(180) and rec.poll() is None, watch.text()
+    daemon.send_signal(signal.SIGKILL)
+    assert rec.wait(60) == 1, watch.text()
+    watch._t.join(10)
+    summary = json.loads(watch.lines[-1])
+    assert summary["daemon_gone"] and not summary["final_seen"] and not summary["complete"], summary
+    assert "went away without its final health sample" in watch.text()
+    with out.open("rb") as fh:
+        assert make_reader(fh).get_summary() is not None  # finished: the summary section was written
