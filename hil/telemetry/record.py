@@ -32,6 +32,7 @@ from mcap.writer import Writer
 from hil.telemetry.keys import Keys
 from hil.telemetry.reliable import Follower, KeyCounts
 from hil.telemetry.schema import SCHEMAS, unpack_raw
+from hil.telemetry.session import release
 
 SETTLE_S = 5.0  # s (wall) after the final sample for the last gaps to be recovered or declared lost
 
@@ -151,7 +152,7 @@ class McapRecorder:
         return bool(exp) and all(rep[k]["received"] == n for k, n in exp.items())
 
     def close(self) -> dict[str, int]:
-        self._presence.undeclare()
+        release(self._presence)
         self.follower.close()
         with self._lock:
             self._closed = True
