@@ -99,8 +99,9 @@ def test_the_in_process_harness_agrees_with_the_two_processes(
 ) -> None:
     inproc = run_scenario_inprocess(load_scenario(SCENARIO), tmp_path)
     assert inproc.metrics is not None
-    for k, v in inproc.metrics.as_dict().items():
-        assert two_runs[0][2]["metrics"][k] == pytest.approx(v, rel=1e-9, abs=1e-9), k
+    want = json.loads(json.dumps(inproc.metrics.as_dict()))  # as metrics.json holds them: tuples as lists
+    for k, v in want.items():
+        assert two_runs[0][2]["metrics"][k] == (v if v is None else pytest.approx(v, rel=1e-9, abs=1e-9)), k
 
 
 def test_replaying_the_can_log_reproduces_every_valve_command(
