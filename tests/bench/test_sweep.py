@@ -265,6 +265,8 @@ def test_a_sample_on_the_two_process_bench_gives_the_sweeps_row(tmp_path: Path) 
     m = json.loads((out / "metrics.json").read_text())
     assert m["verdict"] == row["verdict"], p.stdout + p.stderr
     for k, v in m["metrics"].items():
+        if k in ("valve_chatter_hz", "valve_hf_rms_pct"):  # per valve, not a sweep column (sweep_run.METRICS)
+            continue
         assert row[k] == v, k
 
 
