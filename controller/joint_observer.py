@@ -2,14 +2,15 @@
 
 Differencing 17-bit encoders at 1 kHz gives 0.05 rad/s of quantisation noise per count; through K_d it becomes
 15-40 Hz torque noise that shakes the vehicle and leaks into the inclinometer. Instead, an extended-state
-observer integrates the arm's own dynamics, q_ddot = H_mm^-1 (tau_hat - V qd - b_m) + a_d, from the torque
-the valves are believed to deliver (command -> static gain -> first-order lag) and corrects with the
-encoder (triple pole at -w: gains 3 w dt, 3 w^2 dt, w^3 dt). The state a_d absorbs what the model gets
-wrong (an unmodelled payload, mass errors), so velocity and acceleration stay unbiased under model errors.
-While the valves are closed the joints are held and the model acceleration is zero. The acceleration
-estimate drives the vehicle estimator's model of the arm's reaction. The bandwidth is the encoder's count
-through the damping term: above ~17 Hz one count's velocity kick (l2 = 3 w^2 dt) outweighs K_p's own count
-and the hold becomes a limit cycle across a count boundary (docs/controller.md, "Joint observer bandwidth").
+observer integrates the arm's own dynamics, q_ddot = H_mm^-1 (tau_hat - V qd - b_m) + a_d, from the torque the
+valves are believed to deliver (command -> static gain -> first-order lag) and corrects with the encoder
+(triple pole at -w: gains 3 w dt, 3 w^2 dt, w^3 dt). The state a_d absorbs what the model gets wrong (an
+unmodelled payload, mass errors), so velocity and acceleration stay unbiased under model errors. While the
+valves are closed the joints are held: the model stands still (velocity and acceleration zero). The
+acceleration estimate drives the vehicle estimator's model of the arm's reaction. The bandwidth is the
+encoder's count through the damping term: above ~17 Hz one count's velocity kick (l2 = 3 w^2 dt) outweighs
+K_p's own count and the hold becomes a limit cycle across a count boundary (docs/controller.md, "Joint
+observer bandwidth").
 """
 
 from __future__ import annotations
@@ -110,7 +111,10 @@ class JointObserver:
         saves solving with H_mm again.
         """
         dt = self.dt
-        q, qd = self._q, self._qd
+        # held: the trapped oil holds the joints (a stiff spring-damper in the plant), so they stand still;
+        # a velocity kept from before the valves closed (a fault mid-move) would carry the estimate away
+        # through an encoder gap and ring after it
+        q, qd = self._q, (ZERO if held else self._qd)
         if held:
             qdd = ZERO
         else:
@@ -130,7 +134,7 @@ class JointObserver:
         e0, e1, e2 = float(q_meas[0]) - p0, float(q_meas[1]) - p1, float(q_meas[2]) - p2
         l1, l2 = self.l1, self.l2
         self._q = (p0 + l1 * e0, p1 + l1 * e1, p2 + l1 * e2)
-        self._qd = (v0 + l2 * e0, v1 + l2 * e1, v2 + l2 * e2)
+        self._qd = ZERO if held else (v0 + l2 * e0, v1 + l2 * e1, v2 + l2 * e2)
         if not held:
             ad, l3 = self._a_d, self.l3
             self._a_d = (ad[0] + l3 * e0, ad[1] + l3 * e1, ad[2] + l3 * e2)

@@ -1,7 +1,8 @@
 // Joint position/velocity/acceleration from 17-bit encoders and the commanded torques (mirrors
 // controller/joint_observer.py, the same scalar operations in the same order): an extended-state observer
 // integrates q_ddot = H_mm^-1 (tau_hat - V qd - b_m) + a_d from the torque the valves are believed to deliver
-// (command -> static gain -> first-order lag) and corrects with the encoder (triple pole at -w).
+// (command -> static gain -> first-order lag) and corrects with the encoder (triple pole at -w); held joints
+// stand still.
 #pragma once
 
 #include <cmath>
@@ -74,11 +75,13 @@ class JointObserver {
       for (int i = 0; i < 3; ++i) qdd[i] = m[i] + a_d_[i];
     }
     qdd_ = qdd;
+    // held: the trapped oil holds the joints, which stand still (no velocity kept from before the close)
+    const Vec3 qd0 = held ? Vec3::Zero() : qd_;
     Vec3 p, v;
     for (int i = 0; i < 3; ++i) {
       const double h = 0.5 * qdd[i] * dt * dt;
-      p[i] = q_[i] + qd_[i] * dt + h;
-      v[i] = qd_[i] + qdd[i] * dt;
+      p[i] = q_[i] + qd0[i] * dt + h;
+      v[i] = qd0[i] + qdd[i] * dt;
     }
     if (q_meas == nullptr) {
       q_ = p;
@@ -89,7 +92,7 @@ class JointObserver {
     for (int i = 0; i < 3; ++i) e[i] = (*q_meas)[i] - p[i];
     for (int i = 0; i < 3; ++i) {
       q_[i] = p[i] + l1_ * e[i];
-      qd_[i] = v[i] + l2_ * e[i];
+      qd_[i] = held ? 0.0 : v[i] + l2_ * e[i];
     }
     if (!held)
       for (int i = 0; i < 3; ++i) a_d_[i] = a_d_[i] + l3_ * e[i];
