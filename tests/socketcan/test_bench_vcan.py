@@ -110,7 +110,8 @@ def test_jt_closed_loop_on_vcan0_meets_the_spec_under_attack(tmp_path: Path) -> 
     # nothing forged acted on, every genuine command applied, the move unchanged: equal to the clean run
     clean = run_scenario_inprocess(load_scenario(scenario_dir() / "ci-vcan-short.toml"), tmp_path / "clean")
     assert clean.metrics is not None
-    assert m == dataclasses.asdict(clean.metrics), (m, clean.metrics)
+    want = json.loads(json.dumps(dataclasses.asdict(clean.metrics)))  # as metrics.json holds them
+    assert m == want, (m, clean.metrics)
     cols, _ = load_truth(out / "truth.npz")
     for k in ("cmd", "valves_active", "q", "v"):
         assert np.array_equal(cols[k], clean.truth[k]), k
