@@ -110,12 +110,15 @@ def _held_mid_move(tmp: Path, monitor: bool) -> tuple[np.ndarray, np.ndarray, np
 def test_the_filter_held_mid_move_no_longer_runs_away(tmp_path: Path) -> None:
     """Stuck encoders mid-move: TRACKING_ERROR, valves neutral, the arm held. Before the fix the reference's
     estimate and covariance grew tenfold every 0.2 s once the arm was held, to a pitch of 1e17 rad: each gate
-    reset took a lost inclinometer frame on a widened tilt. With the monitor off the filter now stays lost
-    (its gate refuses the frames) but bounded; with it (as shipped), it is reset and finds the vehicle again."""
-    sigma, delta, _, _ = _held_mid_move(tmp_path / "off", monitor=False)
+    reset took a lost inclinometer frame on a widened tilt. With the monitor off the filter now stays bounded:
+    over the last second, held, within a few mrad of the vehicle's attitude (2.5 mrad while the held joints
+    kept their mid-move velocity, 0.4 since they stand still: controller.joint_observer), while the vehicle
+    itself still settles from 7.9 to 9.8 mrad of pitch; with the monitor (as shipped) it is reset and finds
+    the vehicle again."""
+    sigma, delta, rpy, _ = _held_mid_move(tmp_path / "off", monitor=False)
     assert np.isfinite(sigma).all() and sigma[:, 3:5].max() < 0.5  # rad
-    last = delta[-1000:, 3:5]  # the last second, held: no growth
-    assert np.abs(last).max() < 0.5 and np.abs(last[-1]).max() <= np.abs(last[0]).max()
+    err = np.abs(delta[-1000:, 3:5] - rpy[-1000:, 0:2])  # the last second, held: roll and pitch
+    assert err.max() < 5e-3
     sigma, delta, rpy, faults = _held_mid_move(tmp_path / "on", monitor=True)
     assert np.any(faults & Fault.ESTIMATOR_DIVERGED)
     assert sigma[-1, 3:5].max() < 2e-3 and abs(delta[-1, 4] - rpy[-1, 1]) < 2e-3
