@@ -47,7 +47,7 @@ DESELECT = "not compiled"
 class Target:
     path: str  # the module, relative to the repo
     tests: tuple[str, ...]  # its targeted tests, fastest (and most specific) first: pytest -x stops early
-    functions: tuple[str, ...] = ()  # only these (Class.method) of the module are safety code
+    functions: tuple[str, ...] = ()  # only these (function or Class.method) of the module are safety code
     deselect: str = (
         ""  # a -k expression of slow tests left out (they run in `make test`): fast CI and survivors
     )
@@ -56,14 +56,9 @@ class Target:
 TARGETS = (
     Target("controller/safety.py", ("tests/safety/test_cov_safety.py", "tests/controller/test_safety.py")),
     Target(
-        "controller/core.py",  # the input timeouts, fault collection and joint limits live in the core
-        ("tests/safety/test_cov_core.py", "tests/controller/test_safety.py"),
-        (
-            "ControllerCore._required",
-            "ControllerCore._input_faults",
-            "ControllerCore._plant_faults",
-            "ControllerCore._outside_limits",
-        ),
+        "controller/conditions.py",  # the input timeouts, fault collection and joint limits of the cycle
+        ("tests/safety/test_cov_conditions.py", "tests/controller/test_safety.py"),
+        ("required", "input_faults", "plant_faults", "outside_limits"),
     ),
     Target("hil/contract.py", ("tests/safety/test_cov_contract.py", "tests/test_contract.py")),
     Target(
@@ -87,14 +82,16 @@ def pytest_args(tests: tuple[str, ...], deselect: str = "") -> list[str]:
 
 
 def function_lines(path: str, functions: tuple[str, ...]) -> list[tuple[int, int]]:
-    """(first, last) line of each named function (Class.method), from the module's AST."""
+    """(first, last) line of each named function (function or Class.method), from the module's AST."""
     tree = ast.parse((REPO / path).read_text())
     found: dict[str, tuple[int, int]] = {}
-    for cls in (c for c in tree.body if isinstance(c, ast.ClassDef)):
-        for node in cls.body:
-            if isinstance(node, ast.FunctionDef):
-                assert node.end_lineno is not None
-                found[f"{cls.name}.{node.name}"] = (node.lineno, node.end_lineno)
+    for top in tree.body:
+        members = [(f"{top.name}.", top.body)] if isinstance(top, ast.ClassDef) else [("", [top])]
+        for prefix, body in members:
+            for node in body:
+                if isinstance(node, ast.FunctionDef):
+                    assert node.end_lineno is not None
+                    found[f"{prefix}{node.name}"] = (node.lineno, node.end_lineno)
     missing = [f for f in functions if f not in found]
     if missing:
         sys.exit(f"{path}: no function {', '.join(missing)} (update TARGETS in {Path(__file__).name})")

@@ -1,9 +1,10 @@
-"""The safety conditions controller/core.py collects each cycle, on a bare ControllerCore (no frames
-stepped): the input timeouts taken from the DBC cycle times, which inputs each sensing mode requires,
-the input faults (timeouts, estimator, joint limits) and the valve unit's reported faults.
+"""The safety conditions the controller cycle collects (controller/conditions.py), on a bare
+ControllerCore (no frames stepped): the input timeouts taken from the DBC cycle times, which inputs each
+sensing mode requires, the input faults (timeouts, estimator, joint limits) and the valve unit's reported
+faults.
 
 Expected values come from the DBC text, docs/controller.md's fault table and the model's joint limits
-in its configuration; targeted tests of the core's safety helpers for `make coverage` and `make mutate`.
+in its configuration; targeted tests of these safety helpers for `make coverage` and `make mutate`.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from controller.conditions import input_faults, outside_limits, plant_faults, required
 from controller.core import ControllerCore
 from controller.safety import Fault
 from controller.sensing import Health, Sensing
@@ -68,8 +70,8 @@ def test_required_inputs(sensing: Sensing, inputs: tuple[str, ...], heartbeat: b
         + (("OPERATOR_CMD",) if heartbeat else ())
         + (("PLANT_STATUS",) if plant else ())
     )
-    assert core._required(sensing) == expected
-    assert core._required(sensing) == expected  # the second call (cached) says the same
+    assert required(core, sensing) == expected
+    assert required(core, sensing) == expected  # the second call (cached) says the same
 
 
 def see(core: ControllerCore, names: tuple[str, ...], t: float) -> None:
@@ -80,13 +82,13 @@ def see(core: ControllerCore, names: tuple[str, ...], t: float) -> None:
 def test_input_faults_are_the_stale_inputs_of_the_mode(core: ControllerCore) -> None:
     core.clock.t_last.clear()
     assert (
-        core._input_faults(Sensing.FIXED_BASE, 1.0)
+        input_faults(core, Sensing.FIXED_BASE, 1.0)
         == Fault.ENC_TIMEOUT | Fault.OPER_TIMEOUT | Fault.PLANT_TIMEOUT
     )
-    see(core, core._required(Sensing.IDEAL), 1.0)
-    assert core._input_faults(Sensing.IDEAL, 1.0) == 0
-    assert core._input_faults(Sensing.IDEAL, 1.0035) == Fault.ENC_TIMEOUT | Fault.BENCH_TIMEOUT
-    assert core._input_faults(Sensing.LIMITED, 1.0) == Fault.INCL_TIMEOUT | Fault.USND_TIMEOUT
+    see(core, required(core, Sensing.IDEAL), 1.0)
+    assert input_faults(core, Sensing.IDEAL, 1.0) == 0
+    assert input_faults(core, Sensing.IDEAL, 1.0035) == Fault.ENC_TIMEOUT | Fault.BENCH_TIMEOUT
+    assert input_faults(core, Sensing.LIMITED, 1.0) == Fault.INCL_TIMEOUT | Fault.USND_TIMEOUT
 
 
 class FakeEstimator:
@@ -100,13 +102,13 @@ class FakeEstimator:
 @pytest.mark.parametrize("health", list(Health))
 def test_the_estimator_faults_only_in_limited_sensing_and_only_when_it_says_fault(health: Health) -> None:
     core = ControllerCore(ControllerConfig())
-    names = core._required(Sensing.LIMITED) + core._required(Sensing.IDEAL)
+    names = required(core, Sensing.LIMITED) + required(core, Sensing.IDEAL)
     see(core, names, 0.0)
-    assert core._input_faults(Sensing.LIMITED, 0.0) == 0  # no estimator yet (no encoder frame)
+    assert input_faults(core, Sensing.LIMITED, 0.0) == 0  # no estimator yet (no encoder frame)
     core.est = FakeEstimator(health)  # type: ignore[assignment]
     expected = Fault.ESTIMATOR_FAULT if health == Health.FAULT else 0
-    assert core._input_faults(Sensing.LIMITED, 0.0) == expected
-    assert core._input_faults(Sensing.IDEAL, 0.0) == 0
+    assert input_faults(core, Sensing.LIMITED, 0.0) == expected
+    assert input_faults(core, Sensing.IDEAL, 0.0) == 0
 
 
 def inside(k: int, side: str, by: float) -> np.ndarray:
@@ -118,25 +120,25 @@ def inside(k: int, side: str, by: float) -> np.ndarray:
 @pytest.mark.parametrize("k", [0, 1, 2])
 @pytest.mark.parametrize("side", ["lower", "upper"])
 def test_joint_limit_is_the_model_limit_less_the_margin(core: ControllerCore, k: int, side: str) -> None:
-    assert not core._outside_limits(inside(k, side, 1e-6))
-    assert not core._outside_limits(inside(k, side, 0.0))  # exactly at the margin: still inside
-    assert core._outside_limits(inside(k, side, -1e-6))
-    assert core._outside_limits(inside(k, side, -0.5))
+    assert not outside_limits(core, inside(k, side, 1e-6))
+    assert not outside_limits(core, inside(k, side, 0.0))  # exactly at the margin: still inside
+    assert outside_limits(core, inside(k, side, -1e-6))
+    assert outside_limits(core, inside(k, side, -0.5))
 
 
 def test_the_joint_margin_is_configurable() -> None:
     core = ControllerCore(ControllerConfig(limits=LimitsConfig(joint_margin=0.1)))
     q = inside(1, "upper", 0.0)
-    assert core._outside_limits(q)  # 0.02 from the limit: inside the default margin, outside 0.1
+    assert outside_limits(core, q)  # 0.02 from the limit: inside the default margin, outside 0.1
     q[1] = UPPER[1] - 0.1
-    assert not core._outside_limits(q)
+    assert not outside_limits(core, q)
 
 
 def test_beyond_the_joint_limits_is_an_input_fault() -> None:
     core = ControllerCore(ControllerConfig())
-    see(core, core._required(Sensing.FIXED_BASE), 0.0)
-    core._beyond_limits = core._outside_limits(inside(2, "lower", -0.01))
-    assert core._input_faults(Sensing.FIXED_BASE, 0.0) == Fault.JOINT_LIMIT
+    see(core, required(core, Sensing.FIXED_BASE), 0.0)
+    core._beyond_limits = outside_limits(core, inside(2, "lower", -0.01))
+    assert input_faults(core, Sensing.FIXED_BASE, 0.0) == Fault.JOINT_LIMIT
 
 
 PLANT_OK = {"WATCHDOG_TRIPPED": 0.0, "ESTOP_LATCHED": 0.0, "AUTH_FAULT": 0.0, "LOCKSTEP_TIMEOUT": 0.0}
@@ -157,9 +159,9 @@ PLANT_OK = {"WATCHDOG_TRIPPED": 0.0, "ESTOP_LATCHED": 0.0, "AUTH_FAULT": 0.0, "L
 )
 def test_the_valve_units_reported_faults(flags: dict[str, float], fault: Fault) -> None:
     core = ControllerCore(ControllerConfig())
-    assert core._plant_faults() == 0  # no status yet: nothing reported
+    assert plant_faults(core) == 0  # no status yet: nothing reported
     core.latest["PLANT_STATUS"] = {**PLANT_OK, **flags}
-    assert core._plant_faults() == fault
+    assert plant_faults(core) == fault
 
 
 def test_the_input_faults_add_up() -> None:
@@ -167,7 +169,7 @@ def test_the_input_faults_add_up() -> None:
     core = ControllerCore(ControllerConfig())
     core.est = FakeEstimator(Health.FAULT)  # type: ignore[assignment]
     core._beyond_limits = True
-    assert core._input_faults(Sensing.LIMITED, 1.0) == (
+    assert input_faults(core, Sensing.LIMITED, 1.0) == (
         Fault.ENC_TIMEOUT | Fault.INCL_TIMEOUT | Fault.USND_TIMEOUT | Fault.OPER_TIMEOUT | Fault.PLANT_TIMEOUT
         | Fault.ESTIMATOR_FAULT | Fault.JOINT_LIMIT
     )  # fmt: skip
@@ -175,6 +177,6 @@ def test_the_input_faults_add_up() -> None:
 
 def test_a_joint_vector_of_the_wrong_length_is_an_error(core: ControllerCore) -> None:
     with pytest.raises(ValueError):
-        core._outside_limits(np.zeros(2))
+        outside_limits(core, np.zeros(2))
     with pytest.raises(ValueError):
-        core._outside_limits(np.zeros(4))
+        outside_limits(core, np.zeros(4))
