@@ -20,6 +20,7 @@
 #include "controller/joint_observer.hpp"
 #include "controller/laws.hpp"
 #include "controller/model_cache.hpp"
+#include "controller/record.hpp"
 #include "controller/safety.hpp"
 #include "controller/sensing.hpp"
 #include "controller/trajectory.hpp"
@@ -30,25 +31,6 @@ namespace ctrl {
 
 constexpr double STATUS_PERIOD = 0.010;
 enum RxFlags : int { RX_ENCODER = 1, RX_SYNC = 2 };  // what an accepted frame is, for the runner's clock
-
-// Everything one cycle decided, for telemetry, the daemon's record and log replay (controller.core.CycleRecord).
-struct CycleRecord {
-  double t = 0.0;
-  int state = 0, law = 0, sensing = 0, move_id = 0;
-  bool move_active = false;
-  uint32_t faults = 0;
-  int estimator = 0;
-  bool active = false;
-  Vec3 q = Vec3::Zero(), qd = Vec3::Zero(), x_des = Vec3::Zero(), x_e = Vec3::Zero(), torque = Vec3::Zero(),
-       cmd = Vec3::Zero();
-  Vec6 est_delta = Vec6::Zero(), est_sigma = Vec6::Zero();
-  double nis_incl = 0.0, nis_usnd = 0.0;
-  long rejected = 0;
-  std::string refused;
-};
-constexpr int RAW_RECORD_SIZE = 288;  // hil.telemetry.schema.RAW_SIZE
-// the binary form of a record (hil.telemetry.schema.pack_raw, schema v1) into out[RAW_RECORD_SIZE]
-void pack_raw(const CycleRecord& r, uint32_t seq, uint8_t* out);
 
 // The cycle's continuous state: what the per-cycle equality tests copy from the reference before each cycle, so
 // that rounding differences (numpy's BLAS against Eigen) cannot compound through the controller's own feedback
@@ -78,7 +60,7 @@ class ControllerCore {
   void status(hil::Values& v) const;  // CTRL_STATUS signals (DBC order; COUNTER, CRC ignored by the codec)
   const CycleRecord& record() const { return rec_; }
 
-  // -- operator requests from outside the bus (controller.goals), between cycles ----------------------------
+  // -- operator requests from outside the bus (controller.goals; goals.cpp), between cycles -----------------
   std::string goal_blocker(double now) const;         // why a new goal cannot start now ("": it can)
   std::string target_blocker(const Vec3& target_V);  // why a target (vehicle frame) is outside the workspace
   // goals.check_move: the target's workspace check, then the line from the setpoint now to the target held to
@@ -109,21 +91,24 @@ class ControllerCore {
   void set_continuous(const ContinuousState& s);
 
  private:
+  // the inputs (inputs.cpp, controller/inputs.py; `take` too)
   uint32_t ingest_(double now);
   void update_measurements_();
   void joint_state_(const double* v, double now);
+  bool arm_force_due_(double now);
+  // the safety conditions (conditions.cpp, controller/conditions.py)
   bool outside_limits_(const Vec3& q) const;
-  void view_(double now, VehicleView& view, Vec3& x_e, Vec3& xd_e);
   const Required& required_(Sensing s) const { return required_cache_[static_cast<size_t>(s)]; }
   uint32_t input_faults_(Sensing s, double now);
   uint32_t plant_faults_() const;
   std::string blockers_(double now, bool stale_checked) const;
+  // what an enabled controller does (enabled.cpp, controller/enabled.py)
+  void view_(double now, VehicleView& view, Vec3& x_e, Vec3& xd_e);
   void on_enable_(double now);
   void start_move_(double now);
   void control_(double now, Vec3& torque, Vec3& x_des, Vec3& x_e, double& err);
-  void diverged_(double now);                // ControllerCore._diverged
-  const Vec3* learnt_(Vec3& out, bool fresh = false);  // ControllerCore._learnt: nullptr when not compensating
-  bool arm_force_due_(double now);
+  void diverged_(double now);                // enabled.diverged
+  const Vec3* learnt_(Vec3& out, bool fresh = false);  // enabled.learnt: nullptr when not compensating
 
   ControllerConfig cfg_;
   CachedModel mm_;
@@ -166,13 +151,13 @@ class ControllerCore {
   ConsistencyMonitor monitor_;
   uint32_t notices_ = 0;  // announced, not faults (ESTIMATOR_DIVERGED): in FAULTS until the next enable
   bool degraded_ = false;  // this enable's sensing degraded from LIMITED: the estimate is not used
-  // the mass parameters the law uses (ControllerCore._learnt): bounded (mass_model.mass_bounds), held while
+  // the mass parameters the law uses (enabled.learnt): bounded (mass_model.mass_bounds), held while
   // the limiter clamps
   Vec4 theta_lo_ = Vec4::Zero(), theta_hi_ = Vec4::Zero(), theta_law_ = Vec4::Zero();
   bool remote_disable_ = false;
   std::vector<hil::Decoded> queue_;
   double sync_step_ = 0.0;
-  // what `finish` still has to do (controller.core._Late)
+  // what `finish` still has to do (controller.inputs.Late)
   struct Late {
     bool pending = false;
     double now = 0.0;
