@@ -8,45 +8,10 @@
 #include <sstream>
 #include <stdexcept>
 
+#include "hil/model/suspension.hpp"
+
 namespace ctrl {
 namespace {
-
-// Suspension._wrench: [f; tau] at O in the vehicle frame from the four corners (R row-major as in the reference;
-// damped), the same scalar operations in the same order.
-Vec6 corner_wrench(const SuspensionConfig& s, const std::vector<double>& preload, const Vec3& r, const Mat3& Rm,
-                   const Vec3& v_l, const Vec3& w_l) {
-  const double r00 = Rm(0, 0), r01 = Rm(0, 1), r02 = Rm(0, 2), r10 = Rm(1, 0), r11 = Rm(1, 1), r12 = Rm(1, 2),
-               r20 = Rm(2, 0), r21 = Rm(2, 1), r22 = Rm(2, 2);
-  const double rx = r[0], ry = r[1], rz = r[2];
-  const double vx = r00 * v_l[0] + r01 * v_l[1] + r02 * v_l[2];
-  const double vy = r10 * v_l[0] + r11 * v_l[1] + r12 * v_l[2];
-  const double vz = r20 * v_l[0] + r21 * v_l[1] + r22 * v_l[2];
-  const double wx = r00 * w_l[0] + r01 * w_l[1] + r02 * w_l[2];
-  const double wy = r10 * w_l[0] + r11 * w_l[1] + r12 * w_l[2];
-  const double wz = r20 * w_l[0] + r21 * w_l[1] + r22 * w_l[2];
-  const double kx = s.stiffness[0], ky = s.stiffness[1], kz = s.stiffness[2];
-  const double cx = s.damping[0], cy = s.damping[1], cz = s.damping[2];
-  double fx = 0.0, fy = 0.0, fz = 0.0, tx = 0.0, ty = 0.0, tz = 0.0;
-  for (size_t i = 0; i < s.corners.size(); ++i) {
-    const double px = s.corners[i][0], py = s.corners[i][1], pz = s.corners[i][2], p0 = preload[i];
-    const double ax = r00 * px + r01 * py + r02 * pz;
-    const double ay = r10 * px + r11 * py + r12 * pz;
-    const double az = r20 * px + r21 * py + r22 * pz;
-    const double Fx = -kx * (ax + rx - px) - cx * (vx + wy * az - wz * ay);
-    const double Fy = -ky * (ay + ry - py) - cy * (vy + wz * ax - wx * az);
-    const double Fz = -kz * (az + rz - pz) - cz * (vz + wx * ay - wy * ax) + p0;
-    fx += Fx;
-    fy += Fy;
-    fz += Fz;
-    tx += ay * Fz - az * Fy;
-    ty += az * Fx - ax * Fz;
-    tz += ax * Fy - ay * Fx;
-  }
-  Vec6 w;
-  w << r00 * fx + r10 * fy + r20 * fz, r01 * fx + r11 * fy + r21 * fz, r02 * fx + r12 * fy + r22 * fz,
-      r00 * tx + r10 * ty + r20 * tz, r01 * tx + r11 * ty + r21 * tz, r02 * tx + r12 * ty + r22 * tz;
-  return w;
-}
 
 // Suspension.solve_preloads: the least-norm vertical corner loads that balance the vehicle rows of G
 std::vector<double> solve_preloads(const SuspensionConfig& s, const Vec6& G) {
@@ -83,7 +48,8 @@ void vehicle_linearisation(CachedModel& mm, const SuspensionConfig& susp, const 
   const std::vector<double> preload = solve_preloads(susp, G_ref);
   auto gen_force = [&](const hil::VecX& q, const Vec6& v6) -> Vec6 {
     const Mat3 R = Eigen::Map<const Eigen::Quaterniond>(q.data() + 3).toRotationMatrix();
-    const Vec6 w = corner_wrench(susp, preload, q.head<3>(), R, v6.head<3>(), v6.tail<3>());
+    const Vec6 w = hil::corner_wrench(susp.corners, preload, susp.stiffness, susp.damping, R, q.head<3>(),
+                                       v6.head<3>(), v6.tail<3>());  // Suspension._wrench
     return w - pm.gravity_torques(q).head<6>();
   };
   const int nv = mm.nv();
