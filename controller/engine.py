@@ -33,7 +33,8 @@ from numpy.typing import NDArray
 from controller.goals import Goal, Verdict, apply_enable, apply_goal
 from controller.record import CycleRecord
 from controller.safety import Fault, State
-from hil.codec import Codec, Frame, Rejection, check_sends, security_parts
+from hil.codec import Codec, Frame, Rejection
+from hil.codec_setup import check_sends, security_parts
 from hil.config.controller import ControllerConfig
 from hil.contract import default_contract
 from hil.frames import pack, unpack
@@ -115,7 +116,7 @@ def make_engine(
 def engine_from_security(
     cfg: ControllerConfig, state_file: str = "controller_freshness.json"
 ) -> ControllerEngine:
-    """The daemon's engine: keys and trip counters from `[security]` (hil.codec.security_parts); a DBC that
+    """The daemon's engine: keys and trip counters from `[security]` (hil.codec_setup.security_parts); a DBC that
     does not let CTRL send what it sends is a ConfigError (one line, exit 2)."""
     check_sends(default_contract(), (NODE,), SENDS, "hil-controller")
     keys, store, require_auth = security_parts(cfg.security, state_file)

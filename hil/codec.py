@@ -20,7 +20,6 @@ import can
 from cantools.autosar.secoc import compute_authenticator
 from cantools.database.can import Message, Signal
 
-from hil.config.common import SecurityConfig
 from hil.contract import Contract, default_contract
 from hil.e2e import Profile2
 from hil.secoc import FreshnessRx, FreshnessTx, TripStore, authenticator, roll_frames, truncate_mac
@@ -116,24 +115,22 @@ class NotASenderError(EncodeError):
     """A node asked to send a message whose DBC sender it is not (the TX allowlist)."""
 
 
-def check_sends(contract: Contract, nodes: Sequence[str], names: Iterable[str], what: str) -> None:
-    """Start-up check of a program: every message it will send has one of `nodes` as its DBC sender; raises
-    `hil.config.base.ConfigError` with one line otherwise (the program exits 2 before opening the bus)."""
-    from hil.config.base import ConfigError
-
-    unknown = [n for n in nodes if n not in contract.nodes]
-    if unknown:
-        raise ConfigError(
-            f"{what}: node {unknown[0]!r} is not in the DBC (one of {', '.join(contract.nodes)})"
-        )
-    for name in names:
-        info = contract.info.get(name)
-        if info is None:
-            raise ConfigError(f"{what}: message {name!r} is not in the DBC")
-        if not set(info.senders) & set(nodes):
-            raise ConfigError(
-                f"{what}: {'+'.join(nodes)} may not send {name} (DBC sender: {', '.join(info.senders)})"
-            )
+def node_view(
+    contract: Contract, node: str | Sequence[str] | None, consume: Iterable[str] | None
+) -> tuple[tuple[str, ...], str | None, frozenset[str], frozenset[str]]:
+    """What a codec of `node` (one node, the several one process emulates, or None: a tool) reads and may send:
+    (nodes, its name, consumed, the TX allowlist). `consume` overrides what it reads; None reads and may send
+    everything. Both codecs' constructors (this one and hil.codec_compiled's) take it from here."""
+    nodes: tuple[str, ...] = () if node is None else (node,) if isinstance(node, str) else tuple(node)
+    if consume is not None:
+        consumed = frozenset(consume)
+    elif not nodes:
+        consumed = frozenset(contract.info)
+    else:
+        consumed = frozenset(m for n in nodes for m in contract.receives(n))
+    # the TX allowlist: what the DBC lets the node send (no node: a tool that may write anything)
+    sends = frozenset(m for n in nodes for m in contract.sends(n)) if nodes else frozenset(contract.info)
+    return nodes, "+".join(nodes) if nodes else None, consumed, sends
 
 
 class Codec:
@@ -153,26 +150,16 @@ class Codec:
         consume: Iterable[str] | None = None,
     ) -> None:
         self.contract = contract or default_contract()
-        nodes: tuple[str, ...] = () if node is None else (node,) if isinstance(node, str) else tuple(node)
-        self.node = "+".join(nodes) if nodes else None
-        if consume is not None:
-            self.consumed = frozenset(consume)
-        elif not nodes:
-            self.consumed = frozenset(self.contract.info)
-        else:
-            self.consumed = frozenset(m for n in nodes for m in self.contract.receives(n))
+        nodes, self.node, self.consumed, self.sends = node_view(self.contract, node, consume)
         self.keys = dict(keys or {})
         self.require_auth = require_auth
         self.max_delta = max_counter_delta
         store = trip_store or TripStore(None)
         self._auth = {name: authenticator(k) for name, k in self.keys.items()}
-        sends = {m for n in nodes for m in self.contract.sends(n)}
-        # the TX allowlist: what the DBC lets this node send (None: a tool that may write anything)
-        self.sends: frozenset[str] = frozenset(sends) if nodes else frozenset(self.contract.info)
         self._roll = {n: roll_frames(i.cycle_time_s) for n, i in self.contract.info.items()}
-        self._fv_tx = {
+        self._fv_tx = {  # the node's own secured messages (a tool that may write anything keeps no freshness)
             n: FreshnessTx(n, store, self._roll[n])
-            for n in sends
+            for n in (self.sends if nodes else ())
             if self.contract.info[n].secured and n in self._auth
         }
         self._fv_rx = {
@@ -386,32 +373,3 @@ def decode_values(contract: Contract, name: str, values: Mapping[str, float]) ->
     for s in msg.signals:
         sig.setdefault(s.name, 0)
     return _numeric(msg.decode(msg.encode(sig, strict=True), decode_choices=False, scaling=True))
-
-
-def codec_from_security(
-    sec: SecurityConfig, node: str | Sequence[str], state_file: str, consume: Iterable[str] | None = None
-) -> Codec:
-    """The codec a program builds from its `[security]` section: keys loaded (a key file others may read is
-    a ConfigError, exit 2), trip counters persisted as `state_dir/state_file`, authentication required
-    exactly when SecOC is on. One place, so the controller and the emulator cannot drift apart."""
-    keys, store, require_auth = security_parts(sec, state_file)
-    return Codec(node, keys=keys, trip_store=store, require_auth=require_auth, consume=consume)
-
-
-def security_parts(sec: SecurityConfig, state_file: str) -> tuple[dict[str, bytes], TripStore, bool]:
-    """What `codec_from_security` builds a codec from (keys, trip store, require_auth), for the compiled
-    engines that build their codec inside C++ (a second codec on the same store would start new trips)."""
-    from pathlib import Path
-
-    from hil.config.base import ConfigError
-    from hil.secoc import KeyFileError, load_keys
-
-    keys: dict[str, bytes] = {}
-    if sec.mode == "secoc":
-        assert sec.key_file is not None
-        try:
-            keys = load_keys(sec.key_file)
-        except KeyFileError as exc:
-            raise ConfigError(str(exc)) from None
-    store = TripStore(Path(sec.state_dir) / state_file if sec.state_dir else None)
-    return keys, store, sec.mode == "secoc"

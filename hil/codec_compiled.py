@@ -18,7 +18,7 @@ import can
 from hil._native import Codec as _NativeCodec
 from hil._native import EncodeError as _NativeEncodeError
 from hil._native import NotASender as _NativeNotASenderError
-from hil.codec import EncodeError, Frame, NotASenderError, Reason, Rejection, decode_values
+from hil.codec import EncodeError, Frame, NotASenderError, Reason, Rejection, decode_values, node_view
 from hil.contract import Contract, default_contract
 from hil.frames import ERROR, EXTENDED, FD, REMOTE
 from hil.secoc import TripStore
@@ -42,20 +42,8 @@ class CompiledCodec:
         self.contract = contract or default_contract()
         if self.contract.path.resolve() != default_contract().path.resolve():
             raise ValueError("the compiled codec is generated from the shipped DBC; use the Python codec")
-        nodes: tuple[str, ...] = () if node is None else (node,) if isinstance(node, str) else tuple(node)
-        self.node = "+".join(nodes) if nodes else None
-        if consume is not None:
-            self.consumed = frozenset(consume)
-        elif not nodes:
-            self.consumed = frozenset(self.contract.info)
-        else:
-            self.consumed = frozenset(m for n in nodes for m in self.contract.receives(n))
+        nodes, self.node, self.consumed, self.sends = node_view(self.contract, node, consume)
         self.keys = dict(keys or {})
-        self.sends = (
-            frozenset(m for n in nodes for m in self.contract.sends(n))
-            if nodes
-            else frozenset(self.contract.info)
-        )
         self.require_auth = require_auth
         store = trip_store or TripStore(None)
         self._c = _NativeCodec(

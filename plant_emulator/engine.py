@@ -24,7 +24,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hil import frames
-from hil.codec import Codec, Frame, check_sends, codec_from_security, security_parts
+from hil.codec import Codec, Frame
+from hil.codec_setup import check_sends, codec_from_security, security_parts
 from hil.config.plant import BENCH_FRAMES, PlantConfig
 from hil.contract import default_contract
 from hil.secoc import TripStore

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from hil.codec import check_sends
+from hil.codec_setup import check_sends
 from hil.config.base import ConfigError
 from hil.contract import default_contract
 

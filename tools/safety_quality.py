@@ -67,6 +67,11 @@ TARGETS = (
         # the fuzzers (hypothesis, seconds each), which reach nothing the rest does not
         deselect="not never_raises and not bit_flip and not roundtrip",
     ),
+    Target(  # the TX allowlist's start-up check and the [security] keys (were in hil/codec.py)
+        "hil/codec_setup.py",
+        ("tests/safety/test_cov_codec.py", "tests/test_codec.py"),
+        deselect="not never_raises and not bit_flip and not roundtrip",
+    ),
     Target(
         "plant_emulator/valve_unit.py",
         ("tests/safety/test_cov_valve_unit.py", "tests/plant/test_plant_watchdog.py"),

@@ -40,7 +40,7 @@ def default_socket() -> Path:
 # -- the console ------------------------------------------------------------------------------------------
 def cmd_console(args: argparse.Namespace) -> int:
     from hil.bus import BusSpecError, open_bus
-    from hil.codec import codec_from_security
+    from hil.codec_setup import codec_from_security
     from hil.config.common import SecurityConfig
     from hil.config.controller import ControllerConfig
     from hil.operator.console import Console
@@ -61,7 +61,7 @@ def cmd_console(args: argparse.Namespace) -> int:
         except KeyFileError as exc:
             raise ConfigError(str(exc)) from None
     sec = SecurityConfig(mode="secoc", key_file=keys, state_dir=state) if keys else SecurityConfig(mode="off")
-    from hil.codec import check_sends
+    from hil.codec_setup import check_sends
     from hil.contract import default_contract
 
     check_sends(default_contract(), ("OPER",), ("ESTOP", "OPERATOR_CMD"), "hil operator console")

@@ -28,10 +28,9 @@ from hil.codec import (
     Reason,
     Rejection,
     _Range,
-    codec_from_security,
     decode_values,
-    security_parts,
 )
+from hil.codec_setup import codec_from_security, security_parts
 from hil.config.base import ConfigError
 from hil.config.common import SecurityConfig
 from hil.contract import Contract, default_contract
@@ -479,7 +478,7 @@ def test_a_codec_sends_only_what_the_dbc_lets_its_nodes_send() -> None:
 
 
 def test_check_sends_passes_the_senders_and_refuses_each_misconfiguration_with_one_line() -> None:
-    from hil.codec import check_sends
+    from hil.codec_setup import check_sends
 
     check_sends(CONTRACT, ("CTRL",), ("VALVE_CMD", "CTRL_STATUS"), "x")
     check_sends(CONTRACT, ("ENC", "VALVE"), ("JOINT_ENCODERS", "PLANT_STATUS"), "x")  # any of the nodes
@@ -501,7 +500,8 @@ def test_check_sends_passes_the_senders_and_refuses_each_misconfiguration_with_o
 def test_a_message_with_several_dbc_senders_names_them_all_in_the_refusal(tmp_path: Path) -> None:
     """BO_TX_BU_ gives BENCH_SYNC a second sender (OPER): either node may send it, any other is refused with
     the one line naming both senders."""
-    from hil.codec import NotASenderError, check_sends
+    from hil.codec import NotASenderError
+    from hil.codec_setup import check_sends
 
     dbc = tmp_path / "two_senders.dbc"
     dbc.write_text(CONTRACT.path.read_text() + "\nBO_TX_BU_ 1024 : BENCH,OPER;\n")

@@ -216,7 +216,7 @@ def test_the_message_info_cannot_be_changed(c: Contract) -> None:
 
 
 def test_the_nodes_are_the_dbcs_bu_line_in_order() -> None:
-    """`Contract.nodes` (the names a program's node must be one of, hil.codec.check_sends) is the DBC's
+    """`Contract.nodes` (the names a program's node must be one of, hil.codec_setup.check_sends) is the DBC's
     `BU_:` line, read here from the text."""
     m = re.search(r"^BU_:(.*)$", TEXT, re.M)
     assert m is not None
