@@ -90,7 +90,8 @@ target_include_directories(hil_native_module PRIVATE "${MSGPACK_INCLUDE_DIR}")
 target_link_libraries(hil_native_module PRIVATE "${MSGPACK_LIB}")
 # the controller's cycle (mirrors controller/*.py); Pinocchio only through hil::PinModel (model.cpp)
 mobman_module(controller_native_module controller controller/bindings.cpp controller/core.cpp
-  controller/inputs.cpp controller/conditions.cpp controller/enabled.cpp controller/goals.cpp controller/record.cpp
+  controller/native_config.cpp controller/inputs.cpp controller/conditions.cpp controller/enabled.cpp
+  controller/goals.cpp controller/record.cpp
   controller/estimator.cpp controller/vehicle_model.cpp controller/model_cache.cpp controller/safety.cpp)
 target_compile_options(controller_native_module PRIVATE -ffp-contract=off -Wall -Wextra -Wno-deprecated-declarations)
 # the plant cycle: no FMA contraction, so its scalar arithmetic rounds as the Python reference's does
