@@ -49,7 +49,7 @@ class McapRecorder:
         self._lock = threading.Lock()
         self.counts: dict[str, int] = {}
         self.final = threading.Event()
-        self.gone = threading.Event()  # every daemon token seen has been withdrawn (set again on a new one)
+        self.gone = threading.Event()  # every daemon token seen was withdrawn at some point (stays set)
         self.ended = threading.Event()  # the final sample came, or the daemon went away
         self._alive: set[str] = set()
         self.final_doc: dict[str, Any] | None = None
@@ -66,7 +66,6 @@ class McapRecorder:
         with self._lock:
             if sample.kind == zenoh.SampleKind.PUT:
                 self._alive.add(key)
-                self.gone.clear()
                 self._say(f"{key}: the daemon is up")
             elif key in self._alive:
                 self._alive.discard(key)
