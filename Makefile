@@ -48,7 +48,7 @@ lint: setup
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy hil controller plant_emulator
 
-# The safety code (tools/safety_quality.py TARGETS): 100 % branch coverage by its targeted tests, else exit 1.
+# The safety code (tools/safety_targets.py TARGETS): 100 % branch coverage by its targeted tests, else exit 1.
 coverage: setup
 	nice -n 10 $(BIN)/python tools/safety_quality.py coverage
 
