@@ -245,13 +245,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     setup_logging(cfg.daemon.log_level)
     engine = make_engine(cfg)
-    if args.check:
-        from hil.preflight import check_controller  # targets within reach, moves feasible (exit 2)
+    from hil.preflight import check_controller, controller_warnings
 
-        check_controller(cfg, args.config or "(defaults)")
+    warnings = controller_warnings(cfg)  # allowed, but unwise: said at every start, and by --check
+    if args.check:
+        check_controller(cfg, args.config or "(defaults)")  # targets within reach, moves feasible (exit 2)
+        for w in warnings:
+            print(f"warning: {w}", file=sys.stderr)
         print(f"{args.config or '(defaults)'}: valid; bus {cfg.daemon.bus}; security {cfg.security.mode}; "
               f"{len(cfg.moves)} moves feasible; engine {engine.name}")  # fmt: skip
         return 0
+    for w in warnings:
+        log.warning("%s", w)
     telemetry: Any = None
     goals: GoalInbox | None = None
     # Telemetry first: children inherit SCHED_FIFO and the CPU affinity of the thread that starts them, and

@@ -31,6 +31,15 @@ def _vec(a: Array | Vec) -> Vec:
     return (float(a[0]), float(a[1]), float(a[2]))
 
 
+def bandwidth_limit_hz(kp: Array | Vec, kd: Array | Vec, dt: float) -> float:
+    """The highest observer bandwidth at which one encoder count's velocity kick through the damping gain
+    (l2 = 3 w^2 dt per count) stays within the stiffness gain's own step, K_d 3 w^2 dt <= K_p, the lowest over
+    the axes: w <= sqrt(K_p / (3 K_d dt)) (docs/controller.md, "Joint observer bandwidth"). Above it the hold
+    becomes a limit cycle across a count boundary (the valves chatter); an axis without damping sets none."""
+    ratios = [float(p) / float(d) for p, d in zip(kp, kd, strict=True) if d > 0.0]
+    return float(np.sqrt(min(ratios) / (3.0 * dt)) / (2.0 * np.pi)) if ratios else float("inf")
+
+
 class JointObserver:
     """Per-joint state in Python floats: every step but the H_mm^-1 product is elementwise, where numpy's
     per-call overhead on 3-vectors is many times the arithmetic; the float operations are the same IEEE

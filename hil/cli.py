@@ -59,6 +59,8 @@ def cmd_config_check(args: argparse.Namespace) -> int:
     elif isinstance(cfg, ControllerConfig):
         preflight.check_controller(cfg, src)
         what = "targets and moves feasible"
+        for w in preflight.controller_warnings(cfg):
+            print(f"warning: {w}", file=sys.stderr)
     else:
         assert isinstance(cfg, PlantConfig)
         preflight.check_plant(cfg, src)

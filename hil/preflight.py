@@ -133,6 +133,33 @@ def check_controller(cfg: ControllerConfig, source: str, law: str = "JT") -> Non
         raise ConfigError(f"{source}: {exc}") from None
 
 
+def controller_warnings(cfg: ControllerConfig) -> list[str]:
+    """What is allowed but unwise in a controller configuration, one line each (the daemon logs them at start,
+    `--check` and `hil config check` print them): the joint observer's bandwidth above what each law's gains
+    tolerate from one encoder count (controller.joint_observer.bandwidth_limit_hz; the PD's gains as designed
+    at the reference start pose)."""
+    from controller.joint_observer import bandwidth_limit_hz
+    from controller.laws import pd_gains
+
+    bw, dt = cfg.actuators.observer_bandwidth_hz, cfg.cycle.dt
+    mm = MobileManipulator(cfg.model)
+    q0, _ = start_pose(PlantConfig(model=cfg.model), "the controller configuration")
+    limits = [("JT", bandwidth_limit_hz(cfg.jt.kp, cfg.jt.kd, dt))]
+    try:
+        pd = pd_gains(mm, cfg.pd, cfg.actuators, q0)
+        limits.append(("joint PD", bandwidth_limit_hz(pd.kp, pd.kd, dt)))
+    except ValueError:  # a PD bandwidth the valve lags do not allow: the engine refuses it with its reason
+        pass
+    out = []
+    for law, limit in limits:
+        if bw > limit:
+            out.append(f"[actuators] observer_bandwidth_hz = {bw:g} Hz is above the {limit:.1f} Hz the {law} "
+                       "gains tolerate (one encoder count's velocity kick through K_d beyond K_p's own step): "
+                       "expect the valves to chatter while the arm holds (docs/controller.md, 'Joint observer "
+                       "bandwidth')")  # fmt: skip
+    return out
+
+
 def check_plant(cfg: PlantConfig, source: str) -> None:
     """The start pose reachable and inside the plant model's limits less the default joint_margin."""
     from controller.feasibility import Feasibility, InfeasibleError

@@ -140,3 +140,31 @@ def test_the_shipped_suite_is_checked_before_hil_bench_paper_starts(monkeypatch:
     monkeypatch.setattr(paper, "run_many", lambda *a, **k: pytest.fail("started"))
     with pytest.raises(ConfigError, match="unreachable start pose"):
         paper.run_paper(Path("/nonexistent/never-written"))
+
+
+def test_an_observer_faster_than_the_gains_tolerate_is_said_at_check_and_start(tmp_path: Path) -> None:
+    """The rule K_d 3 w^2 dt <= K_p (one encoder count's velocity kick within K_p's own step): for the shipped
+    JT gains (1e5 N/m, 3e3 N s/m, 1 ms) w <= sqrt(33.3 / 0.003) = 105.4 rad/s = 16.8 Hz. The shipped
+    configurations are inside it; 40 Hz (the old default, which chattered) is a warning from `--check` and
+    `hil config check`, one line per law, and the check still passes (exit 0): allowed, but unwise."""
+    from controller.joint_observer import bandwidth_limit_hz
+    from hil.preflight import controller_warnings
+
+    assert bandwidth_limit_hz((1e5, 1e5, 1e5), (3e3, 3e3, 3e3), 1e-3) == pytest.approx(
+        105.409 / (2 * 3.14159265), rel=1e-4
+    )
+    assert bandwidth_limit_hz((1e5, 2e5, 1e5), (3e3, 0.0, 6e3), 1e-3) == pytest.approx(
+        (1e5 / 6e3 / 3e-3) ** 0.5 / (2 * 3.14159265), rel=1e-6)  # fmt: skip  # the lowest axis; no damping: none
+    assert controller_warnings(ControllerConfig()) == []
+    for name in ("controller.toml", "standalone/controller.toml"):
+        assert controller_warnings(load_toml(ControllerConfig, REPO / "config" / name)) == [], name
+    toml = tmp_path / "c.toml"
+    toml.write_text("[actuators]\nobserver_bandwidth_hz = 40.0\n")
+    for cmd in ([sys.executable, "-m", "controller.daemon", "--config", str(toml), "--check"],
+                [sys.executable, "-m", "hil.cli", "config", "check", "controller", str(toml)]):  # fmt: skip
+        p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, p.stderr
+        warned = [
+            ln for ln in p.stderr.splitlines() if ln.startswith("warning: [actuators] observer_bandwidth_hz")
+        ]
+        assert len(warned) == 2 and "16.8 Hz the JT gains" in warned[0] and "joint PD" in warned[1], p.stderr
