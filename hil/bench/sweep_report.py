@@ -30,7 +30,9 @@ WORST = 10
 LABELS = {"max_error_mm": "max error during the move (mm)", "steady_state_mm": "steady-state error (mm)",
           "settling_s": "settling time (s)", "error_at_start_mm": "error at the move's start (mm)",
           "peak_heave_mm": "peak heave (mm)", "peak_pitch_mrad": "peak pitch (mrad)",
-          "peak_roll_mrad": "peak roll (mrad)", "pitch_est_error_mrad": "max |pitch estimate - true| (mrad)"}  # fmt: skip
+          "peak_roll_mrad": "peak roll (mrad)", "pitch_est_error_mrad": "max |pitch estimate - true| (mrad)",
+          "valve_hf_rms_max_pct": "worst valve's RMS above 20 Hz over the hold (%)",
+          "valve_chatter_max_hz": "worst valve's reversals over the hold (1/s)"}  # fmt: skip
 
 
 def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:

@@ -26,8 +26,10 @@ from hil.bench.sweep import Sweep
 
 Row = dict[str, Any]
 Task = tuple[int, dict[str, Any]]  # (sample index, the sample's scenario, JSON form)
+# the valves' chatter over the hold (hil.bench.chatter): the worst valve's, a scalar a sweep can rank
 METRICS = ("max_error_mm", "steady_state_mm", "settling_s", "error_at_start_mm", "peak_heave_mm",
-           "peak_pitch_mrad", "peak_roll_mrad", "pitch_est_error_mrad")  # fmt: skip
+           "peak_pitch_mrad", "peak_roll_mrad", "pitch_est_error_mrad", "valve_hf_rms_max_pct",
+           "valve_chatter_max_hz")  # fmt: skip
 PITCH = 4  # est_delta = (x, y, z, roll, pitch, yaw) of the vehicle about its reference (controller.estimator)
 JOURNAL = "rows.jsonl"
 
@@ -89,6 +91,9 @@ def run_sample(index: int, data: dict[str, Any]) -> Row:
         o = outcome_of(r)
         if r.metrics is not None:
             row |= {k: v for k, v in r.metrics.as_dict().items() if k in row}
+            rms, hz = r.metrics.valve_hf_rms_pct, r.metrics.valve_chatter_hz
+            if rms is not None and hz is not None:  # None: no hold after the move in this run
+                row |= {"valve_hf_rms_max_pct": max(rms), "valve_chatter_max_hz": max(hz)}
         at = scn.move.at if scn.move is not None else scn.enable.at
         row |= {"pitch_est_error_mrad": pitch_estimate_error(truth, rec, at), "verdict": o.kind,
                 "reason": o.reason, "final_state": final or ""}  # fmt: skip

@@ -4,6 +4,7 @@ the same table from the in-process loop, the process pool and a Dask cluster, re
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import subprocess
@@ -265,7 +266,9 @@ def test_a_sample_on_the_two_process_bench_gives_the_sweeps_row(tmp_path: Path) 
     m = json.loads((out / "metrics.json").read_text())
     assert m["verdict"] == row["verdict"], p.stdout + p.stderr
     for k, v in m["metrics"].items():
-        if k in ("valve_chatter_hz", "valve_hf_rms_pct"):  # per valve, not a sweep column (sweep_run.METRICS)
+        if k in ("valve_chatter_hz", "valve_hf_rms_pct"):  # per valve: the sweep's column is the worst valve's
+            worst = row[k.replace("_hz", "_max_hz").replace("_pct", "_max_pct")]
+            assert (math.isnan(worst) if v is None else worst == max(v)), k  # None: no hold after the move
             continue
         assert row[k] == v, k
 
@@ -304,3 +307,16 @@ def test_bad_arguments_are_one_line_and_exit_2(
         main(["bench", "sweep", str(_write(tmp_path)), *extra])
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert exc.value.code == 2 and len(err) == 1 and must_name in err[0]
+
+
+def test_a_samples_row_ranks_its_worst_valves_chatter() -> None:
+    """A model-error sample holds after its move: the row carries the worst valve's RMS above 20 Hz and its
+    reversals, the maxima of the run's per-valve figures, and within what the paper cases hold to
+    (tests/bench/test_paper_outcome.py: yaw below 1.5 % and 30 reversals/s at the 10 Hz observer)."""
+    from hil.bench.sweep import sweep_dir
+
+    sw = load_sweep(sweep_dir() / "model-errors.toml", samples=1)
+    ((i, data), _), = tasks(sw, [0])  # fmt: skip
+    row = run_sample(i, data)
+    assert row["verdict"] == "PASS", row
+    assert 0.0 < row["valve_hf_rms_max_pct"] < 1.5 and 0.0 <= row["valve_chatter_max_hz"] < 30.0, row
