@@ -266,9 +266,12 @@ def test_a_sample_on_the_two_process_bench_gives_the_sweeps_row(tmp_path: Path) 
     m = json.loads((out / "metrics.json").read_text())
     assert m["verdict"] == row["verdict"], p.stdout + p.stderr
     for k, v in m["metrics"].items():
-        if k in ("valve_chatter_hz", "valve_hf_rms_pct"):  # per valve: the sweep's column is the worst valve's
+        if k in (
+            "valve_chatter_hz",
+            "valve_hf_rms_pct",
+        ):  # per valve: the sweep's column is the worst valve's
             worst = row[k.replace("_hz", "_max_hz").replace("_pct", "_max_pct")]
-            assert (math.isnan(worst) if v is None else worst == max(v)), k  # None: no hold after the move
+            assert math.isnan(worst) if v is None else worst == max(v), k  # None: no hold after the move
             continue
         assert row[k] == v, k
 
