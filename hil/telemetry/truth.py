@@ -10,7 +10,12 @@ The values are the rows of the plant's own truth record (truth.npz) at those ste
 A lockstep plant may step 5-10x faster than real time: a 2 s scenario is over in a fraction of a second,
 sooner than Zenoh's reconnect back-off brings the plant's session to the daemon's. So the plant waits (the
 time master loses nothing by it) until its session reaches another before its first step (`wait_connected`),
-and its publisher outlives the last sample by LINGER_S, for a late joiner's history query to be answered.
+and its publisher outlives the last sample by its history (`history_s`, at most MAX_LINGER_S), so that a
+subscriber that joins within the history after the last sample still gets the cache, as one that joins
+within it during the run does. A recorder reaches the plant's samples only over a link of its own to the
+plant (peers do not route for each other), which Zenoh's gossip opens after both have joined the daemon;
+on a loaded host that took longer than the whole stepping of a short lockstep run and the 0.5 s this
+lingered before (the recorder then got no truth at all).
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ from hil.telemetry.schema import JSON_ENCODINGS, SCHEMA_VERSION
 from hil.telemetry.session import open_session, release
 
 CONNECT_S = 10.0  # s (wall) the plant waits for its Zenoh session to reach another before it steps
-LINGER_S = 0.5  # s (wall) the publisher and its cache outlive the last sample
+MAX_LINGER_S = 2.0  # s (wall): the longest the publisher and its cache outlive the last sample
 FIELDS = ("ee", "ee_vel", "rpy", "veh_vel", "veh_rate", "cmd", "valves_active", "ctrl_state")
 
 
@@ -39,6 +44,7 @@ class TruthPublisher:
         self._pub = declare_publisher(self.session, self.keys.truth, JSON_ENCODINGS["truth"], tcfg.json_rate_hz,
                                       tcfg.history_s)  # fmt: skip
         self._period = 1.0 / tcfg.json_rate_hz
+        self._linger = min(tcfg.history_s, MAX_LINGER_S)  # what a late joiner could get, at the end as well
         self._next = -1e300
         self.published = 0
 
@@ -76,5 +82,5 @@ class TruthPublisher:
 
     def close(self) -> None:
         if self.published:
-            time.sleep(LINGER_S)  # a late joiner's history query still finds the cache (module docstring)
+            time.sleep(self._linger)  # a late joiner's history query still finds the cache (module docstring)
         release(self._pub, self.session)
