@@ -115,7 +115,7 @@ def realtime_run(
     scn = scenario(f"bench-rt-{int(telemetry)}", "realtime", seconds, telemetry, True, engine)
     child, received = None, None
     if telemetry:
-        from telemetry import free_port, start_subscriber  # benchmarks/telemetry.py
+        from _telemetry_loop import free_port, start_subscriber  # benchmarks/telemetry.py's subscriber child
 
         endpoint, vehicle = f"tcp/127.0.0.1:{free_port()}", f"bench-rt-{engine}"
         d = scn.as_dict()
