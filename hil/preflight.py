@@ -39,11 +39,14 @@ class PlannedMove:
     profile: Profile
 
 
-def start_pose(plant: PlantConfig, source: str) -> tuple[np.ndarray, np.ndarray]:
-    """(q_m0, end-effector from the shoulder) where hil-plant puts the arm, or a ConfigError."""
+def start_pose(
+    plant: PlantConfig, source: str, mm: MobileManipulator | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(q_m0, end-effector from the shoulder) where hil-plant puts the arm, or a ConfigError (`mm`: the
+    plant's model when the caller has built it already)."""
     from controller.feasibility import InfeasibleError, fmt_vec
 
-    mm = MobileManipulator(plant.model)
+    mm = mm if mm is not None else MobileManipulator(plant.model)
     ini = plant.initial
     if ini.q_m is not None:
         q = np.array(ini.q_m, dtype=float)
@@ -143,7 +146,7 @@ def controller_warnings(cfg: ControllerConfig) -> list[str]:
 
     bw, dt = cfg.actuators.observer_bandwidth_hz, cfg.cycle.dt
     mm = MobileManipulator(cfg.model)
-    q0, _ = start_pose(PlantConfig(model=cfg.model), "the controller configuration")
+    q0, _ = start_pose(PlantConfig(model=cfg.model), "the controller configuration", mm)
     limits = [("JT", bandwidth_limit_hz(cfg.jt.kp, cfg.jt.kd, dt))]
     try:
         pd = pd_gains(mm, cfg.pd, cfg.actuators, q0)

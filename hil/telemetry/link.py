@@ -64,7 +64,7 @@ class TelemetryLink:
         self._engine: Any = None  # the engine writing into the ring (attach)
         self.ring, fd = Ring.create(tcfg.queue)
         self._put, self._requests = self.ring.put, self.ring.q  # the loop's path: no attribute chains
-        self._slots, self._wait_s = tcfg.queue, tcfg.lockstep_wait_s
+        self._slots, self._wait_s = self.ring.slots, tcfg.lockstep_wait_s
         self._armed = self._wait_s > 0.0  # make_room waits (until a wait runs out; again once half is free)
         self.waits = 0  # lockstep cycles that found the ring full and waited for the sidecar
         self.wait_timeouts = 0  # ... of which the bound ran out (the sample then dropped, counted)

@@ -62,17 +62,18 @@ class McapRecorder:
 
     def _on_presence(self, sample: zenoh.Sample) -> None:
         """The daemons' liveliness tokens: the last one withdrawn without a final sample ends `--until-final`."""
-        key = str(sample.key_expr)
+        key, up = str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT
         with self._lock:
-            if sample.kind == zenoh.SampleKind.PUT:
+            known = key in self._alive
+            if up:
                 self._alive.add(key)
-                self._say(f"{key}: the daemon is up")
-            elif key in self._alive:
+            elif known:
                 self._alive.discard(key)
-                self._say(f"{key}: the daemon went away")
                 if not self._alive:
                     self.gone.set()
                     self.ended.set()
+        if up or known:  # said outside the writer's lock
+            self._say(f"{key}: the daemon {'is up' if up else 'went away'}")
 
     def _channel(self, key: str) -> int:
         """The channel of a concrete key (created on its first sample: a wildcard vehicle has many)."""
